@@ -1,0 +1,49 @@
+"""Env: trajectories and datasets, the MuJoCo quadrotor, IMU synthesis, replay."""
+
+from ._builtin import BUILTIN_MOTIONS, FlatMotion, builtin_motion
+from ._datasets import (
+    DatasetError,
+    EurocSequence,
+    load_asl_ground_truth,
+    load_asl_imu,
+    load_euroc,
+    load_sensor_yaml,
+    load_tum,
+    save_tum,
+)
+from ._imu import ADIS16448, ImuData, ImuNoiseModel, ImuProfile, VibrationModel, allan_deviation, hf_std
+from ._physics import QuadrotorPhysics
+from ._replay import IMU_MODES, ReplayConfig, ReplayResult, load_motion, run_replay, write_outputs
+from ._trajectory import Kinematics, Motion, SplineMotion, Trajectory
+
+__all__ = [
+    "ADIS16448",
+    "BUILTIN_MOTIONS",
+    "IMU_MODES",
+    "DatasetError",
+    "EurocSequence",
+    "FlatMotion",
+    "ImuData",
+    "ImuNoiseModel",
+    "ImuProfile",
+    "Kinematics",
+    "Motion",
+    "QuadrotorPhysics",
+    "ReplayConfig",
+    "ReplayResult",
+    "SplineMotion",
+    "Trajectory",
+    "VibrationModel",
+    "allan_deviation",
+    "builtin_motion",
+    "hf_std",
+    "load_asl_ground_truth",
+    "load_asl_imu",
+    "load_euroc",
+    "load_motion",
+    "load_sensor_yaml",
+    "load_tum",
+    "run_replay",
+    "save_tum",
+    "write_outputs",
+]

@@ -1,0 +1,206 @@
+"""Loaders for EuRoC ASL folders and TUM trajectory files.
+
+Every problem in a file raises :class:`DatasetError` naming the file, the line and what was wrong.
+Nanosecond stamps are converted on entry to float seconds relative to the first ground-truth stamp
+(``t0_ns``), so all streams share one clock.
+"""
+
+from __future__ import annotations
+
+import gzip
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from ._imu import ADIS16448, ImuData, ImuProfile
+from ._trajectory import Trajectory
+
+
+class DatasetError(ValueError):
+    """A dataset file is missing or malformed."""
+
+
+def _open_text(path: Path):
+    return gzip.open(path, "rt") if path.suffix == ".gz" else open(path)
+
+
+def _find(folder: Path, *relative: str) -> Path | None:
+    """The first of ``relative`` (or its ``.gz``) that exists under ``folder``."""
+    for rel in relative:
+        for candidate in (folder / rel, folder / (rel + ".gz")):
+            if candidate.is_file():
+                return candidate
+    return None
+
+
+def read_table(path: Path, n_columns: int, what: str, delimiter: str | None = ",") -> tuple[np.ndarray, np.ndarray]:
+    """Numeric rows of a text table (``#`` lines are comments), checked line by line.
+
+    Returns:
+        (values (N, n_columns) float, line numbers (N,) 1-based).
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise DatasetError(f"{what}: no file at {path}")
+    rows: list[list[float]] = []
+    lines: list[int] = []
+    with _open_text(path) as f:
+        for number, line in enumerate(f, start=1):
+            text = line.strip()
+            header = number == 1 and not (text[0].isdigit() or text[0] in "+-.")
+            if not text or text.startswith("#") or header:
+                continue
+            fields = text.split(delimiter) if delimiter else text.split()
+            if len(fields) != n_columns:
+                raise DatasetError(f"{path}:{number}: {what} needs {n_columns} columns, "
+                                   f"found {len(fields)}: {text[:80]!r}")
+            try:
+                values = [float(x) for x in fields]
+            except ValueError:
+                raise DatasetError(f"{path}:{number}: {what} has a non-numeric field: {text[:80]!r}") from None
+            if not all(np.isfinite(values)):
+                raise DatasetError(f"{path}:{number}: {what} has NaN or inf: {text[:80]!r}")
+            rows.append(values)
+            lines.append(number)
+    if len(rows) < 2:
+        raise DatasetError(f"{path}: {what} has {len(rows)} data rows; need at least 2")
+    return np.array(rows), np.array(lines)
+
+
+def _check_stamps(path: Path, stamps: np.ndarray, lines: np.ndarray, unit: str, what: str) -> None:
+    bad = np.nonzero(np.diff(stamps) <= 0)[0]
+    if len(bad):
+        k = bad[0] + 1
+        raise DatasetError(f"{path}:{lines[k]}: {what} stamps must increase strictly; {stamps[k]:.0f} {unit} "
+                           f"follows {stamps[k - 1]:.0f} {unit} (line {lines[k - 1]})")
+    span = stamps[-1] - stamps[0]
+    scale = 1e9 if unit == "ns" else 1.0
+    if not 0.1 * scale <= span <= 1e6 * scale:
+        raise DatasetError(f"{path}: {what} spans {span:g} {unit}; expected stamps in {unit} "
+                           f"(0.1 s to 11 days). Wrong unit?")
+
+
+def _check_unit_quaternions(path: Path, q: np.ndarray, lines: np.ndarray, order: str) -> None:
+    norms = np.linalg.norm(q, axis=1)
+    bad = np.nonzero(np.abs(norms - 1.0) > 0.01)[0]
+    if len(bad):
+        k = bad[0]
+        raise DatasetError(f"{path}:{lines[k]}: quaternion ({order}) has norm {norms[k]:.4f}, expected 1; "
+                           "are the columns in the right order?")
+
+
+def _check_positions(path: Path, p: np.ndarray, lines: np.ndarray) -> None:
+    k = int(np.argmax(np.abs(p).max(axis=1)))
+    if np.abs(p[k]).max() > 1e3:
+        raise DatasetError(f"{path}:{lines[k]}: position {p[k]} is over 1 km from the origin; "
+                           "expected metres (millimetres?)")
+
+
+def load_asl_ground_truth(path: Path, name: str = "euroc") -> Trajectory:
+    """EuRoC ``state_groundtruth_estimate0/data.csv[.gz]`` (17 columns: ns, p, q wxyz, v, b_w, b_a)."""
+    path = Path(path)
+    a, lines = read_table(path, 17, "EuRoC ground truth")
+    stamps = a[:, 0]
+    _check_stamps(path, stamps, lines, "ns", "ground-truth")
+    _check_positions(path, a[:, 1:4], lines)
+    _check_unit_quaternions(path, a[:, 4:8], lines, "w x y z")
+    t0 = int(stamps[0])
+    return Trajectory((stamps - t0) * 1e-9, a[:, 1:4], a[:, 4:8], a[:, 8:11], name=name, t0_ns=t0)
+
+
+def load_tum(path: Path, name: str | None = None) -> Trajectory:
+    """A TUM trajectory file: ``t[s] x y z qx qy qz qw`` per line, whitespace separated."""
+    path = Path(path)
+    a, lines = read_table(path, 8, "TUM trajectory", delimiter=None)
+    _check_stamps(path, a[:, 0], lines, "s", "TUM")
+    _check_positions(path, a[:, 1:4], lines)
+    _check_unit_quaternions(path, a[:, 4:8], lines, "x y z w")
+    t0_ns = round(a[0, 0] * 1e9)
+    q_wxyz = a[:, [7, 4, 5, 6]]
+    return Trajectory(a[:, 0] - a[0, 0], a[:, 1:4], q_wxyz, None, name=name or path.stem, t0_ns=t0_ns)
+
+
+def save_tum(path: Path, t: np.ndarray, p_WB: np.ndarray, q_WB: np.ndarray, t0_ns: int = 0) -> None:
+    """Write a TUM file (absolute seconds = t0_ns·1e-9 + t; quaternion written x y z w)."""
+    stamps = t0_ns * 1e-9 + np.asarray(t, float)
+    q = np.asarray(q_WB, float)
+    table = np.column_stack([stamps, p_WB, q[:, 1:4], q[:, 0]])
+    np.savetxt(path, table, fmt=["%.9f"] + ["%.9f"] * 7, header="timestamp tx ty tz qx qy qz qw")
+
+
+def load_asl_imu(path: Path, t0_ns: int) -> ImuData:
+    """EuRoC ``imu0/data.csv[.gz]`` (7 columns: ns, gyro xyz, accel xyz) on the clock of ``t0_ns``."""
+    path = Path(path)
+    a, lines = read_table(path, 7, "EuRoC IMU")
+    _check_stamps(path, a[:, 0], lines, "ns", "IMU")
+    g = np.linalg.norm(a[:, 4:7], axis=1).mean()
+    if not 3.0 < g < 30.0:
+        raise DatasetError(f"{path}: mean accelerometer magnitude is {g:.3g}; expected about 9.8 m/s² "
+                           "(in g units? columns swapped?)")
+    return ImuData((a[:, 0] - t0_ns) * 1e-9, a[:, 1:4], a[:, 4:7])
+
+
+def load_sensor_yaml(path: Path) -> ImuProfile:
+    """The IMU noise model in an ASL ``sensor.yaml``."""
+    import yaml
+
+    path = Path(path)
+    try:
+        doc = yaml.safe_load(path.read_text())
+    except yaml.YAMLError as exc:
+        raise DatasetError(f"{path}: not valid YAML: {exc}") from None
+    keys = ("gyroscope_noise_density", "gyroscope_random_walk", "accelerometer_noise_density",
+            "accelerometer_random_walk", "rate_hz")
+    missing = [k for k in keys if not isinstance(doc, dict) or k not in doc]
+    if missing:
+        raise DatasetError(f"{path}: sensor.yaml lacks {', '.join(missing)}")
+    try:
+        return ImuProfile(name=str(doc.get("comment", path.parent.name)), **{k: float(doc[k]) for k in keys})
+    except (TypeError, ValueError) as exc:
+        raise DatasetError(f"{path}: {exc}") from None
+
+
+@dataclass(frozen=True)
+class EurocSequence:
+    """A EuRoC sequence: ground truth, the raw IMU cropped to it, and the IMU's noise profile."""
+
+    name: str
+    ground_truth: Trajectory
+    imu: ImuData | None
+    imu_profile: ImuProfile
+
+
+def load_euroc(folder: str | Path, ground_truth: str | Path | None = None) -> EurocSequence:
+    """Load an EuRoC ASL sequence folder (the one holding ``mav0/``, or ``mav0`` itself).
+
+    Args:
+        folder: sequence folder.
+        ground_truth: another ground-truth file to use (ASL csv or TUM txt); default
+            ``mav0/state_groundtruth_estimate0/data.csv[.gz]``.
+    """
+    folder = Path(folder)
+    if not folder.is_dir():
+        raise DatasetError(f"EuRoC sequence folder {folder} does not exist; pass the folder that holds mav0/")
+    mav0 = folder if folder.name == "mav0" else folder / "mav0"
+    name = (folder.parent if folder.name == "mav0" else folder).name
+    if ground_truth is None:
+        gt_path = _find(mav0, "state_groundtruth_estimate0/data.csv")
+        if gt_path is None:
+            raise DatasetError(f"{mav0}/state_groundtruth_estimate0/data.csv[.gz] not found; pass the ground "
+                               "truth explicitly (--ground-truth FILE, ASL csv or TUM txt)")
+    else:
+        gt_path = Path(ground_truth)
+    is_tum = gt_path.suffix == ".txt" or gt_path.name.endswith(".txt.gz")
+    gt = load_tum(gt_path, name) if is_tum else load_asl_ground_truth(gt_path, name)
+    imu_path = _find(mav0, "imu0/data.csv")
+    imu = None
+    if imu_path is not None:
+        raw = load_asl_imu(imu_path, gt.t0_ns)
+        keep = (raw.t >= gt.t[0] - 1e-9) & (raw.t <= gt.t[-1] + 1e-9)
+        if keep.sum() < 2:
+            raise DatasetError(f"{imu_path}: the IMU does not overlap the ground truth {gt_path} in time")
+        imu = raw.select(keep)
+    yaml_path = mav0 / "imu0" / "sensor.yaml"
+    profile = load_sensor_yaml(yaml_path) if yaml_path.is_file() else ADIS16448
+    return EurocSequence(name, gt, imu, profile)

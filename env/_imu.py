@@ -1,0 +1,185 @@
+"""IMU streams, noise profiles and the IMU error model (white noise, bias random walk, vibration).
+
+Discrete noise from continuous densities (sensor.yaml convention): white σ_d = N·√rate, bias
+random-walk step K·√Δt. Rotor vibration is a band-pass AR(2) process per axis whose *high-frequency
+std* (signal minus a 55 ms moving average, the statistic in the EuRoC reference) equals the
+configured value; defaults are the mean of that statistic over V1_01, V1_03 and V2_02.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.ndimage import uniform_filter1d
+from scipy.signal import lfilter
+from toa5g.estimators import ImuSample
+
+
+@dataclass(frozen=True)
+class ImuData:
+    """An IMU stream as arrays: t (N,) [s], w_WB_B (N, 3) [rad/s], aproper_WB_B (N, 3) [m/s²]."""
+
+    t: np.ndarray
+    w_WB_B: np.ndarray
+    aproper_WB_B: np.ndarray
+
+    def __post_init__(self) -> None:
+        n = len(self.t)
+        if np.shape(self.w_WB_B) != (n, 3) or np.shape(self.aproper_WB_B) != (n, 3):
+            raise ValueError(f"ImuData: expected (N, 3) gyro and accel for N={n} stamps, got "
+                             f"{np.shape(self.w_WB_B)} and {np.shape(self.aproper_WB_B)}")
+
+    def __len__(self) -> int:
+        return len(self.t)
+
+    def select(self, mask: np.ndarray) -> ImuData:
+        return ImuData(self.t[mask], self.w_WB_B[mask], self.aproper_WB_B[mask])
+
+    def samples(self) -> list[ImuSample]:
+        return [ImuSample(float(t), w, a) for t, w, a in zip(self.t, self.w_WB_B, self.aproper_WB_B, strict=True)]
+
+
+@dataclass(frozen=True, kw_only=True)
+class ImuProfile:
+    """Continuous-time IMU noise densities (the ASL sensor.yaml fields).
+
+    Args:
+        gyroscope_noise_density [rad/s/√Hz], gyroscope_random_walk [rad/s²/√Hz],
+        accelerometer_noise_density [m/s²/√Hz], accelerometer_random_walk [m/s³/√Hz],
+        rate_hz: sample rate [Hz]. name: label.
+    """
+
+    gyroscope_noise_density: float
+    gyroscope_random_walk: float
+    accelerometer_noise_density: float
+    accelerometer_random_walk: float
+    rate_hz: float = 200.0
+    name: str = "imu"
+
+    def __post_init__(self) -> None:
+        for key in ("gyroscope_noise_density", "gyroscope_random_walk", "accelerometer_noise_density",
+                    "accelerometer_random_walk", "rate_hz"):
+            value = getattr(self, key)
+            if not (np.isfinite(value) and value >= 0):
+                raise ValueError(f"ImuProfile.{key} must be finite and >= 0, got {value!r}")
+        if self.rate_hz <= 0:
+            raise ValueError(f"ImuProfile.rate_hz must be > 0 Hz, got {self.rate_hz!r}")
+
+
+ADIS16448 = ImuProfile(gyroscope_noise_density=1.6968e-4, gyroscope_random_walk=1.9393e-5,
+                       accelerometer_noise_density=2.0e-3, accelerometer_random_walk=3.0e-3,
+                       rate_hz=200.0, name="ADIS16448 (EuRoC sensor.yaml)")
+"""The EuRoC VI-sensor IMU as its sensor.yaml gives it."""
+
+
+def hf_std(x: np.ndarray, rate_hz: float, window_s: float = 0.055) -> np.ndarray:
+    """Per-column std of x minus its centred moving average over ``window_s`` (high-frequency content)."""
+    n = max(1, round(window_s * rate_hz))
+    x = np.asarray(x, float)
+    return np.std(x - uniform_filter1d(x, n, axis=0, mode="nearest"), axis=0)
+
+
+@dataclass(frozen=True, kw_only=True)
+class VibrationModel:
+    """Rotor vibration as band-pass noise, per axis.
+
+    Args:
+        gyro_hf_std: (3,) target high-frequency std of the gyro [rad/s].
+        accel_hf_std: (3,) target high-frequency std of the accelerometer [m/s²].
+        center_hz: resonance of the AR(2) process [Hz] (rotor harmonics aliased into 0..rate/2).
+        pole_radius: AR(2) pole radius in (0, 1); closer to 1 is more narrow-band.
+    """
+
+    gyro_hf_std: tuple[float, float, float] = (0.028, 0.060, 0.035)
+    accel_hf_std: tuple[float, float, float] = (1.32, 0.59, 0.86)
+    center_hz: float = 55.0
+    pole_radius: float = 0.6
+
+    def __post_init__(self) -> None:
+        if not 0 < self.pole_radius < 1:
+            raise ValueError(f"pole_radius must be in (0, 1), got {self.pole_radius!r}")
+        for key in ("gyro_hf_std", "accel_hf_std"):
+            v = np.asarray(getattr(self, key), float)
+            if v.shape != (3,) or np.any(v < 0) or not np.all(np.isfinite(v)):
+                raise ValueError(f"VibrationModel.{key} must be 3 finite values >= 0, got {getattr(self, key)!r}")
+
+    def _ar(self, rate_hz: float) -> np.ndarray:
+        theta = 2 * np.pi * self.center_hz / rate_hz
+        return np.array([1.0, -2 * self.pole_radius * np.cos(theta), self.pole_radius**2])
+
+    def unit_hf_std(self, rate_hz: float, window_s: float = 0.055) -> float:
+        """HF std (as :func:`hf_std` measures it) of the AR process driven by unit white noise.
+
+        Exact: the HF statistic is a linear filter, so its variance is the energy of the combined
+        impulse response (AR response convolved with δ − moving average).
+        """
+        n = max(1, round(window_s * rate_hz))
+        impulse = np.zeros(4096)
+        impulse[0] = 1.0
+        h = lfilter([1.0], self._ar(rate_hz), impulse)
+        kernel = -np.full(n, 1.0 / n)
+        kernel[n // 2] += 1.0
+        return float(np.sqrt(np.sum(np.convolve(h, kernel) ** 2)))
+
+    def sample(self, n: int, rate_hz: float, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+        """(gyro (n, 3), accel (n, 3)) vibration, drawn from ``rng``."""
+        scale = np.concatenate([self.gyro_hf_std, self.accel_hf_std]) / self.unit_hf_std(rate_hz)
+        x = lfilter([1.0], self._ar(rate_hz), rng.standard_normal((n, 6)), axis=0) * scale
+        return x[:, :3], x[:, 3:]
+
+
+@dataclass(frozen=True, kw_only=True)
+class ImuNoiseModel:
+    """What turns an ideal IMU into a realistic one.
+
+    Args:
+        profile: white-noise and bias random-walk densities.
+        vibration: rotor vibration (None: off).
+        gyro_bias0_sigma: 1-sigma of the initial gyro bias per axis [rad/s].
+        accel_bias0_sigma: 1-sigma of the initial accelerometer bias per axis [m/s²].
+    """
+
+    profile: ImuProfile = ADIS16448
+    vibration: VibrationModel | None = field(default_factory=VibrationModel)
+    gyro_bias0_sigma: float = 0.03
+    accel_bias0_sigma: float = 0.1
+
+    def apply(self, ideal: ImuData, rng: np.random.Generator) -> tuple[ImuData, np.ndarray]:
+        """Noisy copy of ``ideal`` and the true biases (N, 6) [gyro, accel] at each sample."""
+        n = len(ideal)
+        p = self.profile
+        dt = np.diff(ideal.t, prepend=ideal.t[0] - 1.0 / p.rate_hz)
+        rate = 1.0 / np.median(dt)
+        b0 = np.concatenate([rng.normal(0, self.gyro_bias0_sigma, 3), rng.normal(0, self.accel_bias0_sigma, 3)])
+        walk = np.repeat([p.gyroscope_random_walk, p.accelerometer_random_walk], 3)
+        steps = rng.standard_normal((n, 6)) * walk * np.sqrt(dt)[:, None]
+        steps[0] = 0.0
+        bias = b0 + np.cumsum(steps, axis=0)
+        white = rng.standard_normal((n, 6)) * np.repeat(
+            [p.gyroscope_noise_density, p.accelerometer_noise_density], 3) * np.sqrt(rate)
+        w = ideal.w_WB_B + bias[:, :3] + white[:, :3]
+        a = ideal.aproper_WB_B + bias[:, 3:] + white[:, 3:]
+        if self.vibration is not None:
+            vg, va = self.vibration.sample(n, rate, rng)
+            w, a = w + vg, a + va
+        return ImuData(ideal.t.copy(), w, a), bias
+
+
+def allan_deviation(x: np.ndarray, rate_hz: float, taus: np.ndarray) -> np.ndarray:
+    """Overlapping Allan deviation of rate samples x (N, k) at averaging times ``taus`` [s].
+
+    Returns (len(taus), k). Uses the integrated signal θ: σ²(τ) = ⟨(θ_{i+2m} − 2θ_{i+m} + θ_i)²⟩ / (2τ²).
+    """
+    x = np.asarray(x, float)
+    if x.ndim == 1:
+        x = x[:, None]
+    theta = np.concatenate([np.zeros((1, x.shape[1])), np.cumsum(x, axis=0)]) / rate_hz
+    out = []
+    for tau in taus:
+        m = round(tau * rate_hz)
+        if m < 1 or 2 * m >= len(theta):
+            raise ValueError(f"tau={tau} s needs 1 <= m and 2m < N samples (m={m}, N={len(x)})")
+        d = theta[2 * m:] - 2 * theta[m:-m] + theta[:-2 * m]
+        out.append(np.sqrt(np.mean(d * d, axis=0) / (2 * (m / rate_hz) ** 2)))
+    return np.array(out)

@@ -1,0 +1,218 @@
+"""Replay: a trajectory drives the MuJoCo quadrotor kinematically; IMU + ToA feed an estimator.
+
+``run_replay(ReplayConfig(...))`` is the Python form of ``toa5g replay``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from toa5g.estimators import (
+    Estimator,
+    GroundTruth,
+    InitialState,
+    associate,
+    ate,
+    ate_se3,
+    make_estimator,
+    rmse_xyz,
+    rpe,
+    timing_stats,
+)
+from toa5g.radio import BsLayout, RangeMeasurement, RangeModel, epoch_times, get_scenario, simulate_ranges
+
+from toa5g import __version__
+
+from ._builtin import builtin_motion
+from ._datasets import load_euroc, save_tum
+from ._imu import ImuData, ImuNoiseModel, VibrationModel
+from ._physics import QuadrotorPhysics
+from ._trajectory import Motion, SplineMotion, Trajectory
+
+IMU_MODES = ("sim", "real")
+
+
+@dataclass(frozen=True, kw_only=True)
+class ReplayConfig:
+    """One replay run (the fields are the ``toa5g replay`` flags).
+
+    Args:
+        sequence: ``builtin:NAME`` or a EuRoC ASL folder.
+        ground_truth: ground-truth file overriding the folder's (ASL csv or TUM txt).
+        imu: ``sim`` (MuJoCo replay + IMU model) or ``real`` (the dataset's IMU, the paper's setting).
+        vibration: add rotor vibration to the simulated IMU.
+        scenario: radio scenario name. bs: number of the paper's BS (2..5).
+        radio: range model kind. rate_hz: ToA rate [Hz].
+        estimator: registered estimator name.
+        seed: seed of the one Generator every random draw comes from.
+        duration_s: crop the run to its first ``duration_s`` seconds (None: all).
+        rpe_delta: RPE pair distance [frames of the evaluated stream, 200 Hz].
+    """
+
+    sequence: str = "builtin:lissajous"
+    ground_truth: str | None = None
+    imu: str = "sim"
+    vibration: bool = True
+    scenario: str = "mmmagic"
+    bs: int = 5
+    radio: str = "quantized"
+    rate_hz: float = 5.0
+    estimator: str = "eskf"
+    seed: int = 0
+    duration_s: float | None = None
+    rpe_delta: int = 1
+
+    def __post_init__(self) -> None:
+        if self.imu not in IMU_MODES:
+            raise ValueError(f"imu must be one of {IMU_MODES}, got {self.imu!r}")
+        get_scenario(self.scenario)
+        BsLayout.paper(self.bs)
+        RangeModel(kind=self.radio, rate_hz=self.rate_hz)
+        if self.duration_s is not None and not self.duration_s > 0:
+            raise ValueError(f"duration_s must be > 0 s or None, got {self.duration_s!r}")
+        if self.sequence.startswith("builtin:") and self.imu == "real":
+            raise ValueError("imu='real' needs a EuRoC sequence (a built-in trajectory has no real IMU); "
+                             "use imu='sim' or pass a EuRoC folder")
+
+
+@dataclass
+class ReplayResult:
+    """Summary metrics (``summary``, JSON-ready) and the estimated trajectory."""
+
+    summary: dict[str, Any]
+    t: np.ndarray
+    p_WB: np.ndarray
+    q_WB: np.ndarray
+    reference: Trajectory
+    measurements: list[RangeMeasurement] = field(repr=False)
+
+
+def _crop(traj: Trajectory, duration_s: float | None) -> Trajectory:
+    if duration_s is None:
+        return traj
+    keep = traj.t <= traj.t[0] + duration_s
+    v = None if traj.v_WB is None else traj.v_WB[keep]
+    return Trajectory(traj.t[keep], traj.p_WB[keep], traj.q_WB[keep], v, traj.name, traj.t0_ns)
+
+
+def load_motion(config: ReplayConfig) -> tuple[Motion, Trajectory, ImuData | None, str]:
+    """(motion, reference trajectory, real IMU or None, sequence name) for a config."""
+    if config.sequence.startswith("builtin:"):
+        motion = builtin_motion(config.sequence.removeprefix("builtin:"), config.duration_s)
+        return motion, motion.sample(200.0), None, motion.name
+    seq = load_euroc(config.sequence, config.ground_truth)
+    reference = _crop(seq.ground_truth, config.duration_s)
+    imu = seq.imu
+    if imu is not None:
+        imu = imu.select((imu.t >= reference.t[0]) & (imu.t <= reference.t[-1]))
+    return SplineMotion(reference), reference, imu, seq.name
+
+
+def run_replay(config: ReplayConfig = ReplayConfig(), estimator: Estimator | None = None,
+               estimator_options: dict[str, Any] | None = None) -> ReplayResult:
+    """Run one replay and score it against the reference trajectory.
+
+    Args:
+        config: what to run.
+        estimator: an estimator object to use instead of ``config.estimator`` (built from the
+            same initial state by the caller).
+        estimator_options: keyword options for the registered estimator's factory.
+    """
+    wall0 = time.perf_counter()
+    rng = np.random.default_rng(config.seed)
+    imu_rng, radio_rng = rng.spawn(2)
+    motion, reference, real_imu, name = load_motion(config)
+
+    if config.imu == "real":
+        if real_imu is None:
+            raise FileNotFoundError(f"{config.sequence}: no mav0/imu0/data.csv[.gz]; imu='real' needs it")
+        imu = real_imu
+    else:
+        t_imu = real_imu.t if real_imu is not None else np.arange(
+            motion.t_start, motion.t_end + 1e-9, 1.0 / 200.0)
+        ideal = QuadrotorPhysics().ideal_imu(motion.evaluate(t_imu))
+        noise = ImuNoiseModel(vibration=VibrationModel() if config.vibration else None)
+        imu, _ = noise.apply(ideal, imu_rng)
+
+    scenario = get_scenario(config.scenario)
+    layout = BsLayout.paper(config.bs)
+    model = RangeModel(kind=config.radio, rate_hz=config.rate_hz)
+    t_toa = epoch_times(imu.t[0], imu.t[-1], config.rate_hz)
+    ranges = simulate_ranges(t_toa, motion.evaluate(t_toa).p_WB, layout, scenario, model, radio_rng)
+
+    k0 = motion.evaluate(imu.t[0])
+    initial = InitialState(t=float(imu.t[0]), p_WB=k0.p_WB[0], q_WB=k0.q_WB[0], v_WB=k0.v_WB[0])
+    estimator_name = config.estimator if estimator is None else type(estimator).__name__
+    if estimator is None:
+        estimator = make_estimator(config.estimator, initial, **(estimator_options or {}))
+
+    truth = motion.evaluate(imu.t)
+    stream: list[tuple[float, int, Any]] = [(s.t, 0, s) for s in imu.samples()]
+    stream += [(float(t), 1, GroundTruth(float(t), p, q, v))
+               for t, p, q, v in zip(truth.t, truth.p_WB, truth.q_WB, truth.v_WB, strict=True)]
+    stream += [(z.t, 2, z) for z in ranges]
+    stream.sort(key=lambda item: (item[0], item[1]))
+
+    predict_s, update_s = [], []
+    est_t, est_p, est_q = [], [], []
+    clock = time.perf_counter
+    for _, kind, message in stream:
+        start = clock()
+        estimator.process(message)
+        elapsed = clock() - start
+        if kind == 0:
+            predict_s.append(elapsed)
+        elif kind == 2:
+            update_s.append(elapsed)
+        else:  # after the IMU sample and truth at this tick: record the estimate
+            s = estimator.estimate()
+            est_t.append(message.t)
+            est_p.append(s.p_WB)
+            est_q.append(s.q_WB)
+    est_t, est_p, est_q = np.array(est_t), np.array(est_p), np.array(est_q)
+
+    i_est, i_ref = associate(est_t, reference.t, max_diff=0.01)
+    p_e, q_e = est_p[i_est], est_q[i_est]
+    p_r, q_r = reference.p_WB[i_ref], reference.q_WB[i_ref]
+    rel = rpe(p_e, q_e, p_r, q_r, delta=config.rpe_delta)
+
+    summary: dict[str, Any] = {
+        "sequence": name,
+        "imu": config.imu,
+        "scenario": config.scenario,
+        "bs": config.bs,
+        "radio": config.radio,
+        "estimator": estimator_name,
+        "seed": config.seed,
+        "duration_s": float(reference.t[i_ref[-1]] - reference.t[i_ref[0]]),
+        "wall_s": time.perf_counter() - wall0,
+        "ate_m": ate(p_e, p_r),
+        "ate_se3_m": ate_se3(p_e, p_r),
+        "rmse_xyz_m": rmse_xyz(p_e, p_r).tolist(),
+        "rpe_t_m": rel.translation_rmse_m,
+        "rpe_r_deg": rel.rotation_rmse_deg,
+        "rpe_delta": {"value": rel.delta, "unit": rel.delta_unit, "pairs": rel.n_pairs},
+        "n_poses": len(i_est),
+        "n_ranges": len(ranges),
+        "range_sigma_m": model.sigma_m(scenario),
+        "timing": {"predict": timing_stats(np.array(predict_s)), "update": timing_stats(np.array(update_s))},
+        "config": dataclasses.asdict(config),
+        "version": __version__,
+    }
+    return ReplayResult(summary, est_t, est_p, est_q, reference, ranges)
+
+
+def write_outputs(result: ReplayResult, json_path: str | os.PathLike | None = None,
+                  traj_path: str | os.PathLike | None = None) -> None:
+    """Write the JSON summary and/or the estimated trajectory (TUM, dataset clock)."""
+    if json_path is not None:
+        Path(json_path).write_text(json.dumps(result.summary, indent=2) + "\n")
+    if traj_path is not None:
+        save_tum(Path(traj_path), result.t, result.p_WB, result.q_WB, result.reference.t0_ns)

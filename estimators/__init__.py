@@ -1,0 +1,64 @@
+"""Estimators: the protocol and messages, the paper's ESKF, baselines, SO(3) helpers and metrics.
+
+Imports radio, numpy and scipy only (never mujoco or gymnasium).
+"""
+
+from ._eskf import G_W, DeadReckoning, Eskf, EskfConfig, TruthEstimator
+from ._messages import GroundTruth, ImuSample, InitialState, Message, StateEstimate
+from ._metrics import (
+    RelativePoseError,
+    associate,
+    ate,
+    ate_se3,
+    rmse_xyz,
+    rpe,
+    timing_stats,
+    umeyama_se3,
+)
+from ._registry import Estimator, estimator_names, make_estimator, register_estimator
+from ._so3 import quat_conj, quat_exp, quat_log, quat_mul, quat_normalize, quat_to_rot, rot_to_quat
+
+
+def _eskf(initial: InitialState, config: EskfConfig | None = None, **fields: float) -> Eskf:
+    return Eskf(initial, config or EskfConfig(**fields))
+
+
+def _imu(initial: InitialState, config: EskfConfig | None = None, **fields: float) -> DeadReckoning:
+    return DeadReckoning(initial, config or EskfConfig(**fields))
+
+
+register_estimator("eskf", _eskf)
+register_estimator("imu", _imu)
+register_estimator("truth", TruthEstimator)
+
+__all__ = [
+    "G_W",
+    "DeadReckoning",
+    "Eskf",
+    "EskfConfig",
+    "Estimator",
+    "GroundTruth",
+    "ImuSample",
+    "InitialState",
+    "Message",
+    "RelativePoseError",
+    "StateEstimate",
+    "TruthEstimator",
+    "associate",
+    "ate",
+    "ate_se3",
+    "estimator_names",
+    "make_estimator",
+    "quat_conj",
+    "quat_exp",
+    "quat_log",
+    "quat_mul",
+    "quat_normalize",
+    "quat_to_rot",
+    "register_estimator",
+    "rmse_xyz",
+    "rot_to_quat",
+    "rpe",
+    "timing_stats",
+    "umeyama_se3",
+]

@@ -1,0 +1,58 @@
+"""The estimator protocol and the registry that resolves estimators by name."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any, Protocol, runtime_checkable
+
+from toa5g.radio import unknown_name
+
+from ._messages import InitialState, Message, StateEstimate
+
+
+@runtime_checkable
+class Estimator(Protocol):
+    """What every estimator implements (see DESIGN.md, "The estimator contract").
+
+    ``process`` takes time-ordered messages and ignores the types it does not use; data older
+    than the estimator's current time raises ``ValueError``. ``estimate`` is cheap and has no
+    side effects.
+    """
+
+    def process(self, message: Message) -> None: ...
+
+    def estimate(self) -> StateEstimate: ...
+
+
+EstimatorFactory = Callable[..., Estimator]
+_REGISTRY: dict[str, EstimatorFactory] = {}
+
+
+def register_estimator(name: str, factory: EstimatorFactory, *, overwrite: bool = False) -> None:
+    """Make ``factory(initial: InitialState, **options)`` available as ``name``."""
+    if name in _REGISTRY and not overwrite:
+        raise ValueError(f"an estimator named {name!r} is already registered (pass overwrite=True)")
+    _REGISTRY[name] = factory
+
+
+def estimator_names() -> tuple[str, ...]:
+    """Names of the registered estimators."""
+    return tuple(sorted(_REGISTRY))
+
+
+def make_estimator(name: str, initial: InitialState, **options: Any) -> Estimator:
+    """Build a fresh estimator ``name`` from the prior ``initial``."""
+    try:
+        factory = _REGISTRY[name]
+    except KeyError:
+        raise unknown_name("estimator", name, _REGISTRY) from None
+    return factory(initial, **options)
+
+
+def check_time(current_t: float, t: float, what: str) -> None:
+    """Raise ValueError when a message at ``t`` is older than the estimator's ``current_t``."""
+    if t < current_t - 1e-9:
+        raise ValueError(
+            f"out-of-order {what} at t={t:.6f} s: the estimator is already at t={current_t:.6f} s; "
+            "feed messages sorted by time"
+        )

@@ -1,0 +1,86 @@
+"""The ``toa5g`` command line: ``toa5g replay ...`` (more subcommands join as they land)."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from collections.abc import Sequence
+
+from toa5g import __version__
+
+
+def _replay_parser(sub: argparse._SubParsersAction) -> None:
+    from toa5g.estimators import estimator_names
+    from toa5g.radio import RANGE_MODELS, SCENARIOS
+
+    p = sub.add_parser("replay", help="replay a trajectory through IMU + ToA + an estimator and score it",
+                       description="Replay a EuRoC sequence or a built-in trajectory: simulated or real IMU, "
+                                   "simulated 5G ToA ranges, an estimator, ATE/RPE against ground truth.")
+    p.add_argument("--sequence", default="builtin:lissajous",
+                   help="EuRoC ASL folder (holding mav0/) or builtin:NAME "
+                        "(hover, circle, figure8, lissajous) [default: %(default)s]")
+    p.add_argument("--ground-truth", default=None, metavar="FILE",
+                   help="ground-truth file to use instead of the folder's (ASL csv or TUM txt)")
+    p.add_argument("--imu", choices=("sim", "real"), default="sim",
+                   help="sim: MuJoCo replay + IMU model; real: the dataset's IMU [default: %(default)s]")
+    p.add_argument("--no-vibration", action="store_true", help="simulated IMU without rotor vibration")
+    p.add_argument("--scenario", choices=sorted(SCENARIOS), default="mmmagic", help="[default: %(default)s]")
+    p.add_argument("--bs", type=int, choices=(2, 3, 4, 5), default=5,
+                   help="number of the paper's base stations [default: %(default)s]")
+    p.add_argument("--radio", choices=RANGE_MODELS, default="quantized", help="[default: %(default)s]")
+    p.add_argument("--rate-hz", type=float, default=5.0, help="ToA rate [Hz] [default: %(default)s]")
+    p.add_argument("--estimator", default="eskf",
+                   help=f"one of {', '.join(estimator_names())} [default: %(default)s]")
+    p.add_argument("--seed", type=int, default=0, help="[default: %(default)s]")
+    p.add_argument("--duration-s", type=float, default=None, help="use only the first seconds of the run")
+    p.add_argument("--rpe-delta", type=int, default=1, help="RPE delta [frames at 200 Hz] [default: %(default)s]")
+    p.add_argument("--json", default=None, metavar="PATH", help="write the summary as JSON")
+    p.add_argument("--traj-out", default=None, metavar="PATH", help="write the estimate as a TUM file")
+
+
+def _run_replay(args: argparse.Namespace) -> int:
+    from toa5g.env import ReplayConfig, run_replay, write_outputs
+
+    config = ReplayConfig(sequence=args.sequence, ground_truth=args.ground_truth, imu=args.imu,
+                          vibration=not args.no_vibration, scenario=args.scenario, bs=args.bs,
+                          radio=args.radio, rate_hz=args.rate_hz, estimator=args.estimator, seed=args.seed,
+                          duration_s=args.duration_s, rpe_delta=args.rpe_delta)
+    result = run_replay(config)
+    write_outputs(result, args.json, args.traj_out)
+    print(format_summary(result.summary))
+    return 0
+
+
+def format_summary(s: dict) -> str:
+    """A few readable lines for a replay summary."""
+    ex, ey, ez = s["rmse_xyz_m"]
+    tp, tu = s["timing"]["predict"], s["timing"]["update"]
+    return "\n".join([
+        f"toa5g {s['version']} replay: {s['sequence']} | imu={s['imu']} | {s['scenario']} | {s['bs']} BS | "
+        f"radio={s['radio']} (σ={s['range_sigma_m']:.3f} m) | estimator={s['estimator']} | seed={s['seed']}",
+        f"  duration {s['duration_s']:.1f} s, {s['n_poses']} poses, {s['n_ranges']} ranges, wall {s['wall_s']:.2f} s",
+        f"  ATE {s['ate_m']:.3f} m (SE(3)-aligned {s['ate_se3_m']:.3f} m)   E_x {ex:.3f}  E_y {ey:.3f}  E_z {ez:.3f} m",
+        f"  RPE {s['rpe_t_m']:.4f} m, {s['rpe_r_deg']:.3f} deg (delta {s['rpe_delta']['value']} "
+        f"{s['rpe_delta']['unit']})",
+        f"  timing: predict median {tp['median_ms'] * 1e3:.1f} µs, update median {tu['median_ms'] * 1e3:.1f} µs "
+        f"per range",
+    ])
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="toa5g", description="5G ToA + IMU MAV localization toolkit.")
+    parser.add_argument("--version", action="version", version=f"toa5g {__version__}")
+    sub = parser.add_subparsers(dest="command")
+    _replay_parser(sub)
+    args = parser.parse_args(["replay"] if argv is None and len(sys.argv) == 1 else argv)
+    if args.command is None:
+        parser.print_help()
+        return 2
+    try:
+        return _run_replay(args)
+    except (ValueError, FileNotFoundError, KeyError) as exc:
+        parser.exit(2, f"toa5g: error: {exc}\n")
+
+
+if __name__ == "__main__":
+    sys.exit(main())
