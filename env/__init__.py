@@ -11,7 +11,16 @@ from ._datasets import (
     load_tum,
     save_tum,
 )
-from ._imu import ADIS16448, ImuData, ImuNoiseModel, ImuProfile, VibrationModel, allan_deviation, hf_std
+from ._imu import (
+    ADIS16448,
+    ImuData,
+    ImuNoiseModel,
+    ImuProfile,
+    VibrationModel,
+    allan_deviation,
+    fit_allan_noise,
+    hf_std,
+)
 from ._physics import QuadrotorPhysics
 from ._replay import IMU_MODES, ReplayConfig, ReplayResult, load_motion, run_replay, write_outputs
 from ._trajectory import Kinematics, Motion, SplineMotion, Trajectory
@@ -36,6 +45,7 @@ __all__ = [
     "VibrationModel",
     "allan_deviation",
     "builtin_motion",
+    "fit_allan_noise",
     "hf_std",
     "load_asl_ground_truth",
     "load_asl_imu",

@@ -10,6 +10,7 @@ from __future__ import annotations
 from collections.abc import Callable
 
 import numpy as np
+
 from toa5g.estimators import G_W, rot_to_quat
 from toa5g.radio import unknown_name
 

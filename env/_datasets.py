@@ -34,17 +34,23 @@ def _find(folder: Path, *relative: str) -> Path | None:
     return None
 
 
-def read_table(path: Path, n_columns: int, what: str, delimiter: str | None = ",") -> tuple[np.ndarray, np.ndarray]:
+def read_table(path: Path, n_columns: int, what: str, delimiter: str | None = ",",
+               ns_stamps: bool = False) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
     """Numeric rows of a text table (``#`` lines are comments), checked line by line.
 
+    Args:
+        ns_stamps: the first column is an integer nanosecond stamp; it is also returned exactly as
+            int64 (a float64 keeps only ≈ 256 ns of a 1.4e18 ns stamp).
+
     Returns:
-        (values (N, n_columns) float, line numbers (N,) 1-based).
+        (values (N, n_columns) float, line numbers (N,) 1-based, int64 stamps (N,) or None).
     """
     path = Path(path)
     if not path.is_file():
         raise DatasetError(f"{what}: no file at {path}")
     rows: list[list[float]] = []
     lines: list[int] = []
+    stamps: list[int] = []
     with _open_text(path) as f:
         for number, line in enumerate(f, start=1):
             text = line.strip()
@@ -57,23 +63,26 @@ def read_table(path: Path, n_columns: int, what: str, delimiter: str | None = ",
                                    f"found {len(fields)}: {text[:80]!r}")
             try:
                 values = [float(x) for x in fields]
+                if ns_stamps:
+                    stamps.append(int(fields[0]))
             except ValueError:
-                raise DatasetError(f"{path}:{number}: {what} has a non-numeric field: {text[:80]!r}") from None
+                kind = "an integer nanosecond stamp first (seconds? Wrong unit?)" if ns_stamps else "numbers"
+                raise DatasetError(f"{path}:{number}: {what} expects {kind}, got {text[:80]!r}") from None
             if not all(np.isfinite(values)):
                 raise DatasetError(f"{path}:{number}: {what} has NaN or inf: {text[:80]!r}")
             rows.append(values)
             lines.append(number)
     if len(rows) < 2:
         raise DatasetError(f"{path}: {what} has {len(rows)} data rows; need at least 2")
-    return np.array(rows), np.array(lines)
+    return np.array(rows), np.array(lines), np.array(stamps, dtype=np.int64) if ns_stamps else None
 
 
 def _check_stamps(path: Path, stamps: np.ndarray, lines: np.ndarray, unit: str, what: str) -> None:
     bad = np.nonzero(np.diff(stamps) <= 0)[0]
     if len(bad):
         k = bad[0] + 1
-        raise DatasetError(f"{path}:{lines[k]}: {what} stamps must increase strictly; {stamps[k]:.0f} {unit} "
-                           f"follows {stamps[k - 1]:.0f} {unit} (line {lines[k - 1]})")
+        raise DatasetError(f"{path}:{lines[k]}: {what} stamps must increase strictly; {stamps[k]} {unit} "
+                           f"follows {stamps[k - 1]} {unit} (line {lines[k - 1]})")
     span = stamps[-1] - stamps[0]
     scale = 1e9 if unit == "ns" else 1.0
     if not 0.1 * scale <= span <= 1e6 * scale:
@@ -100,8 +109,7 @@ def _check_positions(path: Path, p: np.ndarray, lines: np.ndarray) -> None:
 def load_asl_ground_truth(path: Path, name: str = "euroc") -> Trajectory:
     """EuRoC ``state_groundtruth_estimate0/data.csv[.gz]`` (17 columns: ns, p, q wxyz, v, b_w, b_a)."""
     path = Path(path)
-    a, lines = read_table(path, 17, "EuRoC ground truth")
-    stamps = a[:, 0]
+    a, lines, stamps = read_table(path, 17, "EuRoC ground truth", ns_stamps=True)
     _check_stamps(path, stamps, lines, "ns", "ground-truth")
     _check_positions(path, a[:, 1:4], lines)
     _check_unit_quaternions(path, a[:, 4:8], lines, "w x y z")
@@ -112,7 +120,7 @@ def load_asl_ground_truth(path: Path, name: str = "euroc") -> Trajectory:
 def load_tum(path: Path, name: str | None = None) -> Trajectory:
     """A TUM trajectory file: ``t[s] x y z qx qy qz qw`` per line, whitespace separated."""
     path = Path(path)
-    a, lines = read_table(path, 8, "TUM trajectory", delimiter=None)
+    a, lines, _ = read_table(path, 8, "TUM trajectory", delimiter=None)
     _check_stamps(path, a[:, 0], lines, "s", "TUM")
     _check_positions(path, a[:, 1:4], lines)
     _check_unit_quaternions(path, a[:, 4:8], lines, "x y z w")
@@ -132,13 +140,13 @@ def save_tum(path: Path, t: np.ndarray, p_WB: np.ndarray, q_WB: np.ndarray, t0_n
 def load_asl_imu(path: Path, t0_ns: int) -> ImuData:
     """EuRoC ``imu0/data.csv[.gz]`` (7 columns: ns, gyro xyz, accel xyz) on the clock of ``t0_ns``."""
     path = Path(path)
-    a, lines = read_table(path, 7, "EuRoC IMU")
-    _check_stamps(path, a[:, 0], lines, "ns", "IMU")
+    a, lines, stamps = read_table(path, 7, "EuRoC IMU", ns_stamps=True)
+    _check_stamps(path, stamps, lines, "ns", "IMU")
     g = np.linalg.norm(a[:, 4:7], axis=1).mean()
     if not 3.0 < g < 30.0:
         raise DatasetError(f"{path}: mean accelerometer magnitude is {g:.3g}; expected about 9.8 m/s² "
                            "(in g units? columns swapped?)")
-    return ImuData((a[:, 0] - t0_ns) * 1e-9, a[:, 1:4], a[:, 4:7])
+    return ImuData((stamps - t0_ns) * 1e-9, a[:, 1:4], a[:, 4:7])
 
 
 def load_sensor_yaml(path: Path) -> ImuProfile:

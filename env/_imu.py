@@ -13,6 +13,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.ndimage import uniform_filter1d
 from scipy.signal import lfilter
+
 from toa5g.estimators import ImuSample
 
 
@@ -183,3 +184,27 @@ def allan_deviation(x: np.ndarray, rate_hz: float, taus: np.ndarray) -> np.ndarr
         d = theta[2 * m:] - 2 * theta[m:-m] + theta[:-2 * m]
         out.append(np.sqrt(np.mean(d * d, axis=0) / (2 * (m / rate_hz) ** 2)))
     return np.array(out)
+
+
+def fit_allan_noise(taus: np.ndarray, adev: np.ndarray, n_samples: int, rate_hz: float) -> tuple[float, float]:
+    """White-noise density N and random walk K from an Allan deviation curve.
+
+    Fits σ²(τ) = N²/τ + K²τ/3 by weighted least squares, each point weighted by its precision
+    (≈ (n/m − 1) independent differences, variance ∝ σ⁴); the weights use the model, re-estimated a
+    few times, because weighting by the noisy measured values biases K low.
+
+    Returns:
+        (N [unit/√Hz], K [unit/s/√Hz]) for a rate signal in [unit].
+    """
+    taus = np.asarray(taus, float)
+    var = np.asarray(adev, float) ** 2
+    A = np.column_stack([1.0 / taus, taus / 3.0])
+    m = np.round(taus * rate_hz)
+    model = var
+    coef = np.zeros(2)
+    for _ in range(5):
+        w = np.sqrt(n_samples / m - 1.0) / model
+        coef, *_ = np.linalg.lstsq(A * w[:, None], var * w, rcond=None)
+        model = np.maximum(A @ coef, 1e-300)
+    n_density, k_walk = np.sqrt(np.maximum(coef, 0.0))
+    return float(n_density), float(k_walk)

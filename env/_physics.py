@@ -12,6 +12,7 @@ from pathlib import Path
 
 import mujoco
 import numpy as np
+
 from toa5g.assets import SCENE_XML
 
 from . import _constants as names

@@ -14,6 +14,8 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+from toa5g import __version__
 from toa5g.estimators import (
     Estimator,
     GroundTruth,
@@ -27,8 +29,6 @@ from toa5g.estimators import (
     timing_stats,
 )
 from toa5g.radio import BsLayout, RangeMeasurement, RangeModel, epoch_times, get_scenario, simulate_ranges
-
-from toa5g import __version__
 
 from ._builtin import builtin_motion
 from ._datasets import load_euroc, save_tum

@@ -5,8 +5,8 @@ yields p, v, a, R, w_WB_B and angular acceleration at any t; replay puts MuJoCo 
 :class:`SplineMotion` fits a trajectory with penalized cubic smoothing splines
 (``scipy.interpolate.make_smoothing_spline``, fixed λ): Vicon noise is small in position but is
 amplified by ω² when differentiated twice, so an interpolating spline would give accelerations
-that are mostly noise. The penalty (λ = 1e-5 s³ by default) removes < 0.05 mm of position and
-leaves the velocity within ≈ 2.4 mm/s RMS of EuRoC's own ground-truth velocity. Orientation is
+that are mostly noise. The penalty (λ = 1e-6 by default) removes < 0.05 mm of position and
+leaves the velocity within 2.2-2.5 mm/s RMS of EuRoC's own ground-truth velocity (V1_03). Orientation is
 smoothed the same way on sign-continuous quaternion components, renormalized. Angular velocity
 and acceleration come from central differences of the smooth orientation (exact to O(h²)).
 """
@@ -18,6 +18,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 from scipy.interpolate import make_smoothing_spline
+
 from toa5g.estimators import quat_conj, quat_log, quat_mul, quat_normalize, quat_to_rot
 
 
@@ -152,7 +153,7 @@ class SplineMotion(Motion):
         lam: smoothing penalty λ of ``make_smoothing_spline`` [s³]; larger is smoother.
     """
 
-    def __init__(self, trajectory: Trajectory, lam: float = 1e-5) -> None:
+    def __init__(self, trajectory: Trajectory, lam: float = 1e-6) -> None:
         if not lam > 0:
             raise ValueError(f"lam must be > 0, got {lam!r}")
         self.name = trajectory.name

@@ -21,6 +21,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+
 from toa5g.radio import RangeMeasurement
 
 from ._messages import GroundTruth, ImuSample, InitialState, Message, StateEstimate

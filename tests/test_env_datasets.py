@@ -1,0 +1,108 @@
+"""EuRoC / TUM loaders on the real data, and malformed files named by file and line."""
+
+from __future__ import annotations
+
+import gzip
+
+import numpy as np
+import pytest
+
+from toa5g.env import DatasetError, SplineMotion, Trajectory, builtin_motion, load_euroc, load_tum, save_tum
+
+ASL_HEADER = "#timestamp, p_x, p_y, p_z, q_w, q_x, q_y, q_z, v_x, v_y, v_z, bw_x, bw_y, bw_z, ba_x, ba_y, ba_z\n"
+
+
+def _asl_rows(n=40, t0=1403715888379057920):
+    return [f"{t0 + k * 5_000_000},{0.1 * k},2.0,1.0,1.0,0.0,0.0,0.0,0.1,0,0,0,0,0,0,0,0\n" for k in range(n)]
+
+
+def _write_sequence(tmp_path, rows, gz=False):
+    folder = tmp_path / "SEQ" / "mav0" / "state_groundtruth_estimate0"
+    folder.mkdir(parents=True)
+    text = ASL_HEADER + "".join(rows)
+    if gz:
+        with gzip.open(folder / "data.csv.gz", "wt") as f:
+            f.write(text)
+    else:
+        (folder / "data.csv").write_text(text)
+    return tmp_path / "SEQ"
+
+
+def test_real_sequences_load_and_crop_the_imu(sequences):
+    lengths = {"V1_01_easy": 58.6, "V1_03_difficult": 79.0, "V2_02_medium": 83.2}
+    for name, (folder, gt) in sequences.items():
+        seq = load_euroc(folder, gt)
+        assert seq.name == name
+        assert seq.ground_truth.path_length_m == pytest.approx(lengths[name], abs=0.2)
+        assert seq.imu.t[0] >= 0.0 and seq.imu.t[-1] <= seq.ground_truth.t[-1] + 1e-9
+        assert np.median(np.diff(seq.imu.t)) == pytest.approx(0.005, abs=1e-6)
+        assert seq.imu_profile.gyroscope_noise_density == pytest.approx(1.6968e-4)
+
+
+def test_spline_velocity_matches_euroc_ground_truth_velocity(sequences):
+    seq = load_euroc(*sequences["V1_03_difficult"])
+    kin = SplineMotion(seq.ground_truth).evaluate(seq.ground_truth.t)
+    rms = np.sqrt(np.mean((kin.v_WB - seq.ground_truth.v_WB) ** 2, axis=0))
+    assert np.all(rms < 0.004)  # m/s
+    assert np.abs(kin.p_WB - seq.ground_truth.p_WB).max() < 1e-3
+
+
+def test_missing_ground_truth_says_how_to_fix(sequences):
+    folder, _ = sequences["V1_01_easy"]
+    with pytest.raises(DatasetError, match="--ground-truth"):
+        load_euroc(folder)
+    with pytest.raises(DatasetError, match="does not exist"):
+        load_euroc(folder / "nope")
+
+
+@pytest.mark.parametrize("gz", [False, True])
+def test_synthetic_asl_file_loads(tmp_path, gz):
+    seq = load_euroc(_write_sequence(tmp_path, _asl_rows(), gz=gz))
+    assert seq.imu is None and len(seq.ground_truth) == 40
+    assert seq.ground_truth.t[1] == pytest.approx(0.005)
+
+
+@pytest.mark.parametrize(("mutate", "pattern"), [
+    (lambda r: [*r[:2], "1403715888389057920,0.1,2.0\n", *r[3:]], r"data.csv:4: .*needs 17 columns, found 3"),
+    (lambda r: [*r[:3], r[3].replace("2.0", "nan", 1), *r[4:]], r"data.csv:5: .*NaN"),
+    (lambda r: [r[0], r[2], r[1], *r[3:]], r"data.csv:4: .*increase strictly"),
+    (lambda r: [x.replace(",1.0,0.0,0.0,0.0,", ",2.0,0.0,0.0,0.0,") for x in r], r"data.csv:2: quaternion .*norm 2"),
+    (lambda r: [x.replace(",2.0,1.0,", ",2000.0,1.0,") for x in r], r"data.csv:2: .*millimetres"),
+    (lambda r: [], r"0 data rows"),
+    (lambda r: [f"{1403715888.379 + 0.005 * k:.3f}" + x[x.index(","):] for k, x in enumerate(r)], r"Wrong unit"),
+])
+def test_malformed_files_name_file_line_and_problem(tmp_path, mutate, pattern):
+    folder = _write_sequence(tmp_path, mutate(_asl_rows()))
+    with pytest.raises(DatasetError, match=pattern):
+        load_euroc(folder)
+
+
+def test_tum_roundtrip(tmp_path):
+    traj = builtin_motion("circle", 5.0).sample(50.0)
+    path = tmp_path / "traj.txt"
+    save_tum(path, traj.t, traj.p_WB, traj.q_WB, t0_ns=1_400_000_000_000_000_000)
+    back = load_tum(path)
+    assert back.t0_ns == 1_400_000_000_000_000_000
+    assert np.allclose(back.t, traj.t, atol=1e-6) and np.allclose(back.p_WB, traj.p_WB, atol=1e-8)
+    assert np.allclose(back.q_WB, traj.q_WB, atol=1e-8)
+    (tmp_path / "bad.txt").write_text("0.0 1 2 3 0 0 0 1\n0.1 1 2 3 0 0 0\n")
+    with pytest.raises(DatasetError, match=r"bad.txt:2: .*8 columns"):
+        load_tum(tmp_path / "bad.txt")
+
+
+def test_trajectory_validation():
+    with pytest.raises(ValueError, match="increase strictly"):
+        Trajectory(np.array([0.0, 0.0]), np.zeros((2, 3)), np.tile([1.0, 0, 0, 0], (2, 1)))
+    with pytest.raises(ValueError, match="shape"):
+        Trajectory(np.array([0.0, 1.0]), np.zeros((3, 3)), np.tile([1.0, 0, 0, 0], (2, 1)))
+
+
+@pytest.mark.parametrize("name", ["hover", "circle", "figure8", "lissajous"])
+def test_builtin_motions_stay_in_the_room_at_euroc_speeds(name):
+    kin = builtin_motion(name).evaluate(np.arange(0.0, 30.0, 0.01))
+    assert np.all(np.abs(kin.p_WB[:, :2]) <= 4.0) and np.all((kin.p_WB[:, 2] > 0.3) & (kin.p_WB[:, 2] < 3.0))
+    speed = np.linalg.norm(kin.v_WB, axis=1)
+    assert speed.max() < 2.0
+    assert np.all(np.isfinite(kin.alpha_WB_B)) and np.abs(kin.alpha_WB_B).max() < 5.0
+    with pytest.raises(KeyError, match="Did you mean 'circle'"):
+        builtin_motion("circel")

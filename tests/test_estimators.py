@@ -1,0 +1,121 @@
+"""The estimator contract, the registry and the ESKF."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from toa5g.env import QuadrotorPhysics, builtin_motion
+from toa5g.estimators import (
+    DeadReckoning,
+    Eskf,
+    EskfConfig,
+    Estimator,
+    GroundTruth,
+    ImuSample,
+    InitialState,
+    estimator_names,
+    make_estimator,
+    register_estimator,
+)
+from toa5g.radio import BsLayout, RangeMeasurement, RangeModel, UnknownNameError, simulate_ranges
+
+
+def _scenario_stream(duration_s=30.0, seed=0, noise_free_imu=True):
+    motion = builtin_motion("lissajous", duration_s)
+    t = np.arange(0.0, duration_s, 0.005)
+    kin = motion.evaluate(t)
+    imu = QuadrotorPhysics().ideal_imu(kin)
+    rng = np.random.default_rng(seed)
+    if not noise_free_imu:
+        imu = type(imu)(imu.t, imu.w_WB_B + rng.normal(0, 2.4e-3, (len(t), 3)),
+                        imu.aproper_WB_B + rng.normal(0, 0.03, (len(t), 3)))
+    t_toa = np.arange(0.0, duration_s, 0.2)
+    ranges = simulate_ranges(t_toa, motion.evaluate(t_toa).p_WB, BsLayout.paper(5), "mmmagic",
+                             RangeModel(kind="gaussian"), rng)
+    msgs = [(s.t, 0, s) for s in imu.samples()] + [(z.t, 2, z) for z in ranges]
+    msgs += [(float(a), 1, GroundTruth(float(a), p, q, v)) for a, p, q, v in zip(t, kin.p_WB, kin.q_WB, kin.v_WB,
+                                                                                strict=True)]
+    msgs.sort(key=lambda m: (m[0], m[1]))
+    initial = InitialState(t=0.0, p_WB=kin.p_WB[0], q_WB=kin.q_WB[0], v_WB=kin.v_WB[0])
+    return [m for _, _, m in msgs], initial, kin
+
+
+def _run(est, msgs):
+    out = []
+    for m in msgs:
+        est.process(m)
+        if isinstance(m, ImuSample):
+            out.append(est.estimate().p_WB)
+    return np.array(out)
+
+
+def test_registry_names_and_suggestions():
+    assert {"eskf", "imu", "truth"} <= set(estimator_names())
+    initial = InitialState(t=0.0, p_WB=np.zeros(3), q_WB=[1, 0, 0, 0])
+    with pytest.raises(UnknownNameError, match="Did you mean 'eskf'"):
+        make_estimator("eskff", initial)
+    with pytest.raises(ValueError, match="already registered"):
+        register_estimator("eskf", Eskf)
+    for name in estimator_names():
+        assert isinstance(make_estimator(name, initial), Estimator)
+
+
+def test_bad_configs_and_priors_raise():
+    with pytest.raises(ValueError, match="accel_noise_density"):
+        EskfConfig(accel_noise_density=-1.0)
+    with pytest.raises(ValueError, match="unit quaternion"):
+        InitialState(t=0.0, p_WB=np.zeros(3), q_WB=[2, 0, 0, 0])
+    with pytest.raises(ValueError, match="p_WB"):
+        InitialState(t=0.0, p_WB=[0, np.nan, 0], q_WB=[1, 0, 0, 0])
+
+
+@pytest.mark.parametrize("name", ["eskf", "imu", "truth"])
+def test_out_of_order_data_raises(name):
+    est = make_estimator(name, InitialState(t=0.0, p_WB=np.zeros(3), q_WB=[1, 0, 0, 0]))
+    est.process(ImuSample(1.0, np.zeros(3), np.array([0, 0, 9.81])))
+    with pytest.raises(ValueError, match="out-of-order"):
+        est.process(RangeMeasurement(0.5, 0, np.zeros(3), 1.0, 0.1))
+
+
+def test_noise_free_dead_reckoning_follows_the_motion():
+    """Synthetic IMU and the ESKF's propagation agree with the motion they came from."""
+    msgs, initial, kin = _scenario_stream(20.0)
+    p = _run(DeadReckoning(initial), msgs)
+    assert np.abs(p - kin.p_WB).max() < 0.02  # first-order hold over 5 ms steps, 20 s
+
+
+def test_real_estimators_ignore_ground_truth():
+    msgs, initial, _ = _scenario_stream(5.0)
+    nan_msgs = [GroundTruth(m.t, m.p_WB * np.nan, m.q_WB * np.nan, m.v_WB * np.nan)
+                if isinstance(m, GroundTruth) else m for m in msgs]
+    for name in ("eskf", "imu"):
+        a = _run(make_estimator(name, initial), msgs)
+        b = _run(make_estimator(name, initial), nan_msgs)
+        assert np.array_equal(a, b)
+
+
+def test_eskf_tracks_and_is_consistent():
+    msgs, initial, kin = _scenario_stream(30.0, noise_free_imu=False)
+    est = Eskf(initial, EskfConfig(accel_noise_density=2e-3, gyro_noise_density=1.7e-4))
+    errs, nees = [], []
+    for m in msgs:
+        est.process(m)
+        if isinstance(m, ImuSample):
+            s = est.estimate()
+            errs.append(s.p_WB)
+            if m.t > 5.0:
+                i = len(errs) - 1
+                e = s.p_WB - kin.p_WB[i]
+                nees.append(e @ np.linalg.solve(s.cov[12:15, 12:15], e))
+    e = np.array(errs) - kin.p_WB
+    rmse = np.sqrt(np.mean(np.sum(e[1000:] ** 2, axis=1)))
+    # σ_r = 0.176 m with all 5 BS above the flight volume (VDOP ≈ 2.5): ≈ 0.18 m is the filtering limit
+    assert rmse < 0.25
+    assert 1.5 < np.mean(nees) < 6.0  # 3 for a consistent filter (measured 3.1)
+
+
+def test_truth_estimator_reports_truth():
+    msgs, initial, kin = _scenario_stream(2.0)
+    p = _run(make_estimator("truth", initial), msgs)
+    assert np.allclose(p[1:], kin.p_WB[:-1], atol=1e-12)  # truth of a tick arrives after its IMU sample
