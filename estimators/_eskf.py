@@ -26,7 +26,7 @@ from toa5g.radio import RangeMeasurement
 
 from ._messages import GroundTruth, ImuSample, InitialState, Message, StateEstimate
 from ._registry import check_time
-from ._so3 import quat_exp, quat_mul, quat_to_rot, skew
+from ._so3 import quat_mul_exp_single, quat_to_rot_single, skew
 
 G_W = np.array([0.0, 0.0, -9.81])
 """Gravity in W [m/s²]."""
@@ -76,7 +76,7 @@ class Eskf:
         self.config = config = config or EskfConfig()
         self._t = float(initial.t)
         self._q = initial.q_WB.copy()
-        self._R = quat_to_rot(self._q)
+        self._R = quat_to_rot_single(self._q)
         self._b_g = initial.b_g.copy()
         self._v = initial.v_WB.copy()
         self._b_a = initial.b_a.copy()
@@ -137,9 +137,8 @@ class Eskf:
         # Nominal state (exact for constant ω and a over the interval in the body frame).
         self._p = self._p + self._v * dt + 0.5 * acc_W * dt * dt
         self._v = self._v + acc_W * dt
-        self._q = quat_mul(self._q, quat_exp(w * dt))
-        self._q /= np.linalg.norm(self._q)
-        self._R = quat_to_rot(self._q)
+        self._q = quat_mul_exp_single(self._q, w * dt)
+        self._R = quat_to_rot_single(self._q)
         self._t = t
 
     def _update_range(self, z: RangeMeasurement) -> None:
@@ -160,9 +159,8 @@ class Eskf:
         self._inject(K * r)
 
     def _inject(self, dx: np.ndarray) -> None:
-        self._q = quat_mul(self._q, quat_exp(dx[TH]))
-        self._q /= np.linalg.norm(self._q)
-        self._R = quat_to_rot(self._q)
+        self._q = quat_mul_exp_single(self._q, dx[TH])
+        self._R = quat_to_rot_single(self._q)
         self._b_g = self._b_g + dx[BG]
         self._v = self._v + dx[V]
         self._b_a = self._b_a + dx[BA]

@@ -5,6 +5,8 @@ Every function accepts a single quaternion/vector or a stack (leading axes broad
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 Vec3 = np.ndarray
@@ -106,3 +108,32 @@ def quat_log(q: QuatWxyz) -> Vec3:
 def rotation_angle(q: QuatWxyz) -> np.ndarray:
     """Angle of a rotation [rad], in [0, π]."""
     return np.linalg.norm(quat_log(q), axis=-1)
+
+
+def quat_mul_exp_single(q: QuatWxyz, phi: Vec3) -> QuatWxyz:
+    """normalize(q ⊗ Exp(phi)) for ONE quaternion, in scalar float math.
+
+    Same result as ``quat_normalize``-free ``quat_mul(q, quat_exp(phi))`` renormalized, about 20×
+    faster than the stacked versions on a single quaternion (the ESKF calls it at 200 Hz).
+    """
+    x, y, z = float(phi[0]), float(phi[1]), float(phi[2])
+    angle = math.sqrt(x * x + y * y + z * z)
+    k = 0.5 - angle * angle / 48.0 if angle < 1e-8 else math.sin(0.5 * angle) / angle
+    bw, bx, by, bz = math.cos(0.5 * angle), k * x, k * y, k * z
+    aw, ax, ay, az = float(q[0]), float(q[1]), float(q[2]), float(q[3])
+    w = aw * bw - ax * bx - ay * by - az * bz
+    i = aw * bx + ax * bw + ay * bz - az * by
+    j = aw * by - ax * bz + ay * bw + az * bx
+    kk = aw * bz + ax * by - ay * bx + az * bw
+    n = math.sqrt(w * w + i * i + j * j + kk * kk)
+    return np.array([w / n, i / n, j / n, kk / n])
+
+
+def quat_to_rot_single(q: QuatWxyz) -> np.ndarray:
+    """(3, 3) rotation matrix of ONE unit quaternion, in scalar float math (see quat_to_rot)."""
+    w, x, y, z = float(q[0]), float(q[1]), float(q[2]), float(q[3])
+    return np.array([
+        [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+        [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+        [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
+    ])

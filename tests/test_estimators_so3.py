@@ -34,3 +34,16 @@ def test_small_angles_are_exact():
     phi = np.array([1e-12, -2e-12, 3e-12])
     assert np.allclose(quat_log(quat_exp(phi)), phi, rtol=1e-6, atol=0)
     assert np.allclose(quat_to_rot(quat_exp(np.zeros(3))), np.eye(3))
+
+
+@settings(max_examples=200, deadline=None)
+@given(vec3, vec3)
+def test_single_quaternion_fast_paths_match_the_stacked_ones(a, b):
+    from toa5g.estimators._so3 import quat_mul_exp_single, quat_to_rot_single
+
+    q = quat_exp(a)
+    expected = quat_mul(q, quat_exp(b))
+    assert np.allclose(quat_mul_exp_single(q, b), expected / np.linalg.norm(expected), atol=1e-12)
+    assert np.allclose(quat_to_rot_single(q), quat_to_rot(q), atol=1e-12)
+    tiny = np.array([1e-12, 0.0, -1e-12])
+    assert np.allclose(quat_mul_exp_single(q, tiny), quat_mul(q, quat_exp(tiny)), atol=1e-15)
