@@ -2,17 +2,20 @@
 
 from __future__ import annotations
 
+import os
 import platform
 import time
 from collections.abc import Callable
+from pathlib import Path
 
 import numpy as np
+
+DEFAULT_EUROC = Path(os.environ.get("TOA5G_EUROC_DIR", Path(__file__).resolve().parents[2] / "shared" / "euroc"))
+"""The EuRoC folder the benchmarks read by default (``TOA5G_EUROC_DIR``, else ../shared/euroc)."""
 
 
 def machine_line() -> str:
     """Python, numpy and its BLAS, CPU count: printed at the top of every table."""
-    import os
-
     blas = "unknown BLAS"
     try:
         from threadpoolctl import threadpool_info

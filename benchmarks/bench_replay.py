@@ -10,7 +10,6 @@ cycle (Python).
 from __future__ import annotations
 
 import argparse
-import os
 import sys
 from pathlib import Path
 
@@ -18,11 +17,9 @@ import mujoco
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _common import machine_line, median_time
+from _common import DEFAULT_EUROC, machine_line, median_time
 
 from toa5g.env import QuadrotorPhysics, ReplayConfig, run_replay
-
-DEFAULT_EUROC = Path(os.environ.get("TOA5G_EUROC_DIR", Path(__file__).resolve().parents[2] / "shared" / "euroc"))
 
 
 def main(argv: list[str] | None = None) -> None:

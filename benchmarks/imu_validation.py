@@ -10,18 +10,15 @@ the bias, its std the vibration and the model error.
 from __future__ import annotations
 
 import argparse
-import os
 import sys
 from pathlib import Path
 
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _common import machine_line
+from _common import DEFAULT_EUROC, machine_line
 
 from toa5g.env import ImuNoiseModel, QuadrotorPhysics, SplineMotion, hf_std, load_euroc
-
-DEFAULT_EUROC = Path(os.environ.get("TOA5G_EUROC_DIR", Path(__file__).resolve().parents[2] / "shared" / "euroc"))
 
 
 def main(argv: list[str] | None = None) -> None:

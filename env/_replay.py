@@ -130,14 +130,14 @@ def run_replay(config: ReplayConfig = ReplayConfig(), estimator: Estimator | Non
     imu_rng, radio_rng = rng.spawn(2)
     motion, reference, real_imu, name = load_motion(config)
 
+    if config.imu == "real" and real_imu is None:
+        raise FileNotFoundError(f"{config.sequence}: no mav0/imu0/data.csv[.gz]; imu='real' needs it")
+    t_imu = real_imu.t if real_imu is not None else np.arange(motion.t_start, motion.t_end + 1e-9, 1.0 / 200.0)
+    truth = motion.evaluate(t_imu)  # the true state at every IMU tick: ideal IMU, prior, GroundTruth messages
     if config.imu == "real":
-        if real_imu is None:
-            raise FileNotFoundError(f"{config.sequence}: no mav0/imu0/data.csv[.gz]; imu='real' needs it")
         imu = real_imu
     else:
-        t_imu = real_imu.t if real_imu is not None else np.arange(
-            motion.t_start, motion.t_end + 1e-9, 1.0 / 200.0)
-        ideal = QuadrotorPhysics().ideal_imu(motion.evaluate(t_imu))
+        ideal = QuadrotorPhysics().ideal_imu(truth)
         noise = ImuNoiseModel(vibration=VibrationModel() if config.vibration else None)
         imu, _ = noise.apply(ideal, imu_rng)
 
@@ -147,13 +147,11 @@ def run_replay(config: ReplayConfig = ReplayConfig(), estimator: Estimator | Non
     t_toa = epoch_times(imu.t[0], imu.t[-1], config.rate_hz)
     ranges = simulate_ranges(t_toa, motion.evaluate(t_toa).p_WB, layout, scenario, model, radio_rng)
 
-    k0 = motion.evaluate(imu.t[0])
-    initial = InitialState(t=float(imu.t[0]), p_WB=k0.p_WB[0], q_WB=k0.q_WB[0], v_WB=k0.v_WB[0])
+    initial = InitialState(t=float(imu.t[0]), p_WB=truth.p_WB[0], q_WB=truth.q_WB[0], v_WB=truth.v_WB[0])
     estimator_name = config.estimator if estimator is None else type(estimator).__name__
     if estimator is None:
         estimator = make_estimator(config.estimator, initial, **(estimator_options or {}))
 
-    truth = motion.evaluate(imu.t)
     stream: list[tuple[float, int, Any]] = [(s.t, 0, s) for s in imu.samples()]
     stream += [(float(t), 1, GroundTruth(float(t), p, q, v))
                for t, p, q, v in zip(truth.t, truth.p_WB, truth.q_WB, truth.v_WB, strict=True)]

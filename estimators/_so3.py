@@ -113,8 +113,8 @@ def rotation_angle(q: QuatWxyz) -> np.ndarray:
 def quat_mul_exp_single(q: QuatWxyz, phi: Vec3) -> QuatWxyz:
     """normalize(q ⊗ Exp(phi)) for ONE quaternion, in scalar float math.
 
-    Same result as ``quat_normalize``-free ``quat_mul(q, quat_exp(phi))`` renormalized, about 20×
-    faster than the stacked versions on a single quaternion (the ESKF calls it at 200 Hz).
+    The same as ``quat_mul(q, quat_exp(phi))`` divided by its norm (sign not canonicalized), about
+    20× faster than the stacked versions on a single quaternion (the ESKF calls it at 200 Hz).
     """
     x, y, z = float(phi[0]), float(phi[1]), float(phi[2])
     angle = math.sqrt(x * x + y * y + z * z)
