@@ -1,26 +1,76 @@
-"""Radio: base-station layouts, 5G numerology, range models and the range message.
+"""Radio: base-station layouts, 5G NR numerology and DL-PRS, multipath channels, ToA receivers, range models.
 
+Two ways to get ranges: the fast statistical models (``simulate_ranges``) and the signal-level chain
+(``SignalRadio`` on ``MultipathChannels`` from ``ChannelModel`` or ``load_quadriga``).
 Imports only numpy and scipy.
 """
 
+from ._channel import (
+    CHANNEL_PARAMETERS,
+    Blockage,
+    ChannelFileError,
+    ChannelModel,
+    ChannelParameters,
+    MultipathChannels,
+    load_quadriga,
+)
 from ._errors import UnknownNameError, unknown_name
 from ._layout import PAPER_BS_POSITIONS, BsLayout
-from ._measurement import RangeMeasurement
+from ._measurement import RangeMeasurement, ToaDiagnostics
+from ._numerology import Numerology
+from ._prs import PrsConfig, gold_sequence, legal_periodicities_slots, prs_c_init, qpsk
 from ._range_model import RANGE_MODELS, RangeModel, epoch_times, simulate_ranges
+from ._receiver import (
+    DETECTORS,
+    Detection,
+    Detector,
+    SidelobeWarning,
+    crlb_range_m,
+    detect,
+    get_detector,
+    time_domain_cir,
+)
 from ._scenario import SCENARIOS, SPEED_OF_LIGHT, Scenario, get_scenario
+from ._signal import SignalRadio, Snr, ToaResult, simulate_toa
 
 __all__ = [
+    "CHANNEL_PARAMETERS",
+    "DETECTORS",
     "PAPER_BS_POSITIONS",
     "RANGE_MODELS",
     "SCENARIOS",
     "SPEED_OF_LIGHT",
+    "Blockage",
     "BsLayout",
+    "ChannelFileError",
+    "ChannelModel",
+    "ChannelParameters",
+    "Detection",
+    "Detector",
+    "MultipathChannels",
+    "Numerology",
+    "PrsConfig",
     "RangeMeasurement",
     "RangeModel",
     "Scenario",
+    "SidelobeWarning",
+    "SignalRadio",
+    "Snr",
+    "ToaDiagnostics",
+    "ToaResult",
     "UnknownNameError",
+    "crlb_range_m",
+    "detect",
     "epoch_times",
+    "get_detector",
     "get_scenario",
+    "gold_sequence",
+    "legal_periodicities_slots",
+    "load_quadriga",
+    "prs_c_init",
+    "qpsk",
     "simulate_ranges",
+    "simulate_toa",
+    "time_domain_cir",
     "unknown_name",
 ]

@@ -8,6 +8,22 @@ import numpy as np
 
 
 @dataclass(frozen=True, slots=True)
+class ToaDiagnostics:
+    """What the signal-level receiver saw, for outlier handling downstream.
+
+    Args:
+        peak_index: index of the detected peak on the detector's (oversampled) delay grid.
+        first_to_max: amplitude of the detected first peak over the strongest one (1: the LOS is the
+            strongest path; small: a weak first path, where late outliers come from).
+        snr_db: per-RE SNR of the strongest path estimated from the CIR [dB].
+    """
+
+    peak_index: int
+    first_to_max: float
+    snr_db: float
+
+
+@dataclass(frozen=True, slots=True)
 class RangeMeasurement:
     """One ToA range from the UE antenna to a base station.
 
@@ -17,6 +33,7 @@ class RangeMeasurement:
         p_WA: (3,) BS antenna position in W [m].
         range: measured range c·ToA [m].
         sigma: 1-sigma of the range error the model assumes [m].
+        diagnostics: receiver diagnostics (signal-level radio only).
     """
 
     t: float
@@ -24,3 +41,4 @@ class RangeMeasurement:
     p_WA: np.ndarray
     range: float
     sigma: float
+    diagnostics: ToaDiagnostics | None = None

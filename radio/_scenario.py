@@ -6,6 +6,7 @@ import math
 from dataclasses import dataclass
 
 from ._errors import unknown_name
+from ._numerology import Numerology
 
 SPEED_OF_LIGHT = 299_792_458.0
 """Speed of light in vacuum [m/s]."""
@@ -41,6 +42,11 @@ class Scenario:
             raise ValueError(f"n_rb must be in 1..275, got {self.n_rb!r}")
         if self.carrier_hz <= 0:
             raise ValueError(f"carrier_hz must be > 0 Hz, got {self.carrier_hz!r}")
+
+    @property
+    def numerology(self) -> Numerology:
+        """The OFDM numerology of this scenario (4096-point FFT)."""
+        return Numerology(self.scs_hz, FFT_SIZE)
 
     @property
     def sample_rate_hz(self) -> float:
