@@ -22,13 +22,24 @@ from ._imu import (
     hf_std,
 )
 from ._physics import QuadrotorPhysics
-from ._replay import IMU_MODES, ReplayConfig, ReplayResult, load_motion, run_replay, write_outputs
+from ._replay import (
+    IMU_MODES,
+    RADIOS,
+    ReplayConfig,
+    ReplayResult,
+    load_motion,
+    range_error_stats,
+    run_replay,
+    stored_channels_for,
+    write_outputs,
+)
 from ._trajectory import Kinematics, Motion, SplineMotion, Trajectory
 
 __all__ = [
     "ADIS16448",
     "BUILTIN_MOTIONS",
     "IMU_MODES",
+    "RADIOS",
     "DatasetError",
     "EurocSequence",
     "FlatMotion",
@@ -53,7 +64,9 @@ __all__ = [
     "load_motion",
     "load_sensor_yaml",
     "load_tum",
+    "range_error_stats",
     "run_replay",
     "save_tum",
+    "stored_channels_for",
     "write_outputs",
 ]

@@ -28,7 +28,22 @@ from toa5g.estimators import (
     rpe,
     timing_stats,
 )
-from toa5g.radio import BsLayout, RangeMeasurement, RangeModel, epoch_times, get_scenario, simulate_ranges
+from toa5g.radio import (
+    RANGE_MODELS,
+    BsLayout,
+    ChannelFileError,
+    ChannelModel,
+    MultipathChannels,
+    RangeMeasurement,
+    RangeModel,
+    SignalRadio,
+    Snr,
+    epoch_times,
+    get_detector,
+    get_scenario,
+    load_quadriga,
+    simulate_ranges,
+)
 
 from ._builtin import builtin_motion
 from ._datasets import load_euroc, save_tum
@@ -37,6 +52,7 @@ from ._physics import QuadrotorPhysics
 from ._trajectory import Motion, SplineMotion, Trajectory
 
 IMU_MODES = ("sim", "real")
+RADIOS = (*RANGE_MODELS, "signal")
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -49,7 +65,11 @@ class ReplayConfig:
         imu: ``sim`` (MuJoCo replay + IMU model) or ``real`` (the dataset's IMU, the paper's setting).
         vibration: add rotor vibration to the simulated IMU.
         scenario: radio scenario name. bs: number of the paper's BS (2..5).
-        radio: range model kind. rate_hz: ToA rate [Hz].
+        radio: ``gaussian``/``quantized`` (statistical range models) or ``signal`` (PRS + channel +
+            receiver). rate_hz: ToA rate [Hz] (``signal`` with a stored channel uses the file's epochs).
+        detector: ToA detector of the signal radio (``paper``, ``refined``, ``tapered``).
+        channel: ``model`` (our generator, drawn from ``seed``) or a stored-channel .npz for this sequence.
+        snr_db: per-RE SNR of the signal radio [dB]; None: link budget (0 dBm, 7 dB noise figure).
         estimator: registered estimator name.
         seed: seed of the one Generator every random draw comes from.
         duration_s: crop the run to its first ``duration_s`` seconds (None: all).
@@ -64,6 +84,9 @@ class ReplayConfig:
     bs: int = 5
     radio: str = "quantized"
     rate_hz: float = 5.0
+    detector: str = "paper"
+    channel: str = "model"
+    snr_db: float | None = 10.0
     estimator: str = "eskf"
     seed: int = 0
     duration_s: float | None = None
@@ -74,7 +97,16 @@ class ReplayConfig:
             raise ValueError(f"imu must be one of {IMU_MODES}, got {self.imu!r}")
         get_scenario(self.scenario)
         BsLayout.paper(self.bs)
-        RangeModel(kind=self.radio, rate_hz=self.rate_hz)
+        if self.radio not in RADIOS:
+            raise ValueError(f"radio must be one of {RADIOS}, got {self.radio!r}")
+        if self.radio != "signal":
+            RangeModel(kind=self.radio, rate_hz=self.rate_hz)
+        get_detector(self.detector)
+        if self.snr_db is not None:
+            Snr(snr_db=self.snr_db)
+        if self.channel != "model" and not Path(self.channel).is_file():
+            raise ChannelFileError(f"channel {self.channel!r}: no such file; pass 'model' or a stored-channel "
+                                   ".npz (e.g. <SEQUENCE>/mmMAGIC_Indoor_LOS.npz)")
         if self.duration_s is not None and not self.duration_s > 0:
             raise ValueError(f"duration_s must be > 0 s or None, got {self.duration_s!r}")
         if self.sequence.startswith("builtin:") and self.imu == "real":
@@ -141,11 +173,9 @@ def run_replay(config: ReplayConfig = ReplayConfig(), estimator: Estimator | Non
         noise = ImuNoiseModel(vibration=VibrationModel() if config.vibration else None)
         imu, _ = noise.apply(ideal, imu_rng)
 
-    scenario = get_scenario(config.scenario)
     layout = BsLayout.paper(config.bs)
-    model = RangeModel(kind=config.radio, rate_hz=config.rate_hz)
-    t_toa = epoch_times(imu.t[0], imu.t[-1], config.rate_hz)
-    ranges = simulate_ranges(t_toa, motion.evaluate(t_toa).p_WB, layout, scenario, model, radio_rng)
+    ranges, range_sigma = simulate_replay_ranges(config, motion, imu.t[0], imu.t[-1], layout, reference.t0_ns,
+                                                 radio_rng)
 
     initial = InitialState(t=float(imu.t[0]), p_WB=truth.p_WB[0], q_WB=truth.q_WB[0], v_WB=truth.v_WB[0])
     estimator_name = config.estimator if estimator is None else type(estimator).__name__
@@ -187,6 +217,8 @@ def run_replay(config: ReplayConfig = ReplayConfig(), estimator: Estimator | Non
         "scenario": config.scenario,
         "bs": config.bs,
         "radio": config.radio,
+        "detector": config.detector if config.radio == "signal" else None,
+        "channel": config.channel if config.radio == "signal" else None,
         "estimator": estimator_name,
         "seed": config.seed,
         "duration_s": float(reference.t[i_ref[-1]] - reference.t[i_ref[0]]),
@@ -199,12 +231,83 @@ def run_replay(config: ReplayConfig = ReplayConfig(), estimator: Estimator | Non
         "rpe_delta": {"value": rel.delta, "unit": rel.delta_unit, "pairs": rel.n_pairs},
         "n_poses": len(i_est),
         "n_ranges": len(ranges),
-        "range_sigma_m": model.sigma_m(scenario),
+        "range_sigma_m": range_sigma,
+        "range_error": range_error_stats(ranges, motion),
         "timing": {"predict": timing_stats(np.array(predict_s)), "update": timing_stats(np.array(update_s))},
         "config": dataclasses.asdict(config),
         "version": __version__,
     }
     return ReplayResult(summary, est_t, est_p, est_q, reference, ranges)
+
+
+def simulate_replay_ranges(config: ReplayConfig, motion: Motion, t_start: float, t_end: float, layout: BsLayout,
+                           t0_ns: int, rng: np.random.Generator) -> tuple[list[RangeMeasurement], float]:
+    """The run's ranges (time, then BS order) and the sigma estimators are told."""
+    scenario = get_scenario(config.scenario)
+    if config.radio != "signal":
+        model = RangeModel(kind=config.radio, rate_hz=config.rate_hz)
+        t_toa = epoch_times(t_start, t_end, config.rate_hz)
+        ranges = simulate_ranges(t_toa, motion.evaluate(t_toa).p_WB, layout, scenario, model, rng)
+        return ranges, model.sigma_m(scenario)
+    snr = Snr(mode="link_budget") if config.snr_db is None else Snr(snr_db=config.snr_db)
+    radio = SignalRadio(scenario=scenario, detector=config.detector, snr=snr)
+    if config.channel == "model":
+        t_toa = epoch_times(t_start, t_end, config.rate_hz)
+        channels = ChannelModel(scenario=scenario.name).generate(t_toa, motion.evaluate(t_toa).p_WB, layout.p_WA, rng)
+    else:
+        channels = stored_channels_for(config.channel, scenario.channel_model, motion, t_start, t_end, len(layout),
+                                       t0_ns)
+        layout = BsLayout(p_WA=channels.p_bs_W)
+    return radio.simulate(channels, rng).measurements(layout), radio.range_sigma_m
+
+
+def stored_channels_for(path: str | os.PathLike, channel_model: str, motion: Motion, t_start: float, t_end: float,
+                        n_bs: int, t0_ns: int, max_offset_m: float = 0.05) -> MultipathChannels:
+    """The stored channels of ``path`` within [t_start, t_end] for the first ``n_bs`` BS, checked against the run.
+
+    The file's epochs are put on the run's clock through ``t0_ns`` (the trajectory's t = 0 in dataset ns).
+
+    Raises:
+        ChannelFileError: another scenario, too few BS, no epochs in the run, or a receiver track more than
+            ``max_offset_m`` from the trajectory (a file for another sequence).
+    """
+    channels = load_quadriga(path, t0_ns)
+    with np.load(path, allow_pickle=False) as z:
+        stored_model = str(z["scenario"]) if "scenario" in z.files else channel_model
+    if stored_model != channel_model:
+        raise ChannelFileError(f"{path}: channels of {stored_model!r}, but the run's scenario uses {channel_model!r}; "
+                               "pick the matching --scenario or file")
+    if channels.n_links < n_bs:
+        raise ChannelFileError(f"{path}: {channels.n_links} BS stored, {n_bs} requested")
+    keep = (channels.t >= t_start) & (channels.t <= t_end)  # the estimator starts at t_start: nothing before
+    if not np.any(keep):
+        raise ChannelFileError(f"{path}: no epoch within the run's {t_start:.3f}..{t_end:.3f} s "
+                               f"(file: {channels.t[0]:.3f}..{channels.t[-1]:.3f} s); is it for another sequence?")
+    channels = channels.select(slice(0, n_bs), np.flatnonzero(keep))
+    offset = np.linalg.norm(channels.p_rx_W - motion.evaluate(channels.t).p_WB, axis=1)
+    if offset.max() > max_offset_m:
+        i = int(np.argmax(offset))
+        raise ChannelFileError(f"{path}: its receiver is {offset[i]:.3f} m from the trajectory at "
+                               f"t = {channels.t[i]:.3f} s (allowed {max_offset_m} m); is it for another sequence?")
+    return channels
+
+
+def range_error_stats(ranges: list[RangeMeasurement], motion: Motion) -> dict[str, Any]:
+    """Range error (measured - true distance) per BS: mean, std, RMS [m] and the count beyond 3 sigma."""
+    if not ranges:
+        return {}
+    t = np.array([z.t for z in ranges])
+    bs = np.array([z.bs_id for z in ranges])
+    p_wa = np.array([z.p_WA for z in ranges])
+    err = np.array([z.range for z in ranges]) - np.linalg.norm(motion.evaluate(t).p_WB - p_wa, axis=1)
+    sigma = np.array([z.sigma for z in ranges])
+    ids = np.unique(bs)
+    return {
+        "rms_m": float(np.sqrt(np.mean(err ** 2))),
+        "mean_m": [float(err[bs == k].mean()) for k in ids],
+        "std_m": [float(err[bs == k].std()) for k in ids],
+        "beyond_3_sigma": int(np.sum(np.abs(err) > 3 * sigma)),
+    }
 
 
 def write_outputs(result: ReplayResult, json_path: str | os.PathLike | None = None,

@@ -11,7 +11,7 @@ from toa5g import __version__
 
 def _replay_parser(sub: argparse._SubParsersAction) -> None:
     from toa5g.estimators import estimator_names
-    from toa5g.radio import RANGE_MODELS, SCENARIOS
+    from toa5g.radio import DETECTORS, RANGE_MODELS, SCENARIOS
 
     p = sub.add_parser("replay", help="replay a trajectory through IMU + ToA + an estimator and score it",
                        description="Replay a EuRoC sequence or a built-in trajectory: simulated or real IMU, "
@@ -27,7 +27,18 @@ def _replay_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--scenario", choices=sorted(SCENARIOS), default="mmmagic", help="[default: %(default)s]")
     p.add_argument("--bs", type=int, choices=(2, 3, 4, 5), default=5,
                    help="number of the paper's base stations [default: %(default)s]")
-    p.add_argument("--radio", choices=RANGE_MODELS, default="quantized", help="[default: %(default)s]")
+    p.add_argument("--radio", choices=(*RANGE_MODELS, "signal"), default="quantized",
+                   help="gaussian/quantized: statistical range models; signal: PRS waveform, multipath channel and "
+                        "receiver [default: %(default)s]")
+    p.add_argument("--detector", choices=sorted(DETECTORS), default="paper",
+                   help="ToA detector of --radio signal [default: %(default)s]")
+    p.add_argument("--channel", default="model", metavar="model|FILE",
+                   help="--radio signal channels: 'model' (generated, spatially consistent) or a stored-channel "
+                        ".npz for this sequence and scenario [default: %(default)s]")
+    snr = p.add_mutually_exclusive_group()
+    snr.add_argument("--snr-db", type=float, default=10.0, help="per-RE SNR of --radio signal [default: %(default)s]")
+    snr.add_argument("--link-budget", action="store_true",
+                     help="--radio signal SNR from the channel's path loss, 0 dBm, 7 dB noise figure")
     p.add_argument("--rate-hz", type=float, default=5.0, help="ToA rate [Hz] [default: %(default)s]")
     p.add_argument("--estimator", default="eskf",
                    help=f"one of {', '.join(estimator_names())} [default: %(default)s]")
@@ -43,7 +54,8 @@ def _run_replay(args: argparse.Namespace) -> int:
 
     config = ReplayConfig(sequence=args.sequence, ground_truth=args.ground_truth, imu=args.imu,
                           vibration=not args.no_vibration, scenario=args.scenario, bs=args.bs,
-                          radio=args.radio, rate_hz=args.rate_hz, estimator=args.estimator, seed=args.seed,
+                          radio=args.radio, rate_hz=args.rate_hz, detector=args.detector, channel=args.channel,
+                          snr_db=None if args.link_budget else args.snr_db, estimator=args.estimator, seed=args.seed,
                           duration_s=args.duration_s, rpe_delta=args.rpe_delta)
     result = run_replay(config)
     write_outputs(result, args.json, args.traj_out)
@@ -55,9 +67,12 @@ def format_summary(s: dict) -> str:
     """A few readable lines for a replay summary."""
     ex, ey, ez = s["rmse_xyz_m"]
     tp, tu = s["timing"]["predict"], s["timing"]["update"]
+    radio_detail = f"/{s['detector']} on {s['channel']}" if s["radio"] == "signal" else ""
     return "\n".join([
         f"toa5g {s['version']} replay: {s['sequence']} | imu={s['imu']} | {s['scenario']} | {s['bs']} BS | "
-        f"radio={s['radio']} (σ={s['range_sigma_m']:.3f} m) | estimator={s['estimator']} | seed={s['seed']}",
+        f"radio={s['radio']}{radio_detail} (σ={s['range_sigma_m']:.3f} m) | estimator={s['estimator']} | "
+        f"seed={s['seed']}",
+        f"  range error RMS {s['range_error']['rms_m']:.3f} m, {s['range_error']['beyond_3_sigma']} beyond 3σ",
         f"  duration {s['duration_s']:.1f} s, {s['n_poses']} poses, {s['n_ranges']} ranges, wall {s['wall_s']:.2f} s",
         f"  ATE {s['ate_m']:.3f} m (SE(3)-aligned {s['ate_se3_m']:.3f} m)   E_x {ex:.3f}  E_y {ey:.3f}  E_z {ez:.3f} m",
         f"  RPE {s['rpe_t_m']:.4f} m, {s['rpe_r_deg']:.3f} deg (delta {s['rpe_delta']['value']} "
