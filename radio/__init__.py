@@ -18,7 +18,7 @@ from ._errors import UnknownNameError, unknown_name
 from ._layout import PAPER_BS_POSITIONS, BsLayout
 from ._measurement import RangeMeasurement, ToaDiagnostics
 from ._numerology import Numerology
-from ._prs import PrsConfig, gold_sequence, legal_periodicities_slots, prs_c_init, qpsk
+from ._prs import PrsConfig, gold_sequence, legal_periodicities_slots, prs_c_init, prs_occasions, qpsk
 from ._range_model import RANGE_MODELS, RangeModel, epoch_times, simulate_ranges
 from ._receiver import (
     DETECTORS,
@@ -68,6 +68,7 @@ __all__ = [
     "legal_periodicities_slots",
     "load_quadriga",
     "prs_c_init",
+    "prs_occasions",
     "qpsk",
     "simulate_ranges",
     "simulate_toa",

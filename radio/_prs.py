@@ -185,3 +185,23 @@ def _prs_symbols(config: PrsConfig, sequence_id: int, slot: int) -> np.ndarray:
 def legal_periodicities_slots(mu: int) -> tuple[int, ...]:
     """Legal PRS periodicities at numerology µ [slots]: 2^µ · {4, 5, 8, ..., 10240}."""
     return tuple(p * 2 ** mu for p in PERIODICITY_SLOTS)
+
+
+def prs_occasions(t_start: float, t_end: float, scs_hz: float, periodicity_slots: int,
+                  slot_offset: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    """Times [s] and slot-in-frame indices of the PRS occasions of a legal periodicity in [t_start, t_end].
+
+    Slots are counted from a frame boundary at ``t_start``; the occasions are the slots
+    n = slot_offset + i·periodicity_slots (TS 38.214 §5.1.6.5 with one PRS resource set).
+    """
+    mu = round(np.log2(scs_hz / 15e3))
+    legal = legal_periodicities_slots(mu)
+    if periodicity_slots not in legal:
+        raise ValueError(f"PRS periodicity {periodicity_slots!r} slots is not legal at {scs_hz / 1e3:g} kHz SCS; "
+                         f"legal: {legal}")
+    if not 0 <= slot_offset < periodicity_slots:
+        raise ValueError(f"slot_offset must be in 0..{periodicity_slots - 1}, got {slot_offset!r}")
+    slot_s = 1e-3 / 2 ** mu
+    n_max = int(np.floor((t_end - t_start) / slot_s + 1e-9))
+    slots = np.arange(slot_offset, n_max + 1, periodicity_slots)
+    return t_start + slots * slot_s, slots % (10 * 2 ** mu)

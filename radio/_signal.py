@@ -169,12 +169,21 @@ class SignalRadio:
         return simulate_toa(channels, self, rng)
 
 
-def simulate_toa(channels: MultipathChannels, radio: SignalRadio, rng: np.random.Generator) -> ToaResult:
-    """Run the signal-level chain on every link and epoch (batched; see ``SignalRadio``)."""
+def simulate_toa(channels: MultipathChannels, radio: SignalRadio, rng: np.random.Generator,
+                 slots: np.ndarray | None = None) -> ToaResult:
+    """Run the signal-level chain on every link and epoch (batched; see ``SignalRadio``).
+
+    Args:
+        slots: (N,) slot-in-frame of each epoch's PRS occasion (see ``prs_occasions``); default
+            ``radio.slot`` at every epoch (the 5 Hz evaluation grid: 200 ms is a whole number of frames).
+    """
+    n_links, n_epochs = channels.delays_s.shape[:2]
+    slots = np.full(n_epochs, radio.slot) if slots is None else np.asarray(slots, dtype=int)
+    if slots.shape != (n_epochs,):
+        raise ValueError(f"slots must have shape ({n_epochs},), got {slots.shape}")
     if radio.sequence_ids is not None and len(radio.sequence_ids) < channels.n_links:
         raise ValueError(f"sequence_ids has {len(radio.sequence_ids)} entries for {channels.n_links} BS")
     num, prs, det = radio.numerology, radio.prs, radio.detector
-    n_links, n_epochs = channels.delays_s.shape[:2]
     f = subcarrier_frequencies(prs, num)
     power = channels.power
     if np.any(~np.isfinite(power)) or np.any(power <= 0):
@@ -189,13 +198,15 @@ def simulate_toa(channels: MultipathChannels, radio: SignalRadio, rng: np.random
     delays = channels.delays_s.reshape(n_links * n_epochs, -1)
     gains = (channels.gains / np.sqrt(power)[:, :, None]).reshape(n_links * n_epochs, -1)
     link = np.repeat(np.arange(n_links), n_epochs)
-    x_all = np.stack([prs.sequence(radio.sequence_id(b), radio.slot) for b in range(n_links)])
+    slot = np.tile(slots, n_links)
+    pairs, which = np.unique(np.stack([link, slot], axis=1), axis=0, return_inverse=True)
+    x_all = np.stack([prs.sequence(radio.sequence_id(int(b)), int(s)) for b, s in pairs])
     delay_out = np.empty(n_links * n_epochs)
     peak, ratio, snr_est = (np.empty(n_links * n_epochs) for _ in range(3))
     for lo in range(0, len(delays), radio.chunk):
         sl = slice(lo, lo + radio.chunk)
         h = frequency_response(delays[sl], gains[sl], f[0], num.scs_hz, len(f))
-        h_est = ls_full_band(h, prs, x_all[link[sl]], noise_var.reshape(-1)[sl], rng)
+        h_est = ls_full_band(h, prs, x_all[which.ravel()[sl]], noise_var.reshape(-1)[sl], rng)
         d = detect(cir(h_est, prs, num, det), num, det, max_delay, n_re, noise_var_scale=scale)
         delay_out[sl], peak[sl], ratio[sl], snr_est[sl] = d.delay_s, d.peak_index, d.first_to_max, d.snr_db
     shape = (n_links, n_epochs)

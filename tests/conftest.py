@@ -8,18 +8,20 @@ repository). Without the data the tests that need it skip, unless ``TOA5G_REQUIR
 from __future__ import annotations
 
 import os
+from collections.abc import Callable
 from pathlib import Path
 
 import pytest
 
 REPO = Path(__file__).resolve().parents[1]
 EUROC = Path(os.environ.get("TOA5G_EUROC_DIR", REPO.parent / "shared" / "euroc"))
+QUADRIGA = Path(os.environ.get("TOA5G_QUADRIGA_DIR", REPO.parent / "shared" / "quadriga"))
 REQUIRE_DATA = os.environ.get("TOA5G_REQUIRE_DATA") == "1"
 
 
 def _data(path: Path) -> Path:
     if not path.is_dir():
-        message = f"test data folder {path} is missing (set TOA5G_EUROC_DIR)"
+        message = f"test data folder {path} is missing (set TOA5G_EUROC_DIR / TOA5G_QUADRIGA_DIR)"
         if REQUIRE_DATA:
             pytest.fail(message)
         pytest.skip(message)
@@ -39,3 +41,12 @@ def sequences(euroc_dir: Path) -> dict[str, tuple[Path, Path | None]]:
         "V1_03_difficult": (euroc_dir / "V1_03_difficult", None),
         "V2_02_medium": (euroc_dir / "V2_02_medium", None),
     }
+
+
+@pytest.fixture(scope="session")
+def quadriga_file() -> Callable[[str, str], Path]:
+    """(sequence, scenario short name) -> the stored-channel file ``<SEQUENCE>/<channel model>.npz``."""
+    from toa5g.radio import get_scenario
+
+    folder = _data(QUADRIGA)
+    return lambda sequence, scenario: folder / sequence / f"{get_scenario(scenario).channel_model}.npz"

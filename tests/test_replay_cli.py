@@ -69,3 +69,42 @@ def test_euroc_replay_beats_the_paper_eskf(sequences, imu):
         s = run_replay(ReplayConfig(sequence=str(folder), ground_truth=gt and str(gt), imu=imu)).summary
         assert s["ate_m"] <= paper[name], (name, s["ate_m"])
         assert s["sequence"] == name and s["duration_s"] > 100
+
+
+def test_signal_radio_on_a_builtin_trajectory(capsys):
+    assert main(["replay", "--radio", "signal", "--detector", "refined", "--duration-s", "10"]) == 0
+    out = capsys.readouterr().out
+    assert "radio=signal/refined on model" in out
+    s = run_replay(ReplayConfig(radio="signal", detector="paper", duration_s=10)).summary
+    assert s["detector"] == "paper" and s["channel"] == "model"
+    assert s["range_sigma_m"] == pytest.approx(0.176, abs=1e-3)
+    assert 0.10 < s["range_error"]["rms_m"] < 0.25  # one-sample quantization at 400 MHz
+    assert s["n_ranges"] == 5 * 51
+
+
+def test_signal_radio_on_stored_channels(sequences, quadriga_file):
+    folder, gt = sequences["V1_01_easy"]
+    cfg = ReplayConfig(sequence=str(folder), ground_truth=str(gt), imu="real", radio="signal", detector="refined",
+                       channel=str(quadriga_file("V1_01_easy", "mmmagic")), duration_s=30)
+    s = run_replay(cfg).summary
+    # 151 stored epochs in 0..30 s; the IMU stamps run 2.976 µs late, so the first and last fall outside the run
+    assert s["n_ranges"] == 5 * 149
+    assert s["range_error"]["rms_m"] < 0.01 and s["ate_m"] < 0.05
+
+
+@pytest.mark.parametrize(("sequence", "scenario", "message"), [
+    ("V1_03_difficult", "mmmagic", "another sequence"), ("V1_01_easy", "3gpp", "pick the matching --scenario")])
+def test_stored_channels_that_do_not_fit_the_run_are_refused(sequence, scenario, message, sequences, quadriga_file,
+                                                             capsys):
+    folder, gt = sequences[sequence]
+    argv = ["replay", "--sequence", str(folder), "--radio", "signal", "--scenario", scenario, "--duration-s", "5",
+            "--channel", str(quadriga_file("V1_01_easy", "mmmagic"))]
+    with pytest.raises(SystemExit) as exc:
+        main(argv + (["--ground-truth", str(gt)] if gt else []))
+    assert exc.value.code == 2 and message in capsys.readouterr().err
+
+
+def test_missing_channel_file_is_a_clear_error(capsys):
+    with pytest.raises(SystemExit) as exc:
+        main(["replay", "--radio", "signal", "--channel", "/no/such.npz"])
+    assert exc.value.code == 2 and "no such file" in capsys.readouterr().err
