@@ -21,3 +21,25 @@ def test_compare_estimators_example(capsys):
     assert by_name["truth"]["ate_m"] < 1e-9
     assert by_name["eskf"]["ate_m"] < 0.5 < by_name["imu"]["ate_m"]  # ranges beat dead reckoning
     assert "eskf" in capsys.readouterr().out
+
+
+def test_toa_error_table_example(tmp_path, quadriga_file, capsys):
+    rows = _load("toa_error_table").main(["--quadriga", str(quadriga_file("V1_01_easy", "mmmagic").parents[1]),
+                                          "--sequences", "V1_01_easy", "--scenarios", "mmmagic", "--detectors",
+                                          "paper", "refined", "--out", str(tmp_path / "t.jsonl")])
+    paper, refined = rows
+    assert all(0.15 <= s <= 0.20 for s in paper["std_m"]) and refined["rms_m"] < paper["rms_m"] / 5
+    out = capsys.readouterr().out
+    assert "0.18 0.17 0.17 0.16 0.18" in out  # the paper's V101 mmMAGIC stds printed next to ours
+    assert len((tmp_path / "t.jsonl").read_text().splitlines()) == 2
+
+
+def test_paper_table_example_with_the_signal_radio(tmp_path, euroc_dir, quadriga_file, capsys):
+    argv = ["--euroc", str(euroc_dir), "--quadriga", str(quadriga_file("V1_01_easy", "mmmagic").parents[1]),
+            "--sequences", "V1_01_easy", "--imu", "real", "--scenarios", "mmmagic", "--bs", "5", "--radio", "signal",
+            "--detectors", "refined", "--out", str(tmp_path / "e.jsonl")]
+    (row,) = _load("paper_eskf_table").main(argv)
+    assert row["detector"] == "refined" and row["ate_m"] < 0.05
+    assert "signal/refined/quadriga" in capsys.readouterr().out
+    (again,) = _load("paper_eskf_table").main(argv)  # a rerun reads the finished row back
+    assert again == row and len((tmp_path / "e.jsonl").read_text().splitlines()) == 1
