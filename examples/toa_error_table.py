@@ -50,7 +50,7 @@ def main(argv: list[str] | None = None) -> list[dict]:
                         default=REPO.parent / "shared" / "reference" / "paper_toa_error_stats.csv")
     parser.add_argument("--sequences", nargs="+", default=list(PAPER_NAMES))
     parser.add_argument("--scenarios", nargs="+", default=list(PAPER_SCENARIOS))
-    parser.add_argument("--detectors", nargs="+", default=["paper", "refined", "tapered"])
+    parser.add_argument("--detectors", nargs="+", default=["paper", "refined", "tapered", "robust"])
     parser.add_argument("--channel", choices=("quadriga", "model"), default="quadriga")
     parser.add_argument("--seeds", nargs="+", type=int, default=[0])
     parser.add_argument("--snr-db", type=float, default=10.0)

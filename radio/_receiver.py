@@ -40,6 +40,9 @@ class Detector:
         interpolation: ``none`` (integer index of the oversampled grid) or ``parabolic`` (vertex of the
             parabola through |h| at the peak and its neighbours).
         nominal_sigma_samples: 1-sigma range error an estimator should assume, in samples c/fs.
+        weak_los_check: also detect on a Hann-tapered CIR (amplitude threshold 0.2, which sees a path
+            ~14 dB below the strongest); where that finds a first path more than one sample earlier,
+            take the peak of this detector's CIR next to it instead (a missed weak LOS).
     """
 
     name: str = "custom"
@@ -49,6 +52,7 @@ class Detector:
     window: str = "rect"
     interpolation: str = "none"
     nominal_sigma_samples: float = 1.0 / math.sqrt(12.0)
+    weak_los_check: bool = False
 
     def __post_init__(self) -> None:
         if not (isinstance(self.oversampling, int) and 1 <= self.oversampling <= 64):
@@ -84,12 +88,18 @@ DETECTORS: dict[str, Detector] = {
                  interpolation="parabolic", nominal_sigma_samples=0.05),
         Detector(name="tapered", oversampling=8, metric="amplitude", threshold=0.2, window="hann",
                  interpolation="parabolic", nominal_sigma_samples=0.08),
+        Detector(name="robust", oversampling=8, metric="power", threshold=0.2, window="rect",
+                 interpolation="parabolic", nominal_sigma_samples=0.05, weak_los_check=True),
     )
 }
 """Named detectors. ``paper``: the study's receiver (first peak >= 0.2·max on the sample grid).
 ``refined``: 8x oversampled, power threshold (safe from sidelobes), parabolic interpolation.
 ``tapered``: Hann taper + amplitude threshold, which still catches an LOS ~14 dB below the strongest
-path (the power threshold misses one weaker than ~7 dB), at twice the main-lobe width."""
+path (the power threshold misses one weaker than ~7 dB), at twice the main-lobe width.
+``robust``: ``refined``, with the tapered CIR as a check for a missed weak LOS."""
+
+WEAK_LOS_PROBE = Detector(name="weak-los-probe", oversampling=8, metric="amplitude", threshold=0.2, window="hann",
+                          interpolation="none")
 
 
 def get_detector(detector: str | Detector) -> Detector:
@@ -231,6 +241,35 @@ def detect(c: np.ndarray, numerology: Numerology, detector: Detector, max_delay_
     with np.errstate(divide="ignore"):
         snr_db = 10.0 * np.log10(snr)
     return Detection(delay, idx, first_to_max, snr_db)
+
+
+def weak_los_fallback(c: np.ndarray, main: Detection, probe: Detection, numerology: Numerology,
+                      detector: Detector) -> Detection:
+    """Where ``probe`` (tapered CIR) found a first path over one sample before ``main``, re-pick on ``c``.
+
+    The new peak is the largest |c| within one sample of the probe's delay, parabolically interpolated.
+    """
+    os_ = detector.oversampling
+    fs = numerology.sample_rate_hz
+    earlier = probe.delay_s < main.delay_s - 1.0 / fs
+    if not np.any(earlier):
+        return main
+    rows = np.flatnonzero(earlier)
+    centre = np.round(probe.delay_s[rows] * fs * os_).astype(int)
+    offsets = np.arange(-os_ - 1, os_ + 2)
+    lags = centre[:, None] + offsets[None, :]
+    amp = np.abs(c[rows[:, None], lags % c.shape[1]])
+    best = 1 + np.argmax(amp[:, 1:-1], axis=1)
+    r = np.arange(len(rows))
+    a0, a1, a2 = amp[r, best - 1], amp[r, best], amp[r, best + 1]
+    den = a0 - 2.0 * a1 + a2
+    frac = np.where(den < 0, 0.5 * (a0 - a2) / np.where(den < 0, den, -1.0), 0.0)
+    idx = main.peak_index.copy()
+    delay, ratio = main.delay_s.copy(), main.first_to_max.copy()
+    idx[rows] = lags[r, best]
+    delay[rows] = (lags[r, best] + frac) / (fs * os_)
+    ratio[rows] = probe.first_to_max[rows]
+    return Detection(delay, idx, ratio, main.snr_db)
 
 
 def noise_var_scale(prs: PrsConfig, detector: Detector) -> float:

@@ -17,6 +17,7 @@ from ._measurement import RangeMeasurement, ToaDiagnostics
 from ._numerology import Numerology
 from ._prs import PrsConfig
 from ._receiver import (
+    WEAK_LOS_PROBE,
     Detector,
     cir,
     detect,
@@ -25,6 +26,7 @@ from ._receiver import (
     ls_full_band,
     noise_var_scale,
     subcarrier_frequencies,
+    weak_los_fallback,
 )
 from ._scenario import SPEED_OF_LIGHT, Scenario, get_scenario
 
@@ -113,7 +115,7 @@ class SignalRadio:
 
     Args:
         scenario: numerology and carrier (``industrial``, ``3gpp``, ``mmmagic`` or a Scenario).
-        detector: detector name or object (``paper``, ``refined``, ``tapered``).
+        detector: detector name or object (``paper``, ``refined``, ``tapered``, ``robust``).
         snr: per-RE SNR mode.
         prs: the PRS resource (default: comb 6, 6 symbols, the scenario's RBs).
         fft_size: OFDM FFT length.
@@ -207,7 +209,11 @@ def simulate_toa(channels: MultipathChannels, radio: SignalRadio, rng: np.random
         sl = slice(lo, lo + radio.chunk)
         h = frequency_response(delays[sl], gains[sl], f[0], num.scs_hz, len(f))
         h_est = ls_full_band(h, prs, x_all[which.ravel()[sl]], noise_var.reshape(-1)[sl], rng)
-        d = detect(cir(h_est, prs, num, det), num, det, max_delay, n_re, noise_var_scale=scale)
+        c = cir(h_est, prs, num, det)
+        d = detect(c, num, det, max_delay, n_re, noise_var_scale=scale)
+        if det.weak_los_check:
+            probe = detect(cir(h_est, prs, num, WEAK_LOS_PROBE), num, WEAK_LOS_PROBE, max_delay, n_re)
+            d = weak_los_fallback(c, d, probe, num, det)
         delay_out[sl], peak[sl], ratio[sl], snr_est[sl] = d.delay_s, d.peak_index, d.first_to_max, d.snr_db
     shape = (n_links, n_epochs)
     return ToaResult(channels.t, channels.p_bs_W, SPEED_OF_LIGHT * delay_out.reshape(shape), channels.los_range_m,

@@ -249,3 +249,16 @@ def test_blockage_episodes(v101_track):
     assert set(np.round(20 * np.log10(ratio)).ravel().tolist()) == {0.0, -30.0}
     with pytest.raises(ValueError, match="Blockage"):
         Blockage(mean_duration_s=0.0)
+
+
+def test_robust_detector_recovers_a_missed_weak_los(v101_track, awgn):
+    """Industrial links with K well below 0 dB: the power threshold misses the LOS; the tapered check finds it."""
+    ch = ChannelModel(scenario="industrial").generate(v101_track.t, v101_track.p_rx_W, PAPER_BS_POSITIONS,
+                                                      np.random.default_rng(0))
+    rms = {name: np.sqrt(np.mean(simulate_toa(ch, SignalRadio(scenario="industrial", detector=name),
+                                              np.random.default_rng(1)).error_m ** 2))
+           for name in ("refined", "tapered", "robust")}
+    assert rms["robust"] < 0.8 * min(rms["refined"], rms["tapered"]), rms
+    same = [simulate_toa(awgn, SignalRadio(scenario="3gpp", detector=name), np.random.default_rng(2)).range_m
+            for name in ("refined", "robust")]
+    assert np.array_equal(*same)  # nothing to recover with one path
