@@ -228,9 +228,7 @@ def detect(c: np.ndarray, numerology: Numerology, detector: Detector, max_delay_
     idx = lags[1:-1][first]
     frac = np.zeros(len(c))
     if detector.interpolation == "parabolic":
-        a0, a1, a2 = amp[rows, first], amp[rows, first + 1], amp[rows, first + 2]
-        den = a0 - 2.0 * a1 + a2
-        frac = np.where(den < 0, 0.5 * (a0 - a2) / np.where(den < 0, den, -1.0), 0.0)
+        frac = _parabola_vertex(amp[rows, first], amp[rows, first + 1], amp[rows, first + 2])
     delay = (idx + frac) / (fs * os_)
     amp_inner = amp[:, 1:-1]
     first_to_max = amp_inner[rows, first] / amp_inner.max(axis=1)
@@ -241,6 +239,12 @@ def detect(c: np.ndarray, numerology: Numerology, detector: Detector, max_delay_
     with np.errstate(divide="ignore"):
         snr_db = 10.0 * np.log10(snr)
     return Detection(delay, idx, first_to_max, snr_db)
+
+
+def _parabola_vertex(a0: np.ndarray, a1: np.ndarray, a2: np.ndarray) -> np.ndarray:
+    """Offset of the vertex of the parabola through (-1, a0), (0, a1), (1, a2); 0 where it is not a maximum."""
+    den = a0 - 2.0 * a1 + a2
+    return np.where(den < 0, 0.5 * (a0 - a2) / np.where(den < 0, den, -1.0), 0.0)
 
 
 def weak_los_fallback(c: np.ndarray, main: Detection, probe: Detection, numerology: Numerology,
@@ -261,9 +265,7 @@ def weak_los_fallback(c: np.ndarray, main: Detection, probe: Detection, numerolo
     amp = np.abs(c[rows[:, None], lags % c.shape[1]])
     best = 1 + np.argmax(amp[:, 1:-1], axis=1)
     r = np.arange(len(rows))
-    a0, a1, a2 = amp[r, best - 1], amp[r, best], amp[r, best + 1]
-    den = a0 - 2.0 * a1 + a2
-    frac = np.where(den < 0, 0.5 * (a0 - a2) / np.where(den < 0, den, -1.0), 0.0)
+    frac = _parabola_vertex(amp[r, best - 1], amp[r, best], amp[r, best + 1])
     idx = main.peak_index.copy()
     delay, ratio = main.delay_s.copy(), main.first_to_max.copy()
     idx[rows] = lags[r, best]
