@@ -17,6 +17,8 @@ import numpy as np
 
 from toa5g import __version__
 from toa5g.estimators import (
+    G_W,
+    EskfConfig,
     Estimator,
     GroundTruth,
     InitialState,
@@ -24,6 +26,10 @@ from toa5g.estimators import (
     ate,
     ate_se3,
     make_estimator,
+    position_bound,
+    quat_conj,
+    quat_log,
+    quat_mul,
     rmse_xyz,
     rpe,
     timing_stats,
@@ -49,7 +55,7 @@ from ._builtin import builtin_motion
 from ._datasets import load_euroc, save_tum
 from ._imu import ImuData, ImuNoiseModel, VibrationModel
 from ._physics import QuadrotorPhysics
-from ._trajectory import Motion, SplineMotion, Trajectory
+from ._trajectory import Kinematics, Motion, SplineMotion, Trajectory
 
 IMU_MODES = ("sim", "real")
 RADIOS = (*RANGE_MODELS, "signal")
@@ -189,7 +195,7 @@ def run_replay(config: ReplayConfig = ReplayConfig(), estimator: Estimator | Non
     stream.sort(key=lambda item: (item[0], item[1]))
 
     predict_s, update_s = [], []
-    est_t, est_p, est_q = [], [], []
+    est_t, est_p, est_q, est_cov = [], [], [], []
     clock = time.perf_counter
     for _, kind, message in stream:
         start = clock()
@@ -204,12 +210,26 @@ def run_replay(config: ReplayConfig = ReplayConfig(), estimator: Estimator | Non
             est_t.append(message.t)
             est_p.append(s.p_WB)
             est_q.append(s.q_WB)
+            est_cov.append(s.cov)
     est_t, est_p, est_q = np.array(est_t), np.array(est_p), np.array(est_q)
 
     i_est, i_ref = associate(est_t, reference.t, max_diff=0.01)
     p_e, q_e = est_p[i_est], est_q[i_est]
     p_r, q_r = reference.p_WB[i_ref], reference.q_WB[i_ref]
     rel = rpe(p_e, q_e, p_r, q_r, delta=config.rpe_delta)
+    ate_smoothed = None
+    if callable(getattr(estimator, "smoothed_trajectory", None)):
+        s_t, s_p, _ = estimator.smoothed_trajectory()
+        i_s, i_r = associate(s_t, reference.t, max_diff=0.01)
+        ate_smoothed = ate(s_p[i_s], reference.p_WB[i_r])
+    bound = None
+    if ranges and config.estimator not in ("truth", "imu"):
+        ideal_f = np.einsum("nji,nj->ni", truth.R_WB, truth.a_WB - G_W)  # R_WBᵀ(a − g)
+        bound = position_bound(truth.t, truth.p_WB, truth.q_WB, truth.w_WB_B, ideal_f,
+                               np.array([z.t for z in ranges]), np.array([z.p_WA for z in ranges]),
+                               np.array([z.sigma for z in ranges]),
+                               getattr(estimator, "config", None) if isinstance(getattr(estimator, "config", None),
+                                                                                EskfConfig) else None)
 
     summary: dict[str, Any] = {
         "sequence": name,
@@ -229,6 +249,11 @@ def run_replay(config: ReplayConfig = ReplayConfig(), estimator: Estimator | Non
         "rpe_t_m": rel.translation_rmse_m,
         "rpe_r_deg": rel.rotation_rmse_deg,
         "rpe_delta": {"value": rel.delta, "unit": rel.delta_unit, "pairs": rel.n_pairs},
+        "ate_smoothed_m": ate_smoothed,
+        "bound_filter_m": None if bound is None else bound.filter_rms_m(),
+        "bound_smooth_m": None if bound is None else bound.smooth_rms_m(),
+        "nees_mean": nees_mean(est_t, est_cov, est_p, est_q, truth),
+        "gated_ranges": getattr(estimator, "n_rejected", None),
         "n_poses": len(i_est),
         "n_ranges": len(ranges),
         "range_sigma_m": range_sigma,
@@ -290,6 +315,22 @@ def stored_channels_for(path: str | os.PathLike, channel_model: str, motion: Mot
         raise ChannelFileError(f"{path}: its receiver is {offset[i]:.3f} m from the trajectory at "
                                f"t = {channels.t[i]:.3f} s (allowed {max_offset_m} m); is it for another sequence?")
     return channels
+
+
+def nees_mean(t: np.ndarray, cov: list[np.ndarray | None], p_WB: np.ndarray, q_WB: np.ndarray,
+              truth: Kinematics) -> float | None:
+    """Mean NEES of attitude + position (6 dof; a consistent estimator gives ≈ 6), or None without covariances.
+
+    The error is [δθ, δp] with q_true = q̂ ⊗ Exp(δθ) and p_true = p̂ + δp, against the [δθ, δp] block of
+    the estimator's covariance, at the estimates recorded on the truth's IMU ticks.
+    """
+    if not cov or any(c is None for c in cov) or len(t) != len(truth.t):
+        return None
+    c = np.array(cov)
+    idx = np.r_[0:3, 12:15]
+    block = c[:, idx][:, :, idx]
+    err = np.concatenate([quat_log(quat_mul(quat_conj(q_WB), truth.q_WB)), truth.p_WB - p_WB], axis=1)
+    return float(np.mean(np.einsum("ni,ni->n", err, np.linalg.solve(block, err[:, :, None])[:, :, 0])))
 
 
 def range_error_stats(ranges: list[RangeMeasurement], motion: Motion) -> dict[str, Any]:

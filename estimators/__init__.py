@@ -3,7 +3,8 @@
 Imports radio, numpy and scipy only (never mujoco or gymnasium).
 """
 
-from ._eskf import G_W, DeadReckoning, Eskf, EskfConfig, TruthEstimator
+from ._bound import PositionBound, position_bound
+from ._eskf import G_W, DeadReckoning, Eskf, EskfConfig, EskfPaper, TruthEstimator, transition
 from ._messages import GroundTruth, ImuSample, InitialState, Message, StateEstimate
 from ._metrics import (
     RelativePoseError,
@@ -27,7 +28,12 @@ def _imu(initial: InitialState, config: EskfConfig | None = None, **fields: floa
     return DeadReckoning(initial, config or EskfConfig(**fields))
 
 
+def _eskf_paper(initial: InitialState, config: EskfConfig | None = None, **fields: float) -> EskfPaper:
+    return EskfPaper(initial, config or EskfConfig(**{"joseph": False, "smoother": False, **fields}))
+
+
 register_estimator("eskf", _eskf)
+register_estimator("eskf-paper", _eskf_paper)
 register_estimator("imu", _imu)
 register_estimator("truth", TruthEstimator)
 
@@ -36,11 +42,13 @@ __all__ = [
     "DeadReckoning",
     "Eskf",
     "EskfConfig",
+    "EskfPaper",
     "Estimator",
     "GroundTruth",
     "ImuSample",
     "InitialState",
     "Message",
+    "PositionBound",
     "RelativePoseError",
     "StateEstimate",
     "TruthEstimator",
@@ -49,6 +57,7 @@ __all__ = [
     "ate_se3",
     "estimator_names",
     "make_estimator",
+    "position_bound",
     "quat_conj",
     "quat_exp",
     "quat_log",
@@ -60,5 +69,6 @@ __all__ = [
     "rot_to_quat",
     "rpe",
     "timing_stats",
+    "transition",
     "umeyama_se3",
 ]

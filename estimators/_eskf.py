@@ -14,6 +14,12 @@ sample is held over the interval that follows it; a range is applied at its exac
 sample propagates the filter up to it). Range update: h = ‖p − p_WA‖, H = [0₁ₓ₁₂, (p̂ − p_WA)ᵀ/d],
 one scalar update per range (sequential, relinearized), with the symmetric covariance form.
 Earth rotation is neglected (as in the paper).
+
+Offline, ``smoothed_trajectory()`` runs an error-state Rauch–Tung–Striebel pass over the range epochs
+(the filter records, per epoch, the predicted and updated state and covariance and the transition
+Φ since the previous epoch); the smoothed corrections between two epochs are blended linearly over
+the IMU ticks. ``EskfPaper`` keeps the paper's form (all ranges of an epoch in one vector update,
+P ← (I − KH)P, no gating) for comparison.
 """
 
 from __future__ import annotations
@@ -26,12 +32,41 @@ from toa5g.radio import RangeMeasurement
 
 from ._messages import GroundTruth, ImuSample, InitialState, Message, StateEstimate
 from ._registry import check_time
-from ._so3 import quat_mul_exp_single, quat_to_rot_single, skew
+from ._so3 import quat_conj, quat_log, quat_mul, quat_mul_exp_single, quat_to_rot_single, skew
 
 G_W = np.array([0.0, 0.0, -9.81])
 """Gravity in W [m/s²]."""
 
 TH, BG, V, BA, P = slice(0, 3), slice(3, 6), slice(6, 9), slice(9, 12), slice(12, 15)
+
+
+def transition(R_WB: np.ndarray, w: np.ndarray, a: np.ndarray, dt: float) -> np.ndarray:
+    """Φ = I + FΔt + ½(FΔt)² of the error state for attitude R_WB, ω̂ = ``w`` and â = ``a`` (both in B)."""
+    F = np.zeros((15, 15))
+    F[TH, TH] = -skew(w)
+    F[TH, BG] = -np.eye(3)
+    F[V, TH] = -R_WB @ skew(a)
+    F[V, BA] = -R_WB
+    F[P, V] = np.eye(3)
+    Fdt = F * dt
+    return np.eye(15) + Fdt + 0.5 * (Fdt @ Fdt)
+
+
+def process_noise_diagonal(config: EskfConfig) -> np.ndarray:
+    """(15,) continuous white-noise densities² per error component (isotropic: G Q_c Gᵀ needs no R)."""
+    qc = np.zeros(15)
+    qc[TH] = config.gyro_noise_density ** 2
+    qc[BG] = config.gyro_random_walk ** 2
+    qc[V] = config.accel_noise_density ** 2
+    qc[BA] = config.accel_random_walk ** 2
+    return qc
+
+
+def prior_covariance(config: EskfConfig) -> np.ndarray:
+    """(15, 15) diagonal prior covariance from the config's 1-sigma values."""
+    sig = np.repeat([config.sigma_theta0_rad, config.sigma_bg0_radps, config.sigma_v0_mps, config.sigma_ba0_mps2,
+                     config.sigma_p0_m], 3)
+    return np.diag(sig ** 2)
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -47,6 +82,8 @@ class EskfConfig:
         sigma_p0_m, sigma_v0_mps, sigma_theta0_rad, sigma_bg0_radps, sigma_ba0_mps2: 1-sigma of the
             prior on position, velocity, attitude, gyro bias and accelerometer bias.
         gate_chi2: reject a range whose normalized squared innovation exceeds this (None: keep all).
+        joseph: use the Joseph form P ← (I − KH)P(I − KH)ᵀ + KRKᵀ for the range update.
+        smoother: record the epochs needed by ``smoothed_trajectory()`` (a few kB per second).
     """
 
     gyro_noise_density: float = 4.0e-3
@@ -59,9 +96,13 @@ class EskfConfig:
     sigma_bg0_radps: float = 0.05
     sigma_ba0_mps2: float = 0.2
     gate_chi2: float | None = None
+    joseph: bool = True
+    smoother: bool = True
 
     def __post_init__(self) -> None:
         for name, value in vars(self).items():
+            if name in ("joseph", "smoother"):
+                continue
             if name == "gate_chi2":
                 if value is not None and not value > 0:
                     raise ValueError(f"gate_chi2 must be > 0 or None, got {value!r}")
@@ -81,38 +122,90 @@ class Eskf:
         self._v = initial.v_WB.copy()
         self._b_a = initial.b_a.copy()
         self._p = initial.p_WB.copy()
-        sig = np.repeat(
-            [config.sigma_theta0_rad, config.sigma_bg0_radps, config.sigma_v0_mps,
-             config.sigma_ba0_mps2, config.sigma_p0_m], 3
-        )
-        self._P = np.diag(sig**2)
-        # Continuous white-noise densities² per error block (isotropic, so G Q_c Gᵀ needs no R).
-        self._qc = np.zeros(15)
-        self._qc[TH] = config.gyro_noise_density**2
-        self._qc[BG] = config.gyro_random_walk**2
-        self._qc[V] = config.accel_noise_density**2
-        self._qc[BA] = config.accel_random_walk**2
+        self._P = prior_covariance(config)
+        self._qc = process_noise_diagonal(config)
         self._imu: tuple[np.ndarray, np.ndarray] | None = None
         self.n_rejected = 0
+        self.n_updates = 0
+        # smoother records: per epoch (t, x⁻, P⁻, x⁺, P⁺, Φ from the previous epoch) and per IMU tick (t, x)
+        self._phi_acc = np.eye(15)
+        self._epochs: list[list] = []
+        self._ticks_t: list[float] = []
+        self._ticks_x: list[np.ndarray] = []
+        self._ticks_epoch: list[int] = []
 
     # -- protocol -----------------------------------------------------------------------------
     def process(self, message: Message) -> None:
         """Propagate with an IMU sample or update with a range; other messages are ignored."""
         if isinstance(message, ImuSample):
             check_time(self._t, message.t, "IMU sample")
+            w, a = np.asarray(message.w_WB_B, float), np.asarray(message.aproper_WB_B, float)
+            if not (np.all(np.isfinite(w)) and np.all(np.isfinite(a))):
+                raise ValueError(f"IMU sample at t={message.t:.6f} s is not finite (gyro {w}, accel {a})")
             self._propagate_to(message.t)
-            self._imu = (np.asarray(message.w_WB_B, float), np.asarray(message.aproper_WB_B, float))
+            self._imu = (w, a)
+            if self.config.smoother:
+                self._ticks_t.append(self._t)
+                self._ticks_x.append(self._nominal())
+                self._ticks_epoch.append(len(self._epochs))
         elif isinstance(message, RangeMeasurement):
             check_time(self._t, message.t, "range")
+            if not (np.isfinite(message.range) and message.sigma > 0 and np.all(np.isfinite(message.p_WA))):
+                self.n_rejected += 1  # a NaN/inf range or a non-positive sigma carries no information
+                return
             self._propagate_to(message.t)
+            if self.config.smoother and (not self._epochs or self._epochs[-1][0] != self._t):
+                self._epochs.append([self._t, self._nominal(), self._P.copy(), None, None, self._phi_acc])
+                self._phi_acc = np.eye(15)
             self._update_range(message)
+            if self.config.smoother:
+                self._epochs[-1][3:5] = [self._nominal(), self._P.copy()]
 
     def estimate(self) -> StateEstimate:
         """The current state and its error covariance (copies)."""
         return StateEstimate(self._t, self._p.copy(), self._q.copy(), self._v.copy(),
                              self._b_g.copy(), self._b_a.copy(), self._P.copy())
 
+    def smoothed_trajectory(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(t, p_WB, q_WB) at every IMU tick after the RTS backward pass over the range epochs."""
+        if not self.config.smoother:
+            raise RuntimeError("this ESKF was built with smoother=False: nothing recorded to smooth")
+        if not self._ticks_t:
+            raise RuntimeError("no IMU samples processed yet: nothing to smooth")
+        n = len(self._epochs)
+        x_s = [None] * n  # smoothed nominal per epoch
+        to_post = [np.zeros(15)] * n  # x_s ⊖ x⁺ per epoch
+        to_pred = [np.zeros(15)] * n  # x_s ⊖ x⁻ per epoch
+        if n:
+            x_s[-1] = self._epochs[-1][3]
+            to_pred[-1] = _boxminus(x_s[-1], self._epochs[-1][1])
+        for k in range(n - 2, -1, -1):
+            _, _, _, x_post, p_post, _ = self._epochs[k]
+            _, _, p_pred1, _, _, phi1 = self._epochs[k + 1]
+            gain = np.linalg.solve(p_pred1, phi1 @ p_post).T  # C = P⁺ Φᵀ (P⁻)⁻¹ (P⁻ symmetric)
+            to_post[k] = gain @ to_pred[k + 1]
+            x_s[k] = _boxplus(x_post, to_post[k])
+            to_pred[k] = _boxminus(x_s[k], self._epochs[k][1])
+        t_epoch = np.array([e[0] for e in self._epochs])
+        out_p, out_q = [], []
+        for t, x, k in zip(self._ticks_t, self._ticks_x, self._ticks_epoch, strict=True):
+            if k == 0:  # before the first range epoch
+                corr = to_pred[0] if n else np.zeros(15)
+            elif k == n:  # after the last one: the filter's own prediction
+                corr = np.zeros(15)
+            else:  # between epoch k-1 (after its update) and epoch k (before its update)
+                alpha = (t - t_epoch[k - 1]) / (t_epoch[k] - t_epoch[k - 1])
+                corr = (1.0 - alpha) * to_post[k - 1] + alpha * to_pred[k]
+            y = _boxplus(x, corr)
+            out_p.append(y[12:15])
+            out_q.append(y[15:19])
+        return np.array(self._ticks_t), np.array(out_p), np.array(out_q)
+
     # -- internals ----------------------------------------------------------------------------
+    def _nominal(self) -> np.ndarray:
+        """(19,) [δθ placeholder (3), b_g, v, b_a, p, q] laid out like the error state plus q."""
+        return np.concatenate([np.zeros(3), self._b_g, self._v, self._b_a, self._p, self._q])
+
     def _propagate_to(self, t: float) -> None:
         dt = t - self._t
         if dt <= 0.0 or self._imu is None:
@@ -123,17 +216,11 @@ class Eskf:
         a = a_m - self._b_a
         R = self._R
         acc_W = R @ a + G_W
-        # Jacobian F (continuous) and Φ = I + FΔt + ½(FΔt)².
-        F = np.zeros((15, 15))
-        F[TH, TH] = -skew(w)
-        F[TH, BG] = -np.eye(3)
-        F[V, TH] = -R @ skew(a)
-        F[V, BA] = -R
-        F[P, V] = np.eye(3)
-        Fdt = F * dt
-        Phi = np.eye(15) + Fdt + 0.5 * (Fdt @ Fdt)
+        Phi = transition(R, w, a, dt)
         self._P = Phi @ self._P @ Phi.T
         self._P[np.diag_indices(15)] += self._qc * dt
+        if self.config.smoother:
+            self._phi_acc = Phi @ self._phi_acc
         # Nominal state (exact for constant ω and a over the interval in the body frame).
         self._p = self._p + self._v * dt + 0.5 * acc_W * dt * dt
         self._v = self._v + acc_W * dt
@@ -154,8 +241,14 @@ class Eskf:
             self.n_rejected += 1
             return
         K = PH / S
-        self._P = self._P - np.outer(K, PH)
+        if self.config.joseph:  # (I − KH)P(I − KH)ᵀ + K R Kᵀ, with H = [0 … uᵀ]
+            A = self._P - np.outer(K, PH)  # (I − KH)P
+            AH = A[:, P] @ u  # (I − KH)P Hᵀ
+            self._P = A - np.outer(AH, K) + (z.sigma ** 2) * np.outer(K, K)
+        else:
+            self._P = self._P - np.outer(K, PH)
         self._P = 0.5 * (self._P + self._P.T)
+        self.n_updates += 1
         self._inject(K * r)
 
     def _inject(self, dx: np.ndarray) -> None:
@@ -165,6 +258,62 @@ class Eskf:
         self._v = self._v + dx[V]
         self._b_a = self._b_a + dx[BA]
         self._p = self._p + dx[P]
+
+
+def _boxminus(x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """x ⊖ y in error coordinates [δθ (local), δb_g, δv, δb_a, δp] for (19,) nominal records."""
+    d = x[:15] - y[:15]
+    d[TH] = quat_log(quat_mul(quat_conj(y[15:19]), x[15:19]))
+    return d
+
+
+def _boxplus(x: np.ndarray, d: np.ndarray) -> np.ndarray:
+    """x ⊕ d: inject an error-state vector into a (19,) nominal record."""
+    y = x.copy()
+    y[3:15] += d[3:15]
+    y[15:19] = quat_mul_exp_single(x[15:19], d[TH])
+    return y
+
+
+class EskfPaper(Eskf):
+    """The paper's ESKF update: all ranges of one epoch in one vector update, P ← (I − KH)P, no gating.
+
+    Ranges of the same epoch are buffered and applied together when the next message (of a later time)
+    arrives, so ``estimate()`` stays free of side effects.
+    """
+
+    smoothed_trajectory = None  # the paper's filter has no smoother
+
+    def __init__(self, initial: InitialState, config: EskfConfig | None = None) -> None:
+        super().__init__(initial, config or EskfConfig(joseph=False, gate_chi2=None, smoother=False))
+        self._pending: list[RangeMeasurement] = []
+
+    def process(self, message: Message) -> None:
+        if self._pending and message.t > self._pending[0].t:
+            self._batch_update()
+        if isinstance(message, RangeMeasurement):
+            check_time(self._t, message.t, "range")
+            if not (np.isfinite(message.range) and message.sigma > 0):
+                self.n_rejected += 1
+                return
+            self._pending.append(message)
+            return
+        super().process(message)
+
+    def _batch_update(self) -> None:
+        zs, self._pending = self._pending, []
+        self._propagate_to(zs[0].t)
+        p_wa = np.array([z.p_WA for z in zs])
+        diff = self._p - p_wa
+        d = np.linalg.norm(diff, axis=1)
+        H = np.zeros((len(zs), 15))
+        H[:, P] = diff / d[:, None]
+        S = H @ self._P @ H.T + np.diag([z.sigma ** 2 for z in zs])
+        K = np.linalg.solve(S, H @ self._P).T
+        self._P = (np.eye(15) - K @ H) @ self._P
+        self._P = 0.5 * (self._P + self._P.T)
+        self.n_updates += len(zs)
+        self._inject(K @ (np.array([z.range for z in zs]) - d))
 
 
 class DeadReckoning(Eskf):

@@ -119,3 +119,46 @@ def test_truth_estimator_reports_truth():
     msgs, initial, kin = _scenario_stream(2.0)
     p = _run(make_estimator("truth", initial), msgs)
     assert np.allclose(p[1:], kin.p_WB[:-1], atol=1e-12)  # truth of a tick arrives after its IMU sample
+
+
+def test_rts_smoother_beats_the_filter_and_sits_near_its_bound():
+    from toa5g.estimators import position_bound
+
+    msgs, initial, kin = _scenario_stream(30.0, noise_free_imu=False)
+    config = EskfConfig(accel_noise_density=2e-3, gyro_noise_density=1.7e-4)
+    est = Eskf(initial, config)
+    online = _run(est, msgs)
+    t_s, p_s, q_s = est.smoothed_trajectory()
+    assert np.array_equal(t_s, kin.t) and p_s.shape == (len(kin.t), 3) and np.allclose(np.linalg.norm(q_s, axis=1), 1)
+    after = kin.t > 5.0
+    rms_f = np.sqrt(np.mean(np.sum((online - kin.p_WB)[after] ** 2, axis=1)))
+    rms_s = np.sqrt(np.mean(np.sum((p_s - kin.p_WB)[after] ** 2, axis=1)))
+    assert rms_s < 0.7 * rms_f
+    ranges = [m for m in msgs if isinstance(m, RangeMeasurement)]
+    f_B = np.einsum("nji,nj->ni", kin.R_WB, kin.a_WB - np.array([0, 0, -9.81]))
+    bound = position_bound(kin.t, kin.p_WB, kin.q_WB, kin.w_WB_B, f_B, np.array([z.t for z in ranges]),
+                           np.array([z.p_WA for z in ranges]), np.array([z.sigma for z in ranges]), config)
+    assert bound.smooth_rms_m(5.0) < bound.filter_rms_m(5.0)
+    assert 0.75 < rms_f / bound.filter_rms_m(5.0) < 1.3  # a correct filter sits on its bound
+    assert 0.75 < rms_s / bound.smooth_rms_m(5.0) < 1.3
+
+
+def test_eskf_paper_is_the_vector_update_of_the_same_model():
+    msgs, initial, _ = _scenario_stream(20.0, noise_free_imu=False)
+    a = _run(make_estimator("eskf", initial, joseph=False), msgs)
+    b = _run(make_estimator("eskf-paper", initial), msgs)
+    # the sequential update relinearizes after each range, the vector one does not: nearly the same answer
+    assert np.sqrt(np.mean(np.sum((a - b) ** 2, axis=1))) < 0.01
+    assert make_estimator("eskf-paper", initial).smoothed_trajectory is None
+
+
+def test_bad_imu_raises_and_bad_ranges_are_counted():
+    est = Eskf(InitialState(t=0.0, p_WB=np.zeros(3), q_WB=[1, 0, 0, 0]))
+    with pytest.raises(ValueError, match="not finite"):
+        est.process(ImuSample(0.1, np.array([0.0, np.nan, 0.0]), np.array([0, 0, 9.81])))
+    est.process(ImuSample(0.1, np.zeros(3), np.array([0, 0, 9.81])))
+    for bad in (RangeMeasurement(0.2, 0, np.array([5.0, 0, 0]), np.nan, 0.1),
+                RangeMeasurement(0.2, 0, np.array([5.0, 0, 0]), 5.0, 0.0)):
+        est.process(bad)
+    assert est.n_rejected == 2 and est.n_updates == 0
+    assert np.all(np.isfinite(est.estimate().p_WB))

@@ -108,3 +108,12 @@ def test_missing_channel_file_is_a_clear_error(capsys):
     with pytest.raises(SystemExit) as exc:
         main(["replay", "--radio", "signal", "--channel", "/no/such.npz"])
     assert exc.value.code == 2 and "no such file" in capsys.readouterr().err
+
+
+def test_summary_reports_smoothing_bounds_nees_and_gating():
+    s = run_replay(ReplayConfig(duration_s=30, radio="gaussian")).summary
+    assert s["ate_smoothed_m"] < s["ate_m"]
+    assert s["bound_smooth_m"] < s["bound_filter_m"] and s["ate_m"] < 2.0 * s["bound_filter_m"]
+    assert 1.0 < s["nees_mean"] < 20.0 and s["gated_ranges"] == 0
+    paper = run_replay(ReplayConfig(duration_s=30, radio="gaussian", estimator="eskf-paper")).summary
+    assert paper["ate_smoothed_m"] is None and paper["estimator"] == "eskf-paper"
