@@ -16,6 +16,7 @@ from ._metrics import (
     timing_stats,
     umeyama_se3,
 )
+from ._multilat import Multilateration, gauss_newton_fix
 from ._registry import Estimator, estimator_names, make_estimator, register_estimator
 from ._so3 import quat_conj, quat_exp, quat_log, quat_mul, quat_normalize, quat_to_rot, rot_to_quat
 
@@ -34,6 +35,7 @@ def _eskf_paper(initial: InitialState, config: EskfConfig | None = None, **field
 
 register_estimator("eskf", _eskf)
 register_estimator("eskf-paper", _eskf_paper)
+register_estimator("multilat", lambda initial: Multilateration(initial))
 register_estimator("imu", _imu)
 register_estimator("truth", TruthEstimator)
 
@@ -48,6 +50,7 @@ __all__ = [
     "ImuSample",
     "InitialState",
     "Message",
+    "Multilateration",
     "PositionBound",
     "RelativePoseError",
     "StateEstimate",
@@ -56,6 +59,7 @@ __all__ = [
     "ate",
     "ate_se3",
     "estimator_names",
+    "gauss_newton_fix",
     "make_estimator",
     "position_bound",
     "quat_conj",

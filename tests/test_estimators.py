@@ -162,3 +162,25 @@ def test_bad_imu_raises_and_bad_ranges_are_counted():
         est.process(bad)
     assert est.n_rejected == 2 and est.n_updates == 0
     assert np.all(np.isfinite(est.estimate().p_WB))
+
+
+def test_multilateration_fix_and_its_geometry_covariance():
+    from toa5g.estimators import gauss_newton_fix
+
+    layout = BsLayout.paper(5)
+    p_true = np.array([0.5, -1.0, 1.2])
+    d = np.linalg.norm(p_true - layout.p_WA, axis=1)
+    p, cov = gauss_newton_fix(np.zeros(3), layout.p_WA, d, np.full(5, 0.17))
+    assert np.allclose(p, p_true, atol=1e-6)
+    rng = np.random.default_rng(3)
+    fixes = np.array([gauss_newton_fix(p_true, layout.p_WA, d + rng.normal(0, 0.17, 5), np.full(5, 0.17))[0]
+                      for _ in range(2000)])
+    assert np.allclose(np.sqrt(np.diag(np.cov(fixes.T))), np.sqrt(np.diag(cov)), rtol=0.1)
+    assert 2.0 < np.sqrt(np.trace(cov)) / 0.17 < 3.0  # PDOP ≈ 2.5 in the room
+    assert np.sqrt(cov[2, 2]) > np.sqrt(cov[0, 0])  # every BS above the room: the vertical is the weak axis
+    assert gauss_newton_fix(np.zeros(3), layout.p_WA[:3], d[:3], np.full(3, 0.17)) is None
+    est = make_estimator("multilat", InitialState(t=0.0, p_WB=np.zeros(3), q_WB=[1, 0, 0, 0]))
+    for k in range(5):
+        est.process(RangeMeasurement(1.0, k, layout.p_WA[k], float(d[k]), 0.17))
+    est.process(ImuSample(1.1, np.zeros(3), np.zeros(3)))
+    assert np.allclose(est.estimate().p_WB, p_true, atol=1e-6)
