@@ -321,15 +321,19 @@ def nees_mean(t: np.ndarray, cov: list[np.ndarray | None], p_WB: np.ndarray, q_W
               truth: Kinematics) -> float | None:
     """Mean NEES of attitude + position (6 dof; a consistent estimator gives ≈ 6), or None without covariances.
 
+    Estimates without a covariance (e.g. a graph before its first solve) are skipped.
+
     The error is [δθ, δp] with q_true = q̂ ⊗ Exp(δθ) and p_true = p̂ + δp, against the [δθ, δp] block of
     the estimator's covariance, at the estimates recorded on the truth's IMU ticks.
     """
-    if not cov or any(c is None for c in cov) or len(t) != len(truth.t):
+    have = np.array([c is not None for c in cov])
+    if len(t) != len(truth.t) or not np.any(have):
         return None
-    c = np.array(cov)
+    c = np.array([x for x in cov if x is not None])
     idx = np.r_[0:3, 12:15]
     block = c[:, idx][:, :, idx]
-    err = np.concatenate([quat_log(quat_mul(quat_conj(q_WB), truth.q_WB)), truth.p_WB - p_WB], axis=1)
+    err = np.concatenate([quat_log(quat_mul(quat_conj(q_WB[have]), truth.q_WB[have])),
+                          truth.p_WB[have] - p_WB[have]], axis=1)
     return float(np.mean(np.einsum("ni,ni->n", err, np.linalg.solve(block, err[:, :, None])[:, :, 0])))
 
 

@@ -5,6 +5,7 @@ Imports radio, numpy and scipy only (never mujoco or gymnasium).
 
 from ._bound import PositionBound, position_bound
 from ._eskf import G_W, DeadReckoning, Eskf, EskfConfig, EskfPaper, TruthEstimator, transition
+from ._graph import FactorGraph, GraphConfig
 from ._messages import GroundTruth, ImuSample, InitialState, Message, StateEstimate
 from ._metrics import (
     RelativePoseError,
@@ -36,6 +37,13 @@ def _eskf_paper(initial: InitialState, config: EskfConfig | None = None, **field
 register_estimator("eskf", _eskf)
 register_estimator("eskf-paper", _eskf_paper)
 register_estimator("multilat", lambda initial: Multilateration(initial))
+
+
+def _graph(initial: InitialState, config: GraphConfig | None = None, **fields) -> FactorGraph:
+    return FactorGraph(initial, config or GraphConfig(**fields))
+
+
+register_estimator("graph", _graph)
 register_estimator("imu", _imu)
 register_estimator("truth", TruthEstimator)
 
@@ -46,6 +54,8 @@ __all__ = [
     "EskfConfig",
     "EskfPaper",
     "Estimator",
+    "FactorGraph",
+    "GraphConfig",
     "GroundTruth",
     "ImuSample",
     "InitialState",

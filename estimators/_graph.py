@@ -1,0 +1,362 @@
+"""GTSAM factor-graph fusion of IMU and ToA ranges (iSAM2 or an incremental fixed-lag smoother).
+
+Nodes hold (pose X, velocity V, IMU bias B). Consecutive nodes are joined by a ``CombinedImuFactor``
+(Forster preintegration with continuous-time densities; the bias random walk lives inside it).
+Node policies:
+
+* ``epochs`` (default): a node AT each range epoch (the IMU interval is split at the exact time), and
+  each range is a unary C++ factor: ``PseudorangeFactorArm`` on the node's pose with a per-node clock
+  variable pinned to 0 by a tight prior, so the graph stays banded and iSAM2's cost flat in time.
+* ``paper``: nodes at a fixed interval, each range attached to the temporally nearest node with a
+  ``RangeFactor3D`` to a BS landmark variable held by a tight prior (the paper's graph).
+
+``estimate_bs=True`` makes the BS positions landmark variables with loose priors (the paper's future
+work) in either policy. ``lag_s`` switches iSAM2 to ``IncrementalFixedLagSmoother``: bounded cost,
+and ``smoothed_trajectory()`` then returns each node as it was when it left the window (delayed by the
+lag). Robust range noise (Huber/Tukey) is an option. GTSAM is imported when a graph is built.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from toa5g.radio import RangeMeasurement
+
+from ._eskf import G_W, EskfConfig
+from ._messages import ImuSample, InitialState, Message, StateEstimate
+from ._registry import check_time
+from ._so3 import quat_mul_exp_single, quat_to_rot_single, rot_to_quat
+
+_CLOCK_SIGMA_S = 1e-12  # the per-node clock of the unary range factor is pinned to 0 (0.3 mm)
+_UNKNOWN_VAR = 1e6
+
+
+@dataclass(frozen=True, kw_only=True)
+class GraphConfig:
+    """Settings of the factor graph.
+
+    Args:
+        policy: ``epochs`` or ``paper`` (see the module docstring).
+        node_interval_s: node spacing of the ``paper`` policy [s].
+        lag_s: fixed-lag window [s] (None: full iSAM2 over the whole run).
+        robust: None, ``huber`` or ``tukey`` range noise; robust_k: its threshold [sigmas].
+        estimate_bs: BS positions as variables with priors of ``bs_prior_sigma_m``.
+        bs_prior_sigma_m: landmark prior sigma [m] (the paper's tight prior when not estimating).
+        integration_sigma: preintegration integration-noise sigma (≥ 1e-7 keeps the first solve determinate).
+        relinearize_threshold, relinearize_skip: iSAM2 parameters.
+        covariance: compute the newest node's marginal covariance after each update (for NEES).
+        imu: noise densities and prior spread, shared with the ESKF.
+    """
+
+    policy: str = "epochs"
+    node_interval_s: float = 0.2
+    lag_s: float | None = None
+    robust: str | None = None
+    robust_k: float = 1.345
+    estimate_bs: bool = False
+    bs_prior_sigma_m: float = 1e-3
+    integration_sigma: float = 1e-4
+    relinearize_threshold: float = 0.1
+    relinearize_skip: int = 10
+    covariance: bool = True
+    imu: EskfConfig = field(default_factory=EskfConfig)
+
+    def __post_init__(self) -> None:
+        if self.policy not in ("epochs", "paper"):
+            raise ValueError(f"graph policy must be 'epochs' or 'paper', got {self.policy!r}")
+        if self.robust not in (None, "huber", "tukey"):
+            raise ValueError(f"robust must be None, 'huber' or 'tukey', got {self.robust!r}")
+        for name in ("node_interval_s", "robust_k", "bs_prior_sigma_m", "integration_sigma"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value > 0):
+                raise ValueError(f"GraphConfig.{name} must be a finite number > 0, got {value!r}")
+        if self.lag_s is not None and not self.lag_s > 0:
+            raise ValueError(f"lag_s must be > 0 s or None, got {self.lag_s!r}")
+
+
+class FactorGraph:
+    """IMU + range factor graph solved incrementally (the ``graph`` estimator)."""
+
+    def __init__(self, initial: InitialState, config: GraphConfig | None = None) -> None:
+        import gtsam  # heavy: only when a graph is built
+
+        self._gtsam = gtsam
+        self.config = config = config or GraphConfig()
+        imu = config.imu
+        params = gtsam.PreintegrationCombinedParams.MakeSharedU(-G_W[2])
+        params.setGyroscopeCovariance(imu.gyro_noise_density ** 2 * np.eye(3))
+        params.setAccelerometerCovariance(imu.accel_noise_density ** 2 * np.eye(3))
+        params.setBiasOmegaCovariance(imu.gyro_random_walk ** 2 * np.eye(3))
+        params.setBiasAccCovariance(imu.accel_random_walk ** 2 * np.eye(3))
+        params.setIntegrationCovariance(config.integration_sigma ** 2 * np.eye(3))
+        self._params = params
+        isam_params = gtsam.ISAM2Params()
+        isam_params.setRelinearizeThreshold(config.relinearize_threshold)
+        isam_params.relinearizeSkip = config.relinearize_skip
+        if config.lag_s is None:
+            self._solver = gtsam.ISAM2(isam_params)
+        else:
+            self._solver = gtsam.IncrementalFixedLagSmoother(config.lag_s, isam_params)
+        self._t = float(initial.t)
+        bias = gtsam.imuBias.ConstantBias(initial.b_a, initial.b_g)
+        self._pim = gtsam.PreintegratedCombinedMeasurements(params, bias)
+        self._imu: tuple[np.ndarray, np.ndarray] | None = None
+        self._t_integrated = self._t
+        self._samples: list[tuple[float, np.ndarray, np.ndarray]] = []
+        self._node_t: list[float] = []
+        self._node_est: list[tuple] = []  # (pose, velocity, bias) per node: newest solve that saw it
+        self._graph = gtsam.NonlinearFactorGraph()
+        self._values = gtsam.Values()
+        self._stamps: dict[int, float] = {}
+        self._waiting: list[RangeMeasurement] = []  # paper policy: ranges whose nearest node is not built yet
+        self._landmarks: dict[tuple[float, float, float], int] = {}
+        self._clocks: set[int] = set()
+        self._node_sample: list[int] = []  # len(self._samples) when each node was created
+        self._newest_cov: np.ndarray | None = None
+        self.n_rejected = 0
+        self.update_s: list[float] = []
+        self._add_first_node(initial, bias)
+
+    # -- protocol -----------------------------------------------------------------------------
+    def process(self, message: Message) -> None:
+        """Integrate an IMU sample, or attach a range; solves when a later message closes an epoch."""
+        check_time(self._t, message.t, type(message).__name__)
+        if self._graph.size() and message.t > self._node_t[-1]:
+            self._solve()
+        if isinstance(message, ImuSample):
+            w, a = np.asarray(message.w_WB_B, float), np.asarray(message.aproper_WB_B, float)
+            if not (np.all(np.isfinite(w)) and np.all(np.isfinite(a))):
+                raise ValueError(f"IMU sample at t={message.t:.6f} s is not finite (gyro {w}, accel {a})")
+            self._advance(message.t)
+            self._imu = (w, a)
+            self._samples.append((float(message.t), w, a))
+        elif isinstance(message, RangeMeasurement):
+            if not (np.isfinite(message.range) and message.sigma > 0 and np.all(np.isfinite(message.p_WA))):
+                self.n_rejected += 1
+                return
+            self._advance(message.t)
+            self._attach(message)
+        self._t = float(message.t)
+
+    def estimate(self) -> StateEstimate:
+        """The newest node's solution predicted to the current time with the IMU since."""
+        pose, vel, bias = self._node_est[-1]
+        nav = self._pim.predict(self._gtsam.NavState(pose, vel), bias)
+        return StateEstimate(self._t_integrated, np.array(nav.position()), rot_to_quat(nav.attitude().matrix()),
+                             np.array(nav.velocity()), np.array(bias.gyroscope()), np.array(bias.accelerometer()),
+                             None if self._newest_cov is None else self._newest_cov.copy())
+
+    def smoothed_trajectory(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(t, p_WB, q_WB) at every IMU sample: the smoothed nodes, the IMU integrated from each."""
+        if self._graph.size():
+            self._solve()
+        if self.config.lag_s is None:
+            self._refresh_nodes(range(len(self._node_t)))
+        t_nodes = np.array(self._node_t)
+        out_t, out_p, out_q = [], [], []
+        k_cur, state = -1, None
+        for i, (t, _, _) in enumerate(self._samples):
+            k = int(np.searchsorted(t_nodes, t, side="right")) - 1
+            if k != k_cur:  # restart from the node at or before this sample
+                pose, vel, bias = self._node_est[k]
+                state = [t_nodes[k], np.array(pose.translation()), np.array(vel),
+                         rot_to_quat(pose.rotation().matrix()), np.array(bias.gyroscope()),
+                         np.array(bias.accelerometer())]
+                k_cur = k
+                j = i - 1  # the sample held over the node's time
+                if j >= 0 and self._samples[j][0] < state[0]:
+                    _hold(state, self._samples[j][1], self._samples[j][2], t)
+                else:
+                    state[0] = t
+            else:
+                _hold(state, self._samples[i - 1][1], self._samples[i - 1][2], t)
+            out_t.append(t)
+            out_p.append(state[1].copy())
+            out_q.append(state[3].copy())
+        return np.array(out_t), np.array(out_p), np.array(out_q)
+
+    # -- internals ----------------------------------------------------------------------------
+    def _add_first_node(self, initial: InitialState, bias) -> None:
+        g, imu = self._gtsam, self.config.imu
+        from gtsam.symbol_shorthand import B, V, X
+
+        pose = g.Pose3(g.Rot3(quat_to_rot_single(initial.q_WB)), initial.p_WB)
+        sig_pose = np.r_[np.full(3, imu.sigma_theta0_rad), np.full(3, imu.sigma_p0_m)]
+        self._graph.add(g.PriorFactorPose3(X(0), pose, g.noiseModel.Diagonal.Sigmas(sig_pose)))
+        self._graph.add(g.PriorFactorVector(V(0), initial.v_WB, g.noiseModel.Isotropic.Sigma(3, imu.sigma_v0_mps)))
+        sig_bias = np.r_[np.full(3, imu.sigma_ba0_mps2), np.full(3, imu.sigma_bg0_radps)]
+        self._graph.add(g.PriorFactorConstantBias(B(0), bias, g.noiseModel.Diagonal.Sigmas(sig_bias)))
+        self._values.insert(X(0), pose)
+        self._values.insert(V(0), initial.v_WB)
+        self._values.insert(B(0), bias)
+        for key in (X(0), V(0), B(0)):
+            self._stamps[key] = self._t
+        self._node_t.append(self._t)
+        self._node_sample.append(0)
+        self._node_est.append((pose, initial.v_WB.copy(), bias))
+
+    def _integrate_to(self, t: float) -> None:
+        dt = t - self._t_integrated
+        if dt > 0 and self._imu is not None:
+            w, a = self._imu
+            self._pim.integrateMeasurement(a, w, dt)  # accelerometer first
+        self._t_integrated = max(self._t_integrated, t)
+
+    def _advance(self, t: float) -> None:
+        """Integrate the held IMU sample up to ``t``, creating paper-policy nodes on the way."""
+        if self.config.policy == "paper":
+            step = self.config.node_interval_s
+            while self._node_t[-1] + step <= t + 1e-12:
+                t_node = self._node_t[-1] + step
+                self._integrate_to(t_node)
+                self._add_node(t_node)
+                self._attach_waiting()
+        self._integrate_to(t)
+
+    def _add_node(self, t: float) -> None:
+        g = self._gtsam
+        from gtsam.symbol_shorthand import B, V, X
+
+        i = len(self._node_t)
+        pose, vel, bias = self._node_est[-1]
+        nav = self._pim.predict(g.NavState(pose, vel), bias)
+        self._graph.add(g.CombinedImuFactor(X(i - 1), V(i - 1), X(i), V(i), B(i - 1), B(i), self._pim))
+        self._values.insert(X(i), nav.pose())
+        self._values.insert(V(i), nav.velocity())
+        self._values.insert(B(i), bias)
+        for key in (X(i), V(i), B(i)):
+            self._stamps[key] = t
+        self._node_t.append(t)
+        self._node_sample.append(len(self._samples))
+        self._node_est.append((nav.pose(), np.array(nav.velocity()), bias))
+        self._pim.resetIntegrationAndSetBias(bias)
+
+    def _noise(self, sigma: float):
+        g = self._gtsam
+        base = g.noiseModel.Isotropic.Sigma(1, sigma)
+        if self.config.robust is None:
+            return base
+        est = (g.noiseModel.mEstimator.Huber if self.config.robust == "huber" else g.noiseModel.mEstimator.Tukey)
+        return g.noiseModel.Robust.Create(est.Create(self.config.robust_k), base)
+
+    def _attach(self, z: RangeMeasurement) -> None:
+        if self.config.policy == "epochs":
+            if z.t > self._node_t[-1]:
+                self._add_node(z.t)
+            self._add_range(len(self._node_t) - 1, z)
+            return
+        nearest_is_last = z.t - self._node_t[-1] <= 0.5 * self.config.node_interval_s
+        if nearest_is_last:
+            self._add_range(len(self._node_t) - 1, z)
+        else:
+            self._waiting.append(z)
+
+    def _attach_waiting(self) -> None:
+        waiting, self._waiting = self._waiting, []
+        for z in waiting:
+            self._add_range(len(self._node_t) - 1, z)
+
+    def _add_range(self, i: int, z: RangeMeasurement) -> None:
+        g = self._gtsam
+        from gtsam.symbol_shorthand import C, L, X
+
+        p_wa = np.asarray(z.p_WA, float)
+        if self.config.policy == "paper" or self.config.estimate_bs:
+            if tuple(p_wa) not in self._landmarks:  # a new BS: its variable and prior
+                key = self._landmarks[tuple(p_wa)] = len(self._landmarks)
+                self._graph.add(g.PriorFactorPoint3(L(key), p_wa,
+                                                    g.noiseModel.Isotropic.Sigma(3, self.config.bs_prior_sigma_m)))
+                self._values.insert(L(key), p_wa)
+            key = self._landmarks[tuple(p_wa)]
+            self._graph.add(g.RangeFactor3D(X(i), L(key), z.range, self._noise(z.sigma)))
+            self._stamps[L(key)] = z.t  # landmarks stay in the fixed-lag window
+        else:
+            if i not in self._clocks:
+                self._graph.add(g.PriorFactorDouble(C(i), 0.0, g.noiseModel.Isotropic.Sigma(1, _CLOCK_SIGMA_S)))
+                self._values.insert(C(i), 0.0)
+                self._stamps[C(i)] = self._node_t[i]
+                self._clocks.add(i)
+            self._graph.add(g.PseudorangeFactorArm(X(i), C(i), z.range, p_wa, np.zeros(3), 0.0,
+                                                   self._noise(z.sigma)))
+
+    def _solve(self) -> None:
+        g = self._gtsam
+        from gtsam.symbol_shorthand import X
+
+        start = time.perf_counter()
+        if self.config.lag_s is None:
+            self._solver.update(self._graph, self._values)
+        else:
+            stamps = g.FixedLagSmootherKeyTimestampMap()
+            for key, t in self._stamps.items():
+                stamps.insert((key, t))
+            self._solver.update(self._graph, self._values, stamps)
+        self.update_s.append(time.perf_counter() - start)
+        self._graph = g.NonlinearFactorGraph()
+        self._values = g.Values()
+        t_newest = self._node_t[-1]
+        lag = self.config.lag_s
+        if lag is None:
+            self._refresh_nodes([len(self._node_t) - 1])
+        else:
+            self._refresh_nodes([i for i, t in enumerate(self._node_t) if t >= t_newest - lag])
+        self._stamps = {key: t for key, t in self._stamps.items() if lag is not None and t >= t_newest - lag}
+        for key in list(self._landmark_keys()):
+            self._stamps[key] = t_newest
+        newest = len(self._node_t) - 1
+        self._pim.resetIntegrationAndSetBias(self._node_est[newest][2])
+        self._reintegrate_since(newest)
+        if self.config.covariance:
+            cov_pose = self._solver.marginalCovariance(X(newest))  # tangent [δθ (B), δt (B)]
+            rot = self._node_est[newest][0].rotation().matrix()
+            cov = np.diag(np.full(15, _UNKNOWN_VAR))
+            jac = np.zeros((6, 6))
+            jac[:3, :3] = np.eye(3)
+            jac[3:, 3:] = rot  # δp_W = R δt_B
+            block = jac @ cov_pose @ jac.T
+            idx = np.r_[0:3, 12:15]
+            cov[np.ix_(idx, idx)] = block
+            self._newest_cov = cov
+
+    def _landmark_keys(self):
+        from gtsam.symbol_shorthand import L
+
+        return (L(k) for k in self._landmarks.values())
+
+    def _refresh_nodes(self, nodes) -> None:
+        from gtsam.symbol_shorthand import B, V, X
+
+        s = self._solver
+        for i in nodes:
+            self._node_est[i] = (s.calculateEstimatePose3(X(i)), np.array(s.calculateEstimateVector(V(i))),
+                                 s.calculateEstimateConstantBias(B(i)))
+
+    def _reintegrate_since(self, node: int) -> None:
+        """Rebuild the preintegration from node ``node`` to now with its new bias estimate."""
+        t_end, t_now = self._t_integrated, self._node_t[node]
+        first = self._node_sample[node]
+        held = self._samples[first - 1][1:] if first > 0 else None  # the sample held over the node's time
+        for t, w, a in self._samples[first:]:
+            if held is not None and t > t_now:
+                self._pim.integrateMeasurement(held[1], held[0], t - t_now)
+            t_now, held = max(t_now, t), (w, a)
+        if held is not None and t_end > t_now:
+            self._pim.integrateMeasurement(held[1], held[0], t_end - t_now)
+        self._t_integrated = t_end
+
+
+def _hold(state: list, w_m: np.ndarray, a_m: np.ndarray, t: float) -> None:
+    """Integrate the nominal state [t, p, v, q, b_g, b_a] with a held IMU sample up to ``t``."""
+    dt = t - state[0]
+    if dt <= 0:
+        return
+    rot = quat_to_rot_single(state[3])
+    acc = rot @ (a_m - state[5]) + G_W
+    state[1] = state[1] + state[2] * dt + 0.5 * acc * dt * dt
+    state[2] = state[2] + acc * dt
+    state[3] = quat_mul_exp_single(state[3], (w_m - state[4]) * dt)
+    state[0] = t
