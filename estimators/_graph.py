@@ -46,7 +46,7 @@ class GraphConfig:
         robust: None, ``huber`` or ``tukey`` range noise; robust_k: its threshold [sigmas].
         estimate_bs: BS positions as variables with priors of ``bs_prior_sigma_m``.
         bs_prior_sigma_m: landmark prior sigma [m] (the paper's tight prior when not estimating).
-        integration_sigma: preintegration integration-noise sigma (≥ 1e-7 keeps the first solve determinate).
+        integration_sigma: preintegration integration-noise sigma (its square ≥ 1e-7 keeps the solves determinate).
         relinearize_threshold, relinearize_skip: iSAM2 parameters.
         covariance: compute the newest node's marginal covariance after each update (for NEES).
         imu: noise densities and prior spread, shared with the ESKF.
@@ -59,7 +59,7 @@ class GraphConfig:
     robust_k: float = 1.345
     estimate_bs: bool = False
     bs_prior_sigma_m: float = 1e-3
-    integration_sigma: float = 1e-4
+    integration_sigma: float = 1e-3
     relinearize_threshold: float = 0.1
     relinearize_skip: int = 10
     covariance: bool = True
@@ -178,6 +178,14 @@ class FactorGraph:
             out_p.append(state[1].copy())
             out_q.append(state[3].copy())
         return np.array(out_t), np.array(out_p), np.array(out_q)
+
+    def bs_positions(self) -> dict[tuple[float, float, float], np.ndarray]:
+        """Estimated BS positions (landmark policies), keyed by the position the ranges carried."""
+        from gtsam.symbol_shorthand import L
+
+        if self._graph.size():
+            self._solve()
+        return {p: np.array(self._solver.calculateEstimatePoint3(L(k))) for p, k in self._landmarks.items()}
 
     # -- internals ----------------------------------------------------------------------------
     def _add_first_node(self, initial: InitialState, bias) -> None:

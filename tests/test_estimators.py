@@ -70,7 +70,7 @@ def test_bad_configs_and_priors_raise():
         InitialState(t=0.0, p_WB=[0, np.nan, 0], q_WB=[1, 0, 0, 0])
 
 
-@pytest.mark.parametrize("name", ["eskf", "imu", "truth"])
+@pytest.mark.parametrize("name", ["eskf", "eskf-paper", "imu", "truth", "graph", "multilat"])
 def test_out_of_order_data_raises(name):
     est = make_estimator(name, InitialState(t=0.0, p_WB=np.zeros(3), q_WB=[1, 0, 0, 0]))
     est.process(ImuSample(1.0, np.zeros(3), np.array([0, 0, 9.81])))
@@ -89,7 +89,7 @@ def test_real_estimators_ignore_ground_truth():
     msgs, initial, _ = _scenario_stream(5.0)
     nan_msgs = [GroundTruth(m.t, m.p_WB * np.nan, m.q_WB * np.nan, m.v_WB * np.nan)
                 if isinstance(m, GroundTruth) else m for m in msgs]
-    for name in ("eskf", "imu"):
+    for name in ("eskf", "eskf-paper", "imu", "graph", "multilat"):
         a = _run(make_estimator(name, initial), msgs)
         b = _run(make_estimator(name, initial), nan_msgs)
         assert np.array_equal(a, b)
@@ -184,3 +184,65 @@ def test_multilateration_fix_and_its_geometry_covariance():
         est.process(RangeMeasurement(1.0, k, layout.p_WA[k], float(d[k]), 0.17))
     est.process(ImuSample(1.1, np.zeros(3), np.zeros(3)))
     assert np.allclose(est.estimate().p_WB, p_true, atol=1e-6)
+
+
+def _rms(p, kin, after=5.0):
+    keep = kin.t > after
+    return np.sqrt(np.mean(np.sum((p - kin.p_WB)[keep] ** 2, axis=1)))
+
+
+def test_graph_matches_the_eskf_online_and_smoothed():
+    msgs, initial, kin = _scenario_stream(30.0, noise_free_imu=False)
+    config = EskfConfig(accel_noise_density=2e-3, gyro_noise_density=1.7e-4)
+    eskf, graph = Eskf(initial, config), make_estimator("graph", initial, imu=config)
+    on_e, on_g = _run(eskf, msgs), _run(graph, msgs)
+    assert _rms(on_g, kin) == pytest.approx(_rms(on_e, kin), rel=0.15)
+    sm_e, sm_g = eskf.smoothed_trajectory()[1], graph.smoothed_trajectory()[1]
+    assert _rms(sm_g, kin) == pytest.approx(_rms(sm_e, kin), rel=0.15) and _rms(sm_g, kin) < 0.7 * _rms(on_g, kin)
+    assert len(graph.update_s) == 150  # one solve per range epoch (5 Hz x 30 s)
+
+
+@pytest.mark.parametrize("options", [{"policy": "paper", "node_interval_s": 0.1}, {"lag_s": 2.0}])
+def test_graph_policies_and_fixed_lag_track(options):
+    msgs, initial, kin = _scenario_stream(30.0, noise_free_imu=False)
+    config = EskfConfig(accel_noise_density=2e-3, gyro_noise_density=1.7e-4)
+    graph = make_estimator("graph", initial, imu=config, **options)
+    online = _run(graph, msgs)
+    t_s, p_s, _ = graph.smoothed_trajectory()
+    assert np.array_equal(t_s, kin.t)
+    assert _rms(online, kin) < 0.3 and _rms(p_s, kin) < _rms(online, kin)
+
+
+def test_graph_robust_noise_resists_an_outlier_range():
+    msgs, initial, kin = _scenario_stream(20.0, noise_free_imu=False)
+    first = next(i for i, m in enumerate(msgs) if isinstance(m, RangeMeasurement) and m.t > 10.0)
+    z = msgs[first]
+    bad = [*msgs[:first], RangeMeasurement(z.t, z.bs_id, z.p_WA, z.range + 15.0, z.sigma), *msgs[first + 1:]]
+    config = EskfConfig(accel_noise_density=2e-3, gyro_noise_density=1.7e-4)
+    errs = {}
+    for robust in (None, "huber"):
+        g = make_estimator("graph", initial, imu=config, robust=robust)
+        _run(g, bad)
+        errs[robust] = _rms(g.smoothed_trajectory()[1], kin)
+    assert errs["huber"] < 0.5 * errs[None]
+
+
+def test_graph_estimates_an_uncertain_bs_position():
+    msgs, initial, _ = _scenario_stream(60.0, noise_free_imu=False)  # 30 s: 0.58 -> 0.60 m, 60 s: -> 0.11 m
+    true_bs1 = BsLayout.paper(5).p_WA[0]
+    wrong = true_bs1 + np.array([0.4, -0.3, 0.3])
+    moved = [RangeMeasurement(m.t, m.bs_id, wrong, m.range, m.sigma) if isinstance(m, RangeMeasurement)
+             and m.bs_id == 0 else m for m in msgs]
+    config = EskfConfig(accel_noise_density=2e-3, gyro_noise_density=1.7e-4)
+    g = make_estimator("graph", initial, imu=config, estimate_bs=True, bs_prior_sigma_m=1.0)
+    _run(g, moved)
+    est = g.bs_positions()[tuple(wrong)]
+    assert np.linalg.norm(est - true_bs1) < 0.4 * np.linalg.norm(wrong - true_bs1)
+
+
+def test_graph_config_validation():
+    from toa5g.estimators import GraphConfig
+
+    for bad, match in (({"policy": "nearest"}, "policy"), ({"robust": "cauchy"}, "robust"), ({"lag_s": 0.0}, "lag_s")):
+        with pytest.raises(ValueError, match=match):
+            GraphConfig(**bad)
