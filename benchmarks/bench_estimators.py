@@ -1,0 +1,94 @@
+"""Estimator cost: ESKF predict/update, the paper's vector-update ESKF, GTSAM iSAM2 and fixed-lag updates.
+
+A built-in Lissajous flight (simulated IMU with vibration, mmMAGIC quantized ranges, 5 BS at 5 Hz)
+is fed to each estimator; the medians are printed beside the paper's timings, and the graph's
+per-update cost is compared between the first and the last minute of the flight (flat = bounded).
+
+    python benchmarks/bench_estimators.py [--quick] [--minutes 10]
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import numpy as np
+from _common import machine_line
+
+from toa5g.env import ImuNoiseModel, QuadrotorPhysics, VibrationModel, builtin_motion
+from toa5g.estimators import InitialState, make_estimator
+from toa5g.radio import BsLayout, RangeMeasurement, RangeModel, simulate_ranges
+
+PAPER_ESKF_MS = 0.39  # per predict + update cycle, V101 (paper_timing.csv)
+PAPER_GRAPH_MS = 3.08  # per optimization, V101
+
+
+def flight(duration_s: float, seed: int = 0) -> tuple[list, InitialState]:
+    """Time-ordered IMU + range messages of a built-in flight, and its prior."""
+    rng = np.random.default_rng(seed)
+    motion = builtin_motion("lissajous", duration_s)
+    t = np.arange(motion.t_start, motion.t_end, 0.005)
+    kin = motion.evaluate(t)
+    imu, _ = ImuNoiseModel(vibration=VibrationModel()).apply(QuadrotorPhysics().ideal_imu(kin), rng)
+    t_toa = np.arange(motion.t_start, motion.t_end, 0.2)
+    ranges = simulate_ranges(t_toa, motion.evaluate(t_toa).p_WB, BsLayout.paper(5), "mmmagic", RangeModel(), rng)
+    msgs = sorted([(s.t, 0, s) for s in imu.samples()] + [(z.t, 2, z) for z in ranges], key=lambda m: m[:2])
+    return [m for _, _, m in msgs], InitialState(t=t[0], p_WB=kin.p_WB[0], q_WB=kin.q_WB[0], v_WB=kin.v_WB[0])
+
+
+def timed_run(name: str, msgs: list, initial: InitialState, **options) -> dict[str, np.ndarray]:
+    """Per-IMU-sample predict times, per-epoch update times and the graph's own solve times.
+
+    An epoch's update time is the time of its ranges plus the excess (over the median predict) of the
+    message that follows them: estimators that defer work to the next message are charged for it.
+    """
+    est = make_estimator(name, initial, **options)
+    clock = time.perf_counter
+    dt = np.empty(len(msgs))
+    for i, m in enumerate(msgs):
+        start = clock()
+        est.process(m)
+        dt[i] = clock() - start
+    is_range = np.array([isinstance(m, RangeMeasurement) for m in msgs])
+    predict = dt[~is_range]
+    closes = np.flatnonzero(is_range[:-1] & ~is_range[1:]) + 1  # first message after an epoch's ranges
+    epoch = np.add.reduceat(np.where(is_range, dt, 0.0), np.flatnonzero(is_range & ~np.r_[False, is_range[:-1]]))
+    epoch = epoch[:len(closes)] + np.maximum(dt[closes] - np.median(predict), 0.0)
+    return {"predict": predict, "epoch": epoch, "solve": np.array(getattr(est, "update_s", []))}
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--quick", action="store_true", help="short flight (CI smoke)")
+    parser.add_argument("--minutes", type=float, default=10.0, help="length of the growth test flight")
+    args = parser.parse_args()
+    short_s, long_s = (20.0, 60.0) if args.quick else (60.0, 60.0 * args.minutes)
+    print("# estimator cost, built-in Lissajous, sim IMU, mmMAGIC quantized ranges, 5 BS at 5 Hz; medians")
+    print(f"# {machine_line()}")
+    msgs, initial = flight(short_s)
+    n_epochs = sum(isinstance(m, RangeMeasurement) for m in msgs) // 5
+    print(f"\n{'estimator':24s} {'predict µs':>11s} {'update µs (5 ranges)':>21s} {'predict + update µs':>20s}"
+          f" {'paper cycle µs':>15s}")
+    for name in ("eskf", "eskf-paper"):
+        t = timed_run(name, msgs, initial)
+        pred, upd = np.median(t["predict"]) * 1e6, np.median(t["epoch"]) * 1e6
+        print(f"{name:24s} {pred:11.1f} {upd:21.1f} {pred + upd:20.1f} {PAPER_ESKF_MS * 1e3:15.0f}")
+    print(f"\n{'graph':24s} {'solve ms median':>16s} {'p95 ms':>8s} {'solves':>7s} {'paper ms':>9s}")
+    for label, options in (("iSAM2, nodes at epochs", {}), ("iSAM2, paper policy", {"policy": "paper"}),
+                           ("fixed-lag 2 s", {"lag_s": 2.0})):
+        s = timed_run("graph", msgs, initial, **options)["solve"]
+        print(f"{label:24s} {np.median(s) * 1e3:16.3f} {np.percentile(s, 95) * 1e3:8.3f} {len(s):7d} "
+              f"{PAPER_GRAPH_MS:9.2f}")
+    print(f"# {n_epochs} range epochs in {short_s:g} s")
+
+    msgs, initial = flight(long_s)
+    print(f"\n# growth over a {long_s / 60:g}-minute flight: median solve of the first and the last minute")
+    print(f"{'graph':24s} {'first min ms':>13s} {'last min ms':>12s} {'growth':>8s}")
+    for label, options in (("fixed-lag 2 s", {"lag_s": 2.0}), ("iSAM2, nodes at epochs", {})):
+        s = timed_run("graph", msgs, initial, **options)["solve"]
+        first, last = np.median(s[:300]) * 1e3, np.median(s[-300:]) * 1e3
+        print(f"{label:24s} {first:13.3f} {last:12.3f} {100 * (last / first - 1):+7.0f}%")
+
+
+if __name__ == "__main__":
+    main()
