@@ -38,8 +38,8 @@ def test_paper_table_example_with_the_signal_radio(tmp_path, euroc_dir, quadriga
     argv = ["--euroc", str(euroc_dir), "--quadriga", str(quadriga_file("V1_01_easy", "mmmagic").parents[1]),
             "--sequences", "V1_01_easy", "--imu", "real", "--scenarios", "mmmagic", "--bs", "5", "--radio", "signal",
             "--detectors", "refined", "--out", str(tmp_path / "e.jsonl")]
-    (row,) = _load("paper_eskf_table").main(argv)
+    (row,) = _load("paper_table").main(argv)
     assert row["detector"] == "refined" and row["ate_m"] < 0.05
     assert "signal/refined/quadriga" in capsys.readouterr().out
-    (again,) = _load("paper_eskf_table").main(argv)  # a rerun reads the finished row back
+    (again,) = _load("paper_table").main(argv)  # a rerun reads the finished row back
     assert again == row and len((tmp_path / "e.jsonl").read_text().splitlines()) == 1

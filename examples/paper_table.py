@@ -1,8 +1,11 @@
-"""The paper's ESKF table on EuRoC: every scenario × 2..5 BS, our ESKF next to the paper's rows.
+"""The paper's results table on EuRoC: every scenario × 2..5 BS, our estimators next to the paper's rows.
 
-    python examples/paper_eskf_table.py --euroc DIR [--imu real sim] [--out results/eskf_table.jsonl]
-    python examples/paper_eskf_table.py --radio signal --detectors paper refined --channel quadriga \
-        --scenarios mmmagic --bs 5 --out results/eskf_signal.jsonl
+    python examples/paper_table.py --euroc DIR [--imu real sim] [--estimators eskf graph] [--out results/table.jsonl]
+    python examples/paper_table.py --radio signal --detectors paper refined --channel quadriga \
+        --scenarios mmmagic --bs 5 --out results/signal.jsonl
+
+Columns: online ATE (the estimate as it ran), smoothed ATE (RTS pass / graph smoothing), and the
+posterior Cramér–Rao bounds (filtering, smoothing) of the run, beside the paper's ESKF and graph ATE.
 
 Each finished run is appended to the JSONL file at once (a crash loses nothing done; a rerun skips
 the rows already there). V1_01_easy ships without an ASL ground-truth file in some copies: the TUM
@@ -38,10 +41,13 @@ def _channel_label(channel: str | None) -> str:
     return "model" if channel in (None, "model") else "quadriga"
 
 
-def _paper_rows(path: Path) -> dict[tuple[str, str, int], dict]:
+def _paper_rows(path: Path) -> dict[tuple[str, str, str, int], dict]:
     with open(path) as f:
-        rows = [r for r in csv.DictReader(f) if r["approach"] == "eskf"]
-    return {(r["dataset"], r["scenario"], int(r["bs_num"])): r for r in rows}
+        return {(r["approach"], r["dataset"], r["scenario"], int(r["bs_num"])): r for r in csv.DictReader(f)}
+
+
+def _f(value: float | None, digits: int = 3) -> str:
+    return "–" if value is None else f"{value:.{digits}f}"
 
 
 def main(argv: list[str] | None = None) -> list[dict]:
@@ -59,8 +65,9 @@ def main(argv: list[str] | None = None) -> list[dict]:
                         help="--radio signal channels: the stored QuaDRiGa files or our generator")
     parser.add_argument("--quadriga", type=Path,
                         default=Path(os.environ.get("TOA5G_QUADRIGA_DIR", REPO.parent / "shared" / "quadriga")))
+    parser.add_argument("--estimators", nargs="+", default=["eskf"], help="registered estimator names")
     parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--out", type=Path, default=REPO / "results" / "eskf_table.jsonl")
+    parser.add_argument("--out", type=Path, default=REPO / "results" / "table.jsonl")
     args = parser.parse_args(argv)
 
     args.out.parent.mkdir(parents=True, exist_ok=True)
@@ -69,7 +76,7 @@ def main(argv: list[str] | None = None) -> list[dict]:
         for line in args.out.read_text().splitlines():
             row = json.loads(line)
             done[(row["sequence"], row["imu"], row["scenario"], row["bs"], row["radio"], row.get("detector"),
-                  row.get("channel"), row["seed"])] = row
+                  row.get("channel"), row["estimator"], row["seed"])] = row
     detectors = args.detectors if args.radio == "signal" else [None]
     rows = []
     with open(args.out, "a") as sink:
@@ -83,29 +90,32 @@ def main(argv: list[str] | None = None) -> list[dict]:
                             args.quadriga / name / f"{get_scenario(scenario).channel_model}.npz")
                     for bs in args.bs:
                         for detector in detectors:
-                            key = (name, imu, scenario, bs, args.radio, detector, channel, args.seed)
-                            if key not in done:
-                                config = ReplayConfig(sequence=str(folder), ground_truth=_ground_truth(folder),
-                                                      imu=imu, scenario=scenario, bs=bs, radio=args.radio,
-                                                      detector=detector or "paper", channel=channel or "model",
-                                                      seed=args.seed)
-                                done[key] = run_replay(config).summary
-                                sink.write(json.dumps(done[key]) + "\n")
-                                sink.flush()
-                            rows.append(done[key])
+                            for estimator in args.estimators:
+                                key = (name, imu, scenario, bs, args.radio, detector, channel, estimator, args.seed)
+                                if key not in done:
+                                    config = ReplayConfig(
+                                        sequence=str(folder), ground_truth=_ground_truth(folder), imu=imu,
+                                        scenario=scenario, bs=bs, radio=args.radio, detector=detector or "paper",
+                                        channel=channel or "model", estimator=estimator, seed=args.seed)
+                                    done[key] = run_replay(config).summary
+                                    sink.write(json.dumps(done[key]) + "\n")
+                                    sink.flush()
+                                rows.append(done[key])
 
     paper = _paper_rows(args.paper) if args.paper.is_file() else {}
-    print("| imu | sequence | scenario | BS | radio | range RMS [m] | ATE [m] | paper ATE [m] | E_x | E_y | E_z | "
-          "paper E_z | RPE_T [m] | RPE_R [deg] |")
-    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
+    print("| imu | sequence | scenario | BS | radio | estimator | range RMS | ATE online | ATE smoothed | "
+          "bound filter | bound smooth | paper ESKF | paper graph | E_z | RPE_T | NEES | gated |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
     for r in rows:
-        p = paper.get((PAPER_NAMES.get(r["sequence"], r["sequence"]), PAPER_SCENARIOS[r["scenario"]], r["bs"]), {})
-        ex, ey, ez = r["rmse_xyz_m"]
+        key = (PAPER_NAMES.get(r["sequence"], r["sequence"]), PAPER_SCENARIOS[r["scenario"]], r["bs"])
+        p_eskf, p_graph = (float(paper[(a, *key)]["ate_m"]) if (a, *key) in paper else None for a in ("eskf", "graph"))
         radio = r["radio"] + (f"/{r['detector']}/{_channel_label(r['channel'])}" if r["radio"] == "signal" else "")
-        print(f"| {r['imu']} | {r['sequence']} | {r['scenario']} | {r['bs']} | {radio} | "
-              f"{r['range_error']['rms_m']:.3f} | {r['ate_m']:.3f} | "
-              f"{float(p.get('ate_m', 'nan')):.3f} | {ex:.3f} | {ey:.3f} | {ez:.3f} | "
-              f"{float(p.get('ez_m', 'nan')):.3f} | {r['rpe_t_m']:.4f} | {r['rpe_r_deg']:.3f} |")
+        print(f"| {r['imu']} | {r['sequence']} | {r['scenario']} | {r['bs']} | {radio} | {r['estimator']} | "
+              f"{r['range_error']['rms_m']:.3f} | {r['ate_m']:.3f} | {_f(r.get('ate_smoothed_m'))} | "
+              f"{_f(r.get('bound_filter_m'))} | {_f(r.get('bound_smooth_m'))} | "
+              f"{_f(p_eskf)} | {_f(p_graph)} | "
+              f"{r['rmse_xyz_m'][2]:.3f} | {r['rpe_t_m']:.4f} | {_f(r.get('nees_mean'), 1)} | "
+              f"{r.get('gated_ranges', '–')} |")
     return rows
 
 
