@@ -236,6 +236,9 @@ class Eskf:
         u = diff / d  # H[P] = uᵀ
         PH = self._P[:, P] @ u
         S = float(u @ PH[P]) + z.sigma**2
+        if not (np.isfinite(S) and S > 0 and np.all(np.isfinite(self._p))):
+            raise FloatingPointError(f"ESKF diverged before the range at t={z.t:.6f} s (innovation variance {S!r}, "
+                                     f"position {self._p}); check the IMU data and the noise settings")
         r = z.range - d
         if self.config.gate_chi2 is not None and r * r / S > self.config.gate_chi2:
             self.n_rejected += 1

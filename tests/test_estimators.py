@@ -246,3 +246,81 @@ def test_graph_config_validation():
     for bad, match in (({"policy": "nearest"}, "policy"), ({"robust": "cauchy"}, "robust"), ({"lag_s": 0.0}, "lag_s")):
         with pytest.raises(ValueError, match=match):
             GraphConfig(**bad)
+
+
+def test_transition_matches_finite_differences_of_the_nominal_propagation():
+    """Φ·δx against propagating a perturbed nominal state with the same held IMU sample."""
+    from toa5g.estimators import quat_conj, quat_log, quat_mul, transition
+    from toa5g.estimators._so3 import quat_mul_exp_single, quat_to_rot_single
+
+    rng = np.random.default_rng(4)
+    q = quat_mul_exp_single(np.array([1.0, 0, 0, 0]), rng.normal(0, 0.5, 3))
+    v, b_g, b_a = rng.normal(0, 1, 3), rng.normal(0, 0.01, 3), rng.normal(0, 0.1, 3)
+    w_m, a_m, dt = rng.normal(0, 0.5, 3), np.array([0.3, -0.2, 9.9]), 0.005
+
+    def step(q, b_g, v, b_a, p):
+        rot = quat_to_rot_single(q)
+        acc = rot @ (a_m - b_a) + np.array([0, 0, -9.81])
+        return quat_mul_exp_single(q, (w_m - b_g) * dt), b_g, v + acc * dt, b_a, p + v * dt + 0.5 * acc * dt * dt
+
+    def minus(x, y):
+        return np.concatenate([quat_log(quat_mul(quat_conj(y[0]), x[0])), *(a - b for a, b in zip(x[1:], y[1:],
+                                                                                                  strict=True))])
+
+    base = (q, b_g, v, b_a, np.zeros(3))
+    phi = transition(quat_to_rot_single(q), w_m - b_g, a_m - b_a, dt)
+    for i in range(15):
+        dx = np.zeros(15)
+        dx[i] = 1e-6
+        pert = (quat_mul_exp_single(q, dx[0:3]), b_g + dx[3:6], v + dx[6:9], b_a + dx[9:12], dx[12:15])
+        numeric = minus(step(*pert), step(*base)) / 1e-6
+        # Φ keeps ½(FΔt)², the held-sample nominal step does not: they agree to O(Δt²·|a|) ≈ 1e-4; a wrong
+        # sign or block would differ by O(Δt·|a|) ≈ 5e-2
+        assert np.allclose(numeric, phi[:, i], atol=2.5e-4), i
+
+
+@pytest.mark.parametrize("name", ["eskf", "graph"])
+def test_nees_is_in_its_chi2_band_over_a_seeded_monte_carlo(name):
+    """10 runs with IMU noise matching the model: the run-averaged 6-dof NEES sits in its 95 % band."""
+    from scipy.stats import chi2
+
+    from toa5g.estimators import quat_conj, quat_exp, quat_log, quat_mul
+
+    runs, nees = 10, []
+    for seed in range(runs):
+        msgs, truth0, kin = _scenario_stream(20.0, seed=seed, noise_free_imu=False)
+        config = EskfConfig(gyro_noise_density=2.4e-3 * np.sqrt(0.005), accel_noise_density=0.03 * np.sqrt(0.005),
+                            gyro_random_walk=1e-6, accel_random_walk=1e-5, sigma_bg0_radps=1e-3,
+                            sigma_ba0_mps2=1e-2)
+        rng = np.random.default_rng(100 + seed)  # the prior is a draw around the truth (true biases are 0)
+        q0 = quat_mul(truth0.q_WB, quat_exp(rng.normal(0, config.sigma_theta0_rad, 3)))
+        initial = InitialState(t=0.0, p_WB=truth0.p_WB + rng.normal(0, config.sigma_p0_m, 3), q_WB=q0,
+                               v_WB=truth0.v_WB + rng.normal(0, config.sigma_v0_mps, 3),
+                               b_g=rng.normal(0, config.sigma_bg0_radps, 3),
+                               b_a=rng.normal(0, config.sigma_ba0_mps2, 3))
+        est = Eskf(initial, config) if name == "eskf" else make_estimator("graph", initial, imu=config)
+        per_t, i = [], 0
+        for m in msgs:
+            est.process(m)
+            if isinstance(m, ImuSample):
+                if i % 200 == 100:  # 1 Hz, between range epochs (a graph has a covariance after its first solve)
+                    s = est.estimate()
+                    e = np.r_[quat_log(quat_mul(quat_conj(s.q_WB), kin.q_WB[i])), kin.p_WB[i] - s.p_WB]
+                    idx = np.r_[0:3, 12:15]
+                    per_t.append(e @ np.linalg.solve(s.cov[np.ix_(idx, idx)], e))
+                i += 1
+        nees.append(per_t)
+    avg = np.mean(nees, axis=0)
+    lo, hi = chi2.ppf([0.025, 0.975], 6 * runs) / runs
+    assert np.mean((avg > lo) & (avg < hi)) >= 0.8, (lo, hi, avg)
+
+
+def test_duplicated_stamps_and_divergence_are_defined():
+    est = Eskf(InitialState(t=0.0, p_WB=np.zeros(3), q_WB=[1, 0, 0, 0]))
+    est.process(ImuSample(0.1, np.zeros(3), np.array([0, 0, 9.81])))
+    est.process(ImuSample(0.1, np.zeros(3), np.array([0, 0, 9.81])))  # same stamp: the newer sample is held
+    assert est.estimate().t == 0.1
+    est.process(ImuSample(0.2, np.zeros(3), np.array([0, 0, 1e200])))
+    est.process(ImuSample(0.3, np.zeros(3), np.array([0, 0, 9.81])))
+    with pytest.raises(FloatingPointError, match="diverged"):
+        est.process(RangeMeasurement(0.3, 0, np.array([5.0, 0, 0]), 5.0, 0.1))
