@@ -258,7 +258,8 @@ def run_replay(config: ReplayConfig = ReplayConfig(), estimator: Estimator | Non
         "n_ranges": len(ranges),
         "range_sigma_m": range_sigma,
         "range_error": range_error_stats(ranges, motion),
-        "timing": {"predict": timing_stats(np.array(predict_s)), "update": timing_stats(np.array(update_s))},
+        "timing": {"predict": timing_stats(np.array(predict_s)), "update": timing_stats(np.array(update_s)),
+                   "solve": timing_stats(np.array(getattr(estimator, "update_s", [])))},
         "config": dataclasses.asdict(config),
         "version": __version__,
     }

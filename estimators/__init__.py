@@ -4,6 +4,7 @@ Imports radio, numpy and scipy only (never mujoco or gymnasium).
 """
 
 from ._bound import PositionBound, position_bound
+from ._ekf import DirectEkf
 from ._eskf import G_W, DeadReckoning, Eskf, EskfConfig, EskfPaper, TruthEstimator, transition
 from ._graph import FactorGraph, GraphConfig
 from ._messages import GroundTruth, ImuSample, InitialState, Message, StateEstimate
@@ -44,12 +45,20 @@ def _graph(initial: InitialState, config: GraphConfig | None = None, **fields) -
 
 
 register_estimator("graph", _graph)
+
+
+def _ekf(initial: InitialState, config: EskfConfig | None = None, **fields: float) -> DirectEkf:
+    return DirectEkf(initial, config or EskfConfig(**fields))
+
+
+register_estimator("ekf", _ekf)
 register_estimator("imu", _imu)
 register_estimator("truth", TruthEstimator)
 
 __all__ = [
     "G_W",
     "DeadReckoning",
+    "DirectEkf",
     "Eskf",
     "EskfConfig",
     "EskfPaper",

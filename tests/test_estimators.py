@@ -70,7 +70,7 @@ def test_bad_configs_and_priors_raise():
         InitialState(t=0.0, p_WB=[0, np.nan, 0], q_WB=[1, 0, 0, 0])
 
 
-@pytest.mark.parametrize("name", ["eskf", "eskf-paper", "imu", "truth", "graph", "multilat"])
+@pytest.mark.parametrize("name", ["eskf", "eskf-paper", "imu", "truth", "graph", "multilat", "ekf"])
 def test_out_of_order_data_raises(name):
     est = make_estimator(name, InitialState(t=0.0, p_WB=np.zeros(3), q_WB=[1, 0, 0, 0]))
     est.process(ImuSample(1.0, np.zeros(3), np.array([0, 0, 9.81])))
@@ -89,7 +89,7 @@ def test_real_estimators_ignore_ground_truth():
     msgs, initial, _ = _scenario_stream(5.0)
     nan_msgs = [GroundTruth(m.t, m.p_WB * np.nan, m.q_WB * np.nan, m.v_WB * np.nan)
                 if isinstance(m, GroundTruth) else m for m in msgs]
-    for name in ("eskf", "eskf-paper", "imu", "graph", "multilat"):
+    for name in ("eskf", "eskf-paper", "imu", "graph", "multilat", "ekf"):
         a = _run(make_estimator(name, initial), msgs)
         b = _run(make_estimator(name, initial), nan_msgs)
         assert np.array_equal(a, b)
@@ -321,6 +321,15 @@ def test_duplicated_stamps_and_divergence_are_defined():
     est.process(ImuSample(0.1, np.zeros(3), np.array([0, 0, 9.81])))  # same stamp: the newer sample is held
     assert est.estimate().t == 0.1
     est.process(ImuSample(0.2, np.zeros(3), np.array([0, 0, 1e200])))
-    est.process(ImuSample(0.3, np.zeros(3), np.array([0, 0, 9.81])))
-    with pytest.raises(FloatingPointError, match="diverged"):
+    with np.errstate(over="ignore", invalid="ignore"), pytest.raises(FloatingPointError, match="diverged"):
+        est.process(ImuSample(0.3, np.zeros(3), np.array([0, 0, 9.81])))
         est.process(RangeMeasurement(0.3, 0, np.array([5.0, 0, 0]), 5.0, 0.1))
+
+
+def test_direct_ekf_tracks_like_the_eskf():
+    msgs, initial, kin = _scenario_stream(30.0, noise_free_imu=False)
+    config = EskfConfig(accel_noise_density=2e-3, gyro_noise_density=1.7e-4)
+    eskf, ekf = _run(Eskf(initial, config), msgs), _run(make_estimator("ekf", initial, config=config), msgs)
+    assert _rms(ekf, kin) == pytest.approx(_rms(eskf, kin), rel=0.2)
+    s = make_estimator("ekf", initial).estimate()
+    assert s.cov.shape == (15, 15) and np.allclose(np.sqrt(s.cov[0, 0]), 0.05)  # the prior, in the ESKF's order

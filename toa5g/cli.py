@@ -66,7 +66,7 @@ def _run_replay(args: argparse.Namespace) -> int:
 def format_summary(s: dict) -> str:
     """A few readable lines for a replay summary."""
     ex, ey, ez = s["rmse_xyz_m"]
-    tp, tu = s["timing"]["predict"], s["timing"]["update"]
+    tp, tu, ts = s["timing"]["predict"], s["timing"]["update"], s["timing"]["solve"]
     radio_detail = f"/{s['detector']} on {s['channel']}" if s["radio"] == "signal" else ""
     return "\n".join([
         f"toa5g {s['version']} replay: {s['sequence']} | imu={s['imu']} | {s['scenario']} | {s['bs']} BS | "
@@ -78,8 +78,15 @@ def format_summary(s: dict) -> str:
         f"  RPE {s['rpe_t_m']:.4f} m, {s['rpe_r_deg']:.3f} deg (delta {s['rpe_delta']['value']} "
         f"{s['rpe_delta']['unit']})",
         f"  timing: predict median {tp['median_ms'] * 1e3:.1f} µs, update median {tu['median_ms'] * 1e3:.1f} µs "
-        f"per range",
+        f"per range" + (f", solve median {ts['median_ms']:.3f} ms ({ts['n']} solves)" if ts["n"] else ""),
+        f"  smoothed ATE {_num(s['ate_smoothed_m'])} m | bound: filter {_num(s['bound_filter_m'])} m, smoother "
+        f"{_num(s['bound_smooth_m'])} m | NEES {_num(s['nees_mean'], 1)} (6 if consistent) | gated ranges "
+        f"{s['gated_ranges'] if s['gated_ranges'] is not None else '–'}",
     ])
+
+
+def _num(value: float | None, digits: int = 3) -> str:
+    return "–" if value is None else f"{value:.{digits}f}"
 
 
 def main(argv: Sequence[str] | None = None) -> int:
