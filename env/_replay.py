@@ -225,11 +225,12 @@ def run_replay(config: ReplayConfig = ReplayConfig(), estimator: Estimator | Non
     bound = None
     if ranges and config.estimator not in ("truth", "imu"):
         ideal_f = np.einsum("nji,nj->ni", truth.R_WB, truth.a_WB - G_W)  # R_WBᵀ(a − g)
+        imu_model = getattr(estimator, "config", None)
+        imu_model = getattr(imu_model, "imu", imu_model)  # a graph keeps its IMU model in config.imu
         bound = position_bound(truth.t, truth.p_WB, truth.q_WB, truth.w_WB_B, ideal_f,
                                np.array([z.t for z in ranges]), np.array([z.p_WA for z in ranges]),
                                np.array([z.sigma for z in ranges]),
-                               getattr(estimator, "config", None) if isinstance(getattr(estimator, "config", None),
-                                                                                EskfConfig) else None)
+                               imu_model if isinstance(imu_model, EskfConfig) else None)
 
     summary: dict[str, Any] = {
         "sequence": name,

@@ -40,6 +40,8 @@ def test_no_arguments_runs_the_builtin_default():
     (["replay", "--sequence", "/no/such/folder"], "does not exist"),
     (["replay", "--sequence", "builtin:circel"], "Did you mean 'circle'"),
     (["replay", "--imu", "real"], "needs a EuRoC sequence"),
+    (["replay", "--estimator", "graph", "--option", "lagg=2"], "unexpected keyword argument 'lagg'"),
+    (["replay", "--option", "gate"], "KEY=VALUE"),
 ])
 def test_cli_errors_are_clear(argv, message, capsys):
     with pytest.raises(SystemExit) as exc:
@@ -117,3 +119,12 @@ def test_summary_reports_smoothing_bounds_nees_and_gating():
     assert 1.0 < s["nees_mean"] < 20.0 and s["gated_ranges"] == 0
     paper = run_replay(ReplayConfig(duration_s=30, radio="gaussian", estimator="eskf-paper")).summary
     assert paper["ate_smoothed_m"] is None and paper["estimator"] == "eskf-paper"
+
+
+def test_cli_estimator_options(capsys):
+    from toa5g.cli import parse_options
+
+    assert parse_options(["lag_s=2.5", "robust=huber", "estimate_bs=true", "gate_chi2=none", "n=3"]) == {
+        "lag_s": 2.5, "robust": "huber", "estimate_bs": True, "gate_chi2": None, "n": 3}
+    assert main(["replay", "--estimator", "graph", "--option", "lag_s=2", "--duration-s", "10"]) == 0
+    assert "solves" in capsys.readouterr().out

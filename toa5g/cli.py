@@ -42,6 +42,8 @@ def _replay_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--rate-hz", type=float, default=5.0, help="ToA rate [Hz] [default: %(default)s]")
     p.add_argument("--estimator", default="eskf",
                    help=f"one of {', '.join(estimator_names())} [default: %(default)s]")
+    p.add_argument("--option", action="append", default=[], metavar="KEY=VALUE",
+                   help="estimator option, repeatable (e.g. lag_s=2.0, robust=huber, policy=paper, gate_chi2=9)")
     p.add_argument("--seed", type=int, default=0, help="[default: %(default)s]")
     p.add_argument("--duration-s", type=float, default=None, help="use only the first seconds of the run")
     p.add_argument("--rpe-delta", type=int, default=1, help="RPE delta [frames at 200 Hz] [default: %(default)s]")
@@ -57,10 +59,33 @@ def _run_replay(args: argparse.Namespace) -> int:
                           radio=args.radio, rate_hz=args.rate_hz, detector=args.detector, channel=args.channel,
                           snr_db=None if args.link_budget else args.snr_db, estimator=args.estimator, seed=args.seed,
                           duration_s=args.duration_s, rpe_delta=args.rpe_delta)
-    result = run_replay(config)
+    result = run_replay(config, estimator_options=parse_options(args.option))
     write_outputs(result, args.json, args.traj_out)
     print(format_summary(result.summary))
     return 0
+
+
+def parse_options(items: Sequence[str]) -> dict[str, object]:
+    """``KEY=VALUE`` strings to keyword options: numbers, true/false/none, else the string."""
+    out: dict[str, object] = {}
+    for item in items:
+        key, sep, raw = item.partition("=")
+        if not sep or not key.isidentifier():
+            raise ValueError(f"--option expects KEY=VALUE with a Python name as KEY, got {item!r}")
+        low = raw.lower()
+        if low in ("true", "false"):
+            out[key] = low == "true"
+        elif low == "none":
+            out[key] = None
+        else:
+            try:
+                out[key] = int(raw)
+            except ValueError:
+                try:
+                    out[key] = float(raw)
+                except ValueError:
+                    out[key] = raw
+    return out
 
 
 def format_summary(s: dict) -> str:
@@ -100,7 +125,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 2
     try:
         return _run_replay(args)
-    except (ValueError, FileNotFoundError, KeyError) as exc:
+    except (ValueError, FileNotFoundError, KeyError, TypeError) as exc:
         parser.exit(2, f"toa5g: error: {exc}\n")
 
 
