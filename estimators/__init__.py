@@ -32,7 +32,7 @@ def _imu(initial: InitialState, config: EskfConfig | None = None, **fields: floa
 
 
 def _eskf_paper(initial: InitialState, config: EskfConfig | None = None, **fields: float) -> EskfPaper:
-    return EskfPaper(initial, config or EskfConfig(**{"joseph": False, "smoother": False, **fields}))
+    return EskfPaper(initial, config or EskfConfig(**{"joseph": False, "smoother": False, "gate_chi2": None, **fields}))
 
 
 register_estimator("eskf", _eskf)

@@ -16,7 +16,7 @@ from toa5g.radio import RangeMeasurement
 from ._eskf import G_W, EskfConfig
 from ._messages import ImuSample, InitialState, Message, StateEstimate
 from ._registry import check_time
-from ._so3 import quat_conj, quat_mul_exp_single, quat_to_rot_single, skew
+from ._so3 import quat_conj, quat_mul_exp_single, skew
 
 PX, VX, QX, BGX, BAX = slice(0, 3), slice(3, 6), slice(6, 10), slice(10, 13), slice(13, 16)
 
@@ -38,6 +38,42 @@ def _d_rotate_dq(q: np.ndarray, f: np.ndarray) -> np.ndarray:
     w, u = q[0], q[1:]
     du = 2.0 * (-w * skew(f) + (u @ f) * np.eye(3) + np.outer(u, f) - 2.0 * np.outer(f, u))
     return np.column_stack([2.0 * np.cross(u, f), du])
+
+
+def _d_exp(phi: np.ndarray) -> np.ndarray:
+    """4x3 derivative of the quaternion Exp(φ) = [cos(θ/2), sin(θ/2)·φ/θ] with respect to φ."""
+    theta = float(np.linalg.norm(phi))
+    if theta < 1e-8:
+        return np.vstack([-0.25 * phi[None, :], 0.5 * np.eye(3)])
+    s, c = np.sin(0.5 * theta), np.cos(0.5 * theta)
+    n = phi / theta
+    top = -0.5 * s * n[None, :]
+    vec = (s / theta) * (np.eye(3) - np.outer(n, n)) + 0.5 * c * np.outer(n, n)
+    return np.vstack([top, vec])
+
+
+def ekf_propagate(x: np.ndarray, w_m: np.ndarray, a_m: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
+    """(x⁺, ∂x⁺/∂x) of the held-sample integration of the 16-state x over ``dt``."""
+    q = x[QX]
+    f_b = a_m - x[BAX]
+    w, u = q[0], q[1:]
+    rot = np.eye(3) + 2.0 * w * skew(u) + 2.0 * skew(u) @ skew(u)  # R(q) for unit q, differentiated as is
+    acc = rot @ f_b + G_W
+    d_acc_dq = _d_rotate_dq(q, f_b)
+    dq = quat_mul_exp_single(np.array([1.0, 0.0, 0.0, 0.0]), (w_m - x[BGX]) * dt)
+    jac = np.eye(16)
+    jac[PX, VX] = dt * np.eye(3)
+    jac[PX, QX] = 0.5 * dt * dt * d_acc_dq
+    jac[PX, BAX] = -0.5 * dt * dt * rot
+    jac[VX, QX] = dt * d_acc_dq
+    jac[VX, BAX] = -dt * rot
+    jac[QX, QX] = _right(dq)
+    jac[QX, BGX] = -dt * _left(q) @ _d_exp((w_m - x[BGX]) * dt)
+    x_new = x.copy()
+    x_new[PX] = x[PX] + x[VX] * dt + 0.5 * acc * dt * dt
+    x_new[VX] = x[VX] + acc * dt
+    x_new[QX] = _left(q) @ dq
+    return x_new, jac
 
 
 class DirectEkf:
@@ -96,21 +132,8 @@ class DirectEkf:
             self._t = max(self._t, t)
             return
         w_m, a_m = self._imu
-        x = self._kf.x
-        q = x[QX]
-        f_b = a_m - x[BAX]
-        rot = quat_to_rot_single(q / np.linalg.norm(q))
-        acc = rot @ f_b + G_W
-        d_acc_dq = _d_rotate_dq(q, f_b)
-        dq = quat_mul_exp_single(np.array([1.0, 0.0, 0.0, 0.0]), (w_m - x[BGX]) * dt)
-        jac = np.eye(16)
-        jac[PX, VX] = dt * np.eye(3)
-        jac[PX, QX] = 0.5 * dt * dt * d_acc_dq
-        jac[PX, BAX] = -0.5 * dt * dt * rot
-        jac[VX, QX] = dt * d_acc_dq
-        jac[VX, BAX] = -dt * rot
-        jac[QX, QX] = _right(dq)
-        jac[QX, BGX] = -0.5 * dt * _left(q)[:, 1:]
+        q = self._kf.x[QX]
+        x_new, jac = ekf_propagate(self._kf.x, w_m, a_m, dt)
         c = self.config
         g = 0.5 * _left(q)[:, 1:]
         noise = np.zeros((16, 16))
@@ -118,10 +141,6 @@ class DirectEkf:
         noise[QX, QX] = c.gyro_noise_density ** 2 * dt * g @ g.T
         noise[BGX, BGX] = c.gyro_random_walk ** 2 * dt * np.eye(3)
         noise[BAX, BAX] = c.accel_random_walk ** 2 * dt * np.eye(3)
-        x_new = x.copy()
-        x_new[PX] = x[PX] + x[VX] * dt + 0.5 * acc * dt * dt
-        x_new[VX] = x[VX] + acc * dt
-        x_new[QX] = quat_mul_exp_single(q, (w_m - x[BGX]) * dt)
         self._kf.x = x_new
         self._kf.P = jac @ self._kf.P @ jac.T + noise
         self._t = t

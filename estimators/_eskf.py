@@ -81,8 +81,12 @@ class EskfConfig:
         accel_noise_density: [m/s²/√Hz]. accel_random_walk: [m/s³/√Hz].
         sigma_p0_m, sigma_v0_mps, sigma_theta0_rad, sigma_bg0_radps, sigma_ba0_mps2: 1-sigma of the
             prior on position, velocity, attitude, gyro bias and accelerometer bias.
-        gate_chi2: reject a range whose normalized squared innovation exceeds this (None: keep all).
+        gate_chi2: reject a range whose normalized squared innovation exceeds this (default 25: a 5-sigma
+            gate; None: keep all).
         joseph: use the Joseph form P ← (I − KH)P(I − KH)ᵀ + KRKᵀ for the range update.
+        relinearize: linearize each range of an epoch at the state updated by the ranges before it
+            (iterated); False linearizes every range of the epoch at the predicted state, which is
+            exactly the batch (vector) Kalman update done sequentially.
         smoother: record the epochs needed by ``smoothed_trajectory()`` (a few kB per second).
     """
 
@@ -95,13 +99,14 @@ class EskfConfig:
     sigma_theta0_rad: float = 0.05
     sigma_bg0_radps: float = 0.05
     sigma_ba0_mps2: float = 0.2
-    gate_chi2: float | None = None
+    gate_chi2: float | None = 25.0
     joseph: bool = True
+    relinearize: bool = True
     smoother: bool = True
 
     def __post_init__(self) -> None:
         for name, value in vars(self).items():
-            if name in ("joseph", "smoother"):
+            if name in ("joseph", "relinearize", "smoother"):
                 continue
             if name == "gate_chi2":
                 if value is not None and not value > 0:
@@ -133,6 +138,7 @@ class Eskf:
         self._ticks_t: list[float] = []
         self._ticks_x: list[np.ndarray] = []
         self._ticks_epoch: list[int] = []
+        self._epoch_t, self._epoch_p = float("nan"), self._p.copy()  # linearization point of the epoch
 
     # -- protocol -----------------------------------------------------------------------------
     def process(self, message: Message) -> None:
@@ -154,6 +160,8 @@ class Eskf:
                 self.n_rejected += 1  # a NaN/inf range or a non-positive sigma carries no information
                 return
             self._propagate_to(message.t)
+            if self._epoch_t != self._t:  # the first range of a new epoch
+                self._epoch_t, self._epoch_p = self._t, self._p.copy()
             if self.config.smoother and (not self._epochs or self._epochs[-1][0] != self._t):
                 self._epochs.append([self._t, self._nominal(), self._P.copy(), None, None, self._phi_acc])
                 self._phi_acc = np.eye(15)
@@ -229,11 +237,14 @@ class Eskf:
         self._t = t
 
     def _update_range(self, z: RangeMeasurement) -> None:
-        diff = self._p - z.p_WA
+        p_lin = self._p if self.config.relinearize else self._epoch_p
+        diff = p_lin - z.p_WA
         d = float(np.linalg.norm(diff))
         if d < 1e-6:
             return  # the UE sits on the antenna: no direction, no information
         u = diff / d  # H[P] = uᵀ
+        if not self.config.relinearize:
+            d += float(u @ (self._p - p_lin))  # h(x⁻) + H (x − x⁻): the linearization of the epoch
         PH = self._P[:, P] @ u
         S = float(u @ PH[P]) + z.sigma**2
         if not (np.isfinite(S) and S > 0 and np.all(np.isfinite(self._p))):
@@ -289,6 +300,8 @@ class EskfPaper(Eskf):
 
     def __init__(self, initial: InitialState, config: EskfConfig | None = None) -> None:
         super().__init__(initial, config or EskfConfig(joseph=False, gate_chi2=None, smoother=False))
+        if self.config.gate_chi2 is not None:
+            raise ValueError("the paper's ESKF has no gating; use gate_chi2=None (or the 'eskf' estimator)")
         self._pending: list[RangeMeasurement] = []
 
     def process(self, message: Message) -> None:

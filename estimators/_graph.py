@@ -150,6 +150,16 @@ class FactorGraph:
                              np.array(nav.velocity()), np.array(bias.gyroscope()), np.array(bias.accelerometer()),
                              None if self._newest_cov is None else self._newest_cov.copy())
 
+    def delayed_estimate(self) -> StateEstimate:
+        """The oldest node still in the fixed-lag window (smoothed over ``lag_s``); without a lag, the newest."""
+        if self.config.lag_s is None:
+            return self.estimate()
+        t_cut = self._node_t[-1] - self.config.lag_s
+        i = next(k for k, t in enumerate(self._node_t) if t >= t_cut)
+        pose, vel, bias = self._node_est[i]
+        return StateEstimate(self._node_t[i], np.array(pose.translation()), rot_to_quat(pose.rotation().matrix()),
+                             np.array(vel), np.array(bias.gyroscope()), np.array(bias.accelerometer()), None)
+
     def smoothed_trajectory(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(t, p_WB, q_WB) at every IMU sample: the smoothed nodes, the IMU integrated from each."""
         if self._graph.size():

@@ -333,3 +333,45 @@ def test_direct_ekf_tracks_like_the_eskf():
     assert _rms(ekf, kin) == pytest.approx(_rms(eskf, kin), rel=0.2)
     s = make_estimator("ekf", initial).estimate()
     assert s.cov.shape == (15, 15) and np.allclose(np.sqrt(s.cov[0, 0]), 0.05)  # the prior, in the ESKF's order
+
+
+def test_direct_ekf_jacobian_matches_finite_differences():
+    from toa5g.estimators._ekf import ekf_propagate
+
+    rng = np.random.default_rng(5)
+    q = rng.normal(size=4)
+    x = np.concatenate([rng.normal(size=3), rng.normal(size=3), q / np.linalg.norm(q), rng.normal(0, 0.01, 3),
+                        rng.normal(0, 0.1, 3)])
+    w_m, a_m, dt = rng.normal(0, 0.5, 3), np.array([0.3, -0.2, 9.9]), 0.005
+    _, jac = ekf_propagate(x, w_m, a_m, dt)
+    for i in range(16):
+        dx = np.zeros(16)
+        dx[i] = 1e-7
+        numeric = (ekf_propagate(x + dx, w_m, a_m, dt)[0] - ekf_propagate(x - dx, w_m, a_m, dt)[0]) / 2e-7
+        assert np.allclose(numeric, jac[:, i], atol=1e-6), i
+
+
+def test_sequential_updates_without_relinearization_equal_the_batch_update():
+    from toa5g.estimators import EskfPaper
+
+    msgs, initial, _ = _scenario_stream(3.0, noise_free_imu=False)
+    cut = next(i for i, m in enumerate(msgs) if isinstance(m, RangeMeasurement) and m.t > 2.0)
+    epoch = [m for m in msgs[cut:] if isinstance(m, RangeMeasurement) and m.t == msgs[cut].t]
+    seq = Eskf(initial, EskfConfig(relinearize=False, joseph=False, gate_chi2=None))
+    bat = EskfPaper(initial)
+    for m in msgs[:cut]:  # IMU only before the epoch, so both filters reach it in the same state
+        if isinstance(m, ImuSample):
+            seq.process(m)
+            bat.process(m)
+    for z in epoch:
+        seq.process(z)
+        bat.process(z)
+    bat.process(ImuSample(epoch[0].t + 1e-9, np.zeros(3), np.zeros(3)))  # a later message applies the batch
+    seq.process(ImuSample(epoch[0].t + 1e-9, np.zeros(3), np.zeros(3)))
+    a, b = seq.estimate(), bat.estimate()
+    assert len(epoch) == 5 and np.abs(a.cov - b.cov).max() < 1e-10
+    for field in ("p_WB", "v_WB", "b_g", "b_a"):
+        assert np.abs(getattr(a, field) - getattr(b, field)).max() < 1e-10, field
+    # attitude: successive corrections compose (q ⊗ Exp(a) ⊗ Exp(b)), the batch adds them (q ⊗ Exp(a + b)):
+    # equal to second order in the corrections (6e-5 here)
+    assert np.abs(a.q_WB - b.q_WB).max() < 5e-4
