@@ -375,3 +375,26 @@ def test_sequential_updates_without_relinearization_equal_the_batch_update():
     # attitude: successive corrections compose (q ⊗ Exp(a) ⊗ Exp(b)), the batch adds them (q ⊗ Exp(a + b)):
     # equal to second order in the corrections (6e-5 here)
     assert np.abs(a.q_WB - b.q_WB).max() < 5e-4
+
+
+def test_one_bs_or_none_gives_finite_estimates_not_nan():
+    msgs, initial, kin = _scenario_stream(10.0, noise_free_imu=False)
+    one = [m for m in msgs if not isinstance(m, RangeMeasurement) or m.bs_id == 0]
+    none = [m for m in msgs if not isinstance(m, RangeMeasurement)]
+    for name in ("eskf", "graph", "ekf"):
+        for stream in (one, none):
+            p = _run(make_estimator(name, initial), stream)
+            assert np.all(np.isfinite(p)), name
+    lat = make_estimator("multilat", initial)
+    _run(lat, one)
+    assert lat.n_rejected == 50  # every single-BS epoch is refused and counted, the fix stays at the prior
+    assert np.array_equal(lat.estimate().p_WB, initial.p_WB)
+
+
+def test_fixed_lag_graph_publishes_a_delayed_estimate():
+    msgs, initial, kin = _scenario_stream(10.0, noise_free_imu=False)
+    g = make_estimator("graph", initial, lag_s=2.0)
+    _run(g, msgs)
+    newest, delayed = g.estimate(), g.delayed_estimate()
+    assert newest.t - delayed.t == pytest.approx(2.0, abs=0.21)
+    assert np.linalg.norm(delayed.p_WB - kin.p_WB[np.argmin(np.abs(kin.t - delayed.t))]) < 0.5
