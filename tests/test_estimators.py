@@ -378,7 +378,7 @@ def test_sequential_updates_without_relinearization_equal_the_batch_update():
 
 
 def test_one_bs_or_none_gives_finite_estimates_not_nan():
-    msgs, initial, kin = _scenario_stream(10.0, noise_free_imu=False)
+    msgs, initial, _ = _scenario_stream(10.0, noise_free_imu=False)
     one = [m for m in msgs if not isinstance(m, RangeMeasurement) or m.bs_id == 0]
     none = [m for m in msgs if not isinstance(m, RangeMeasurement)]
     for name in ("eskf", "graph", "ekf"):
