@@ -100,6 +100,7 @@ class FactorGraph:
         if config.lag_s is None:
             self._solver = gtsam.ISAM2(isam_params)
         else:
+            isam_params.findUnusedFactorSlots = True  # reuse the slots of marginalized factors: flat cost
             self._solver = gtsam.IncrementalFixedLagSmoother(config.lag_s, isam_params)
         self._t = float(initial.t)
         bias = gtsam.imuBias.ConstantBias(initial.b_a, initial.b_g)
