@@ -24,6 +24,7 @@ P ← (I − KH)P, no gating) for comparison.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -88,6 +89,12 @@ class EskfConfig:
             (iterated); False linearizes every range of the epoch at the predicted state, which is
             exactly the batch (vector) Kalman update done sequentially.
         smoother: record the epochs needed by ``smoothed_trajectory()`` (a few kB per second).
+        quantization_aware: for a range with ``quantization_m`` > 0, use its real likelihood (the true
+            range lies in the cell range ± quantization_m/2, blurred by the remaining noise) instead of a
+            Gaussian of ``sigma``: the posterior moments of the range are matched exactly and applied as a
+            linear-Gaussian update.
+        quantization_noise_floor_m: lower bound on that remaining noise (the receiver's thermal/multipath
+            jitter inside the cell) [m].
     """
 
     gyro_noise_density: float = 4.0e-3
@@ -103,10 +110,12 @@ class EskfConfig:
     joseph: bool = True
     relinearize: bool = True
     smoother: bool = True
+    quantization_aware: bool = True
+    quantization_noise_floor_m: float = 0.005
 
     def __post_init__(self) -> None:
         for name, value in vars(self).items():
-            if name in ("joseph", "relinearize", "smoother"):
+            if name in ("joseph", "relinearize", "smoother", "quantization_aware"):
                 continue
             if name == "gate_chi2":
                 if value is not None and not value > 0:
@@ -254,6 +263,12 @@ class Eskf:
         if self.config.gate_chi2 is not None and r * r / S > self.config.gate_chi2:
             self.n_rejected += 1
             return
+        if self.config.quantization_aware and z.quantization_m > 0:
+            moments = _cell_posterior(d, S - z.sigma ** 2, z.range, z.quantization_m, max(
+                np.sqrt(max(z.sigma ** 2 - z.quantization_m ** 2 / 12.0, 0.0)), self.config.quantization_noise_floor_m))
+            if moments is not None:
+                self._apply_range_posterior(PH, S - z.sigma ** 2, d, *moments)
+                return
         K = PH / S
         if self.config.joseph:  # (I − KH)P(I − KH)ᵀ + K R Kᵀ, with H = [0 … uᵀ]
             A = self._P - np.outer(K, PH)  # (I − KH)P
@@ -265,6 +280,15 @@ class Eskf:
         self.n_updates += 1
         self._inject(K * r)
 
+    def _apply_range_posterior(self, PH: np.ndarray, prior_var: float, prior_mean: float, mean: float,
+                               var: float) -> None:
+        """Update so the range's marginal becomes N(mean, var), the rest following linearly (x | r Gaussian)."""
+        K = PH / prior_var
+        self._P = self._P - (1.0 - var / prior_var) * np.outer(K, PH)
+        self._P = 0.5 * (self._P + self._P.T)
+        self.n_updates += 1
+        self._inject(K * (mean - prior_mean))
+
     def _inject(self, dx: np.ndarray) -> None:
         self._q = quat_mul_exp_single(self._q, dx[TH])
         self._R = quat_to_rot_single(self._q)
@@ -272,6 +296,26 @@ class Eskf:
         self._v = self._v + dx[V]
         self._b_a = self._b_a + dx[BA]
         self._p = self._p + dx[P]
+
+
+def _cell_posterior(m: float, P: float, z: float, cell: float, sigma_t: float) -> tuple[float, float] | None:
+    """Mean and variance of a range with prior N(m, P) given that range + N(0, sigma_t²) lies in z ± cell/2.
+
+    With τ² = P + σ_t², α, β the cell edges standardized by τ and Z = Φ(β) − Φ(α):
+    E = m + (P/τ)(φ(α) − φ(β))/Z and V = P − (P²/τ²)[((φ(α) − φ(β))/Z)² − (αφ(α) − βφ(β))/Z].
+    None when the cell is implausible under the prior (Z tiny): the caller falls back to a Gaussian.
+    """
+    tau = math.sqrt(P + sigma_t ** 2)
+    alpha, beta = (z - 0.5 * cell - m) / tau, (z + 0.5 * cell - m) / tau
+    mass = 0.5 * (math.erf(beta / math.sqrt(2.0)) - math.erf(alpha / math.sqrt(2.0)))
+    if mass < 1e-9:
+        return None
+    pa, pb = math.exp(-0.5 * alpha * alpha), math.exp(-0.5 * beta * beta)
+    pa, pb = pa / math.sqrt(2.0 * math.pi), pb / math.sqrt(2.0 * math.pi)
+    ratio = (pa - pb) / mass
+    mean = m + P / tau * ratio
+    var = P - (P * P / (tau * tau)) * (ratio * ratio - (alpha * pa - beta * pb) / mass)
+    return mean, max(var, 1e-12)
 
 
 def _boxminus(x: np.ndarray, y: np.ndarray) -> np.ndarray:

@@ -34,6 +34,11 @@ class RangeMeasurement:
         range: measured range c·ToA [m].
         sigma: 1-sigma of the range error the model assumes [m].
         diagnostics: receiver diagnostics (signal-level radio only).
+        quantization_m: width of the range cell when the error IS a pure integer-sample quantization (the
+            ``quantized`` range model sets c/fs), else 0. The true range then lies in range ± quantization_m/2,
+            blurred by the remaining noise sqrt(sigma² − quantization_m²/12). The signal-level radio leaves
+            it at 0: multipath moves its errors out of the cell (a cell likelihood made an ESKF diverge on
+            the industrial channels).
     """
 
     t: float
@@ -42,3 +47,4 @@ class RangeMeasurement:
     range: float
     sigma: float
     diagnostics: ToaDiagnostics | None = None
+    quantization_m: float = 0.0

@@ -93,8 +93,9 @@ def simulate_ranges(
         z = np.round((d + phase) / step) * step - phase
         z = z + rng.normal(0.0, model.thermal_sigma_m, d.shape)
     sigma = model.sigma_m(scenario)
+    cell = scenario.sample_spacing_m if model.kind == "quantized" else 0.0
     return [
-        RangeMeasurement(float(t[i]), k, layout.p_WA[k], float(z[i, k]), sigma)
+        RangeMeasurement(float(t[i]), k, layout.p_WA[k], float(z[i, k]), sigma, quantization_m=cell)
         for i in range(len(t))
         for k in range(len(layout))
     ]

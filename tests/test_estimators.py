@@ -398,3 +398,40 @@ def test_fixed_lag_graph_publishes_a_delayed_estimate():
     newest, delayed = g.estimate(), g.delayed_estimate()
     assert newest.t - delayed.t == pytest.approx(2.0, abs=0.21)
     assert np.linalg.norm(delayed.p_WB - kin.p_WB[np.argmin(np.abs(kin.t - delayed.t))]) < 0.5
+
+
+@pytest.mark.parametrize(("m", "P", "z", "cell", "sig"), [
+    (10.0, 0.04, 10.1, 0.61, 0.005), (10.0, 0.01, 10.3, 0.61, 0.005), (5.0, 1.0, 5.2, 1.22, 0.05),
+    (7.0, 0.0025, 6.9, 2.44, 0.2)])
+def test_cell_posterior_moments_match_numerical_integration(m, P, z, cell, sig):
+    from scipy.stats import norm
+
+    from toa5g.estimators._eskf import _cell_posterior
+
+    r = np.linspace(m - 12 * np.sqrt(P), m + 12 * np.sqrt(P), 200_001)
+    w = norm.pdf(r, m, np.sqrt(P)) * (norm.cdf((z + cell / 2 - r) / sig) - norm.cdf((z - cell / 2 - r) / sig))
+    w /= w.sum()
+    mean, var = _cell_posterior(m, P, z, cell, sig)
+    assert mean == pytest.approx(np.sum(w * r), abs=1e-6)
+    assert var == pytest.approx(np.sum(w * (r - np.sum(w * r)) ** 2), rel=1e-4)
+
+
+def test_quantization_aware_update_beats_the_gaussian_one_on_quantized_ranges():
+    motion = builtin_motion("lissajous", 40.0)
+    t = np.arange(0.0, 40.0, 0.005)
+    kin = motion.evaluate(t)
+    imu = QuadrotorPhysics().ideal_imu(kin)
+    rng = np.random.default_rng(1)
+    noise_w, noise_a = rng.normal(0, 2.4e-3, (len(t), 3)), rng.normal(0, 0.03, (len(t), 3))
+    imu = type(imu)(imu.t, imu.w_WB_B + noise_w, imu.aproper_WB_B + noise_a)
+    t_toa = np.arange(0.0, 40.0, 0.2)
+    ranges = simulate_ranges(t_toa, motion.evaluate(t_toa).p_WB, BsLayout.paper(5), "mmmagic", RangeModel(), rng)
+    assert ranges[0].quantization_m == pytest.approx(0.61, abs=0.001)
+    msgs = [m for _, _, m in sorted([(s.t, 0, s) for s in imu.samples()] + [(z.t, 2, z) for z in ranges],
+                                    key=lambda x: x[:2])]
+    initial = InitialState(t=0.0, p_WB=kin.p_WB[0], q_WB=kin.q_WB[0], v_WB=kin.v_WB[0])
+    out = {}
+    for aware in (True, False):
+        cfg = EskfConfig(accel_noise_density=2e-3, gyro_noise_density=1.7e-4, quantization_aware=aware)
+        out[aware] = _rms(_run(Eskf(initial, cfg), msgs), kin)
+    assert out[True] < 0.8 * out[False], out
