@@ -15,7 +15,7 @@ from toa5g.radio import RangeMeasurement
 
 from ._eskf import G_W, EskfConfig
 from ._messages import ImuSample, InitialState, Message, StateEstimate
-from ._registry import check_time
+from ._registry import check_time, checked_imu, usable_range
 from ._so3 import quat_conj, quat_mul_exp_single, skew
 
 PX, VX, QX, BGX, BAX = slice(0, 3), slice(3, 6), slice(6, 10), slice(10, 13), slice(13, 16)
@@ -100,14 +100,12 @@ class DirectEkf:
     def process(self, message: Message) -> None:
         if isinstance(message, ImuSample):
             check_time(self._t, message.t, "IMU sample")
-            w, a = np.asarray(message.w_WB_B, float), np.asarray(message.aproper_WB_B, float)
-            if not (np.all(np.isfinite(w)) and np.all(np.isfinite(a))):
-                raise ValueError(f"IMU sample at t={message.t:.6f} s is not finite (gyro {w}, accel {a})")
+            w, a = checked_imu(message)
             self._predict_to(message.t)
             self._imu = (w, a)
         elif isinstance(message, RangeMeasurement):
             check_time(self._t, message.t, "range")
-            if not (np.isfinite(message.range) and message.sigma > 0):
+            if not usable_range(message):
                 self.n_rejected += 1
                 return
             self._predict_to(message.t)

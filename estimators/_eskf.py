@@ -32,7 +32,7 @@ import numpy as np
 from toa5g.radio import RangeMeasurement
 
 from ._messages import GroundTruth, ImuSample, InitialState, Message, StateEstimate
-from ._registry import check_time
+from ._registry import check_time, checked_imu, usable_range
 from ._so3 import quat_conj, quat_log, quat_mul, quat_mul_exp_single, quat_to_rot_single, skew
 
 G_W = np.array([0.0, 0.0, -9.81])
@@ -154,9 +154,7 @@ class Eskf:
         """Propagate with an IMU sample or update with a range; other messages are ignored."""
         if isinstance(message, ImuSample):
             check_time(self._t, message.t, "IMU sample")
-            w, a = np.asarray(message.w_WB_B, float), np.asarray(message.aproper_WB_B, float)
-            if not (np.all(np.isfinite(w)) and np.all(np.isfinite(a))):
-                raise ValueError(f"IMU sample at t={message.t:.6f} s is not finite (gyro {w}, accel {a})")
+            w, a = checked_imu(message)
             self._propagate_to(message.t)
             self._imu = (w, a)
             if self.config.smoother:
@@ -165,7 +163,7 @@ class Eskf:
                 self._ticks_epoch.append(len(self._epochs))
         elif isinstance(message, RangeMeasurement):
             check_time(self._t, message.t, "range")
-            if not (np.isfinite(message.range) and message.sigma > 0 and np.all(np.isfinite(message.p_WA))):
+            if not usable_range(message):
                 self.n_rejected += 1  # a NaN/inf range or a non-positive sigma carries no information
                 return
             self._propagate_to(message.t)
@@ -353,7 +351,7 @@ class EskfPaper(Eskf):
             self._batch_update()
         if isinstance(message, RangeMeasurement):
             check_time(self._t, message.t, "range")
-            if not (np.isfinite(message.range) and message.sigma > 0):
+            if not usable_range(message):
                 self.n_rejected += 1
                 return
             self._pending.append(message)

@@ -28,7 +28,7 @@ from toa5g.radio import RangeMeasurement
 
 from ._eskf import G_W, EskfConfig
 from ._messages import ImuSample, InitialState, Message, StateEstimate
-from ._registry import check_time
+from ._registry import check_time, checked_imu, usable_range
 from ._so3 import quat_mul_exp_single, quat_to_rot_single, rot_to_quat
 
 _CLOCK_SIGMA_S = 1e-12  # the per-node clock of the unary range factor is pinned to 0 (0.3 mm)
@@ -129,14 +129,12 @@ class FactorGraph:
         if self._graph.size() and message.t > self._node_t[-1]:
             self._solve()
         if isinstance(message, ImuSample):
-            w, a = np.asarray(message.w_WB_B, float), np.asarray(message.aproper_WB_B, float)
-            if not (np.all(np.isfinite(w)) and np.all(np.isfinite(a))):
-                raise ValueError(f"IMU sample at t={message.t:.6f} s is not finite (gyro {w}, accel {a})")
+            w, a = checked_imu(message)
             self._advance(message.t)
             self._imu = (w, a)
             self._samples.append((float(message.t), w, a))
         elif isinstance(message, RangeMeasurement):
-            if not (np.isfinite(message.range) and message.sigma > 0 and np.all(np.isfinite(message.p_WA))):
+            if not usable_range(message):
                 self.n_rejected += 1
                 return
             self._advance(message.t)

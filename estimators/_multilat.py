@@ -13,7 +13,7 @@ import numpy as np
 from toa5g.radio import RangeMeasurement
 
 from ._messages import InitialState, Message, StateEstimate
-from ._registry import check_time
+from ._registry import check_time, usable_range
 
 _UNKNOWN_SIGMA = 1e3  # 1-sigma reported for the states a fix does not observe
 
@@ -62,7 +62,7 @@ class Multilateration:
             self._solve()
         self._t = float(message.t)
         if isinstance(message, RangeMeasurement):
-            if np.isfinite(message.range) and message.sigma > 0:
+            if usable_range(message):
                 self._epoch.append(message)
             else:
                 self.n_rejected += 1

@@ -5,9 +5,11 @@ from __future__ import annotations
 from collections.abc import Callable
 from typing import Any, Protocol, runtime_checkable
 
-from toa5g.radio import unknown_name
+import numpy as np
 
-from ._messages import InitialState, Message, StateEstimate
+from toa5g.radio import RangeMeasurement, unknown_name
+
+from ._messages import ImuSample, InitialState, Message, StateEstimate
 
 
 @runtime_checkable
@@ -56,3 +58,16 @@ def check_time(current_t: float, t: float, what: str) -> None:
             f"out-of-order {what} at t={t:.6f} s: the estimator is already at t={current_t:.6f} s; "
             "feed messages sorted by time"
         )
+
+
+def checked_imu(sample: ImuSample) -> tuple[np.ndarray, np.ndarray]:
+    """(gyro, accelerometer) of an IMU sample as float arrays; ValueError if any value is NaN/inf."""
+    w, a = np.asarray(sample.w_WB_B, float), np.asarray(sample.aproper_WB_B, float)
+    if not (np.all(np.isfinite(w)) and np.all(np.isfinite(a))):
+        raise ValueError(f"IMU sample at t={sample.t:.6f} s is not finite (gyro {w}, accel {a})")
+    return w, a
+
+
+def usable_range(z: RangeMeasurement) -> bool:
+    """A finite range with a positive sigma from a finite BS position (others are counted and skipped)."""
+    return bool(np.isfinite(z.range) and z.sigma > 0 and np.all(np.isfinite(z.p_WA)))
