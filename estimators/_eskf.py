@@ -92,7 +92,9 @@ class EskfConfig:
         quantization_aware: for a range with ``quantization_m`` > 0, use its real likelihood (the true
             range lies in the cell range ± quantization_m/2, blurred by the remaining noise) instead of a
             Gaussian of ``sigma``: the posterior moments of the range are matched exactly and applied as a
-            linear-Gaussian update.
+            linear-Gaussian update. Off by default: it sharpens good runs (mmMAGIC, 5 BS: online ATE
+            −35 %) but each cell-edge crossing becomes a mm-level measurement, and with 2-3 BS or the
+            2.44 m industrial cells an imperfect IMU model then makes the filter diverge.
         quantization_noise_floor_m: lower bound on that remaining noise (the receiver's thermal/multipath
             jitter inside the cell) [m].
     """
@@ -110,7 +112,7 @@ class EskfConfig:
     joseph: bool = True
     relinearize: bool = True
     smoother: bool = True
-    quantization_aware: bool = True
+    quantization_aware: bool = False
     quantization_noise_floor_m: float = 0.005
 
     def __post_init__(self) -> None:
@@ -296,24 +298,29 @@ class Eskf:
         self._p = self._p + dx[P]
 
 
+MIN_CELL_MASS = 1e-3
+"""Below this prior probability of the measured cell the range is fused as a Gaussian (and gated) instead."""
+
+
 def _cell_posterior(m: float, P: float, z: float, cell: float, sigma_t: float) -> tuple[float, float] | None:
     """Mean and variance of a range with prior N(m, P) given that range + N(0, sigma_t²) lies in z ± cell/2.
 
     With τ² = P + σ_t², α, β the cell edges standardized by τ and Z = Φ(β) − Φ(α):
     E = m + (P/τ)(φ(α) − φ(β))/Z and V = P − (P²/τ²)[((φ(α) − φ(β))/Z)² − (αφ(α) − βφ(β))/Z].
-    None when the cell is implausible under the prior (Z tiny): the caller falls back to a Gaussian.
+    None when the cell is implausible under the prior (Z < MIN_CELL_MASS): the caller falls back to a Gaussian.
     """
     tau = math.sqrt(P + sigma_t ** 2)
     alpha, beta = (z - 0.5 * cell - m) / tau, (z + 0.5 * cell - m) / tau
     mass = 0.5 * (math.erf(beta / math.sqrt(2.0)) - math.erf(alpha / math.sqrt(2.0)))
-    if mass < 1e-9:
+    if mass < MIN_CELL_MASS:
         return None
     pa, pb = math.exp(-0.5 * alpha * alpha), math.exp(-0.5 * beta * beta)
     pa, pb = pa / math.sqrt(2.0 * math.pi), pb / math.sqrt(2.0 * math.pi)
     ratio = (pa - pb) / mass
     mean = m + P / tau * ratio
     var = P - (P * P / (tau * tau)) * (ratio * ratio - (alpha * pa - beta * pb) / mass)
-    return mean, max(var, 1e-12)
+    # a cell edge cannot tell more than one Gaussian measurement of the blur: keeps P positive definite
+    return mean, min(max(var, P * sigma_t ** 2 / (P + sigma_t ** 2)), P)
 
 
 def _boxminus(x: np.ndarray, y: np.ndarray) -> np.ndarray:

@@ -123,10 +123,9 @@ def rpe(
 
 
 def timing_stats(durations_s: np.ndarray) -> dict[str, float]:
-    """Median, mean, std and 95th percentile of call durations, in milliseconds."""
+    """Median, mean, std and 95th percentile of call durations, in milliseconds (None without calls)."""
     d = np.asarray(durations_s, float) * 1e3
-    if len(d) == 0:
-        return {"n": 0, "median_ms": float("nan"), "mean_ms": float("nan"),
-                "std_ms": float("nan"), "p95_ms": float("nan")}
+    if len(d) == 0:  # None, not NaN: the summaries are JSON
+        return {"n": 0, "median_ms": None, "mean_ms": None, "std_ms": None, "p95_ms": None}
     return {"n": len(d), "median_ms": float(np.median(d)), "mean_ms": float(np.mean(d)),
             "std_ms": float(np.std(d)), "p95_ms": float(np.percentile(d, 95))}

@@ -20,6 +20,7 @@ import json
 import os
 from pathlib import Path
 
+from toa5g.cli import parse_options
 from toa5g.env import ReplayConfig, run_replay
 from toa5g.radio import get_scenario
 
@@ -66,6 +67,8 @@ def main(argv: list[str] | None = None) -> list[dict]:
     parser.add_argument("--quadriga", type=Path,
                         default=Path(os.environ.get("TOA5G_QUADRIGA_DIR", REPO.parent / "shared" / "quadriga")))
     parser.add_argument("--estimators", nargs="+", default=["eskf"], help="registered estimator names")
+    parser.add_argument("--option", action="append", default=[], metavar="KEY=VALUE",
+                        help="estimator option for every run (as toa5g replay --option)")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--out", type=Path, default=REPO / "results" / "table.jsonl")
     args = parser.parse_args(argv)
@@ -76,8 +79,10 @@ def main(argv: list[str] | None = None) -> list[dict]:
         for line in args.out.read_text().splitlines():
             row = json.loads(line)
             done[(row["sequence"], row["imu"], row["scenario"], row["bs"], row["radio"], row.get("detector"),
-                  row.get("channel"), row["estimator"], row["seed"])] = row
+                  row.get("channel"), row["estimator"], row.get("options", ""), row["seed"])] = row
     detectors = args.detectors if args.radio == "signal" else [None]
+    options = parse_options(args.option)
+    label = " ".join(sorted(args.option))
     rows = []
     with open(args.out, "a") as sink:
         for imu in args.imu:
@@ -91,13 +96,15 @@ def main(argv: list[str] | None = None) -> list[dict]:
                     for bs in args.bs:
                         for detector in detectors:
                             for estimator in args.estimators:
-                                key = (name, imu, scenario, bs, args.radio, detector, channel, estimator, args.seed)
+                                key = (name, imu, scenario, bs, args.radio, detector, channel, estimator, label,
+                                       args.seed)
                                 if key not in done:
                                     config = ReplayConfig(
                                         sequence=str(folder), ground_truth=_ground_truth(folder), imu=imu,
                                         scenario=scenario, bs=bs, radio=args.radio, detector=detector or "paper",
                                         channel=channel or "model", estimator=estimator, seed=args.seed)
-                                    done[key] = run_replay(config).summary
+                                    done[key] = {**run_replay(config, estimator_options=options).summary,
+                                                 "options": label}
                                     sink.write(json.dumps(done[key]) + "\n")
                                     sink.flush()
                                 rows.append(done[key])
@@ -110,7 +117,8 @@ def main(argv: list[str] | None = None) -> list[dict]:
         key = (PAPER_NAMES.get(r["sequence"], r["sequence"]), PAPER_SCENARIOS[r["scenario"]], r["bs"])
         p_eskf, p_graph = (float(paper[(a, *key)]["ate_m"]) if (a, *key) in paper else None for a in ("eskf", "graph"))
         radio = r["radio"] + (f"/{r['detector']}/{_channel_label(r['channel'])}" if r["radio"] == "signal" else "")
-        print(f"| {r['imu']} | {r['sequence']} | {r['scenario']} | {r['bs']} | {radio} | {r['estimator']} | "
+        est = r["estimator"] + (f" ({r['options']})" if r.get("options") else "")
+        print(f"| {r['imu']} | {r['sequence']} | {r['scenario']} | {r['bs']} | {radio} | {est} | "
               f"{r['range_error']['rms_m']:.3f} | {r['ate_m']:.3f} | {_f(r.get('ate_smoothed_m'))} | "
               f"{_f(r.get('bound_filter_m'))} | {_f(r.get('bound_smooth_m'))} | "
               f"{_f(p_eskf)} | {_f(p_graph)} | "

@@ -435,3 +435,4 @@ def test_quantization_aware_update_beats_the_gaussian_one_on_quantized_ranges():
         cfg = EskfConfig(accel_noise_density=2e-3, gyro_noise_density=1.7e-4, quantization_aware=aware)
         out[aware] = _rms(_run(Eskf(initial, cfg), msgs), kin)
     assert out[True] < 0.8 * out[False], out
+    assert not EskfConfig().quantization_aware  # opt-in: it can diverge with weak geometry (see its docstring)
