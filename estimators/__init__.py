@@ -1,6 +1,9 @@
-"""Estimators: the protocol and messages, the paper's ESKF, baselines, SO(3) helpers and metrics.
+"""Estimators behind one protocol and registry: ESKF (+ RTS smoother), the paper's ESKF, a GTSAM factor
+graph (iSAM2 / fixed-lag), a filterpy EKF, multilateration, baselines; the posterior CRB; SO(3) helpers
+and trajectory metrics.
 
-Imports radio, numpy and scipy only (never mujoco or gymnasium).
+Imports radio, numpy and scipy (never mujoco or gymnasium); gtsam and filterpy load when a graph or an
+EKF is built.
 """
 
 from ._bound import PositionBound, position_bound
