@@ -82,8 +82,10 @@ class EskfConfig:
         accel_noise_density: [m/s²/√Hz]. accel_random_walk: [m/s³/√Hz].
         sigma_p0_m, sigma_v0_mps, sigma_theta0_rad, sigma_bg0_radps, sigma_ba0_mps2: 1-sigma of the
             prior on position, velocity, attitude, gyro bias and accelerometer bias.
-        gate_chi2: reject a range whose normalized squared innovation exceeds this (default 25: a 5-sigma
-            gate; None: keep all).
+        gate_chi2: reject a range whose normalized squared innovation exceeds this (None: keep all; 25 is
+            a 5-sigma gate). Off by default: with a range sigma smaller than the real errors (the nominal
+            sigma of the refined detector on industrial channels) a gate rejects everything once the
+            filter drifts, and it never recovers (measured: V1_03 industrial, 433 m).
         joseph: use the Joseph form P ← (I − KH)P(I − KH)ᵀ + KRKᵀ for the range update.
         relinearize: linearize each range of an epoch at the state updated by the ranges before it
             (iterated); False linearizes every range of the epoch at the predicted state, which is
@@ -108,7 +110,7 @@ class EskfConfig:
     sigma_theta0_rad: float = 0.05
     sigma_bg0_radps: float = 0.05
     sigma_ba0_mps2: float = 0.2
-    gate_chi2: float | None = 25.0
+    gate_chi2: float | None = None
     joseph: bool = True
     relinearize: bool = True
     smoother: bool = True

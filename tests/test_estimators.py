@@ -436,3 +436,14 @@ def test_quantization_aware_update_beats_the_gaussian_one_on_quantized_ranges():
         out[aware] = _rms(_run(Eskf(initial, cfg), msgs), kin)
     assert out[True] < 0.8 * out[False], out
     assert not EskfConfig().quantization_aware  # opt-in: it can diverge with weak geometry (see its docstring)
+
+
+def test_optional_gate_rejects_and_counts_an_outlier():
+    msgs, initial, kin = _scenario_stream(20.0, noise_free_imu=False)
+    first = next(i for i, m in enumerate(msgs) if isinstance(m, RangeMeasurement) and m.t > 10.0)
+    z = msgs[first]
+    bad = [*msgs[:first], RangeMeasurement(z.t, z.bs_id, z.p_WA, z.range + 15.0, z.sigma), *msgs[first + 1:]]
+    config = dict(accel_noise_density=2e-3, gyro_noise_density=1.7e-4)
+    gated, plain = Eskf(initial, EskfConfig(gate_chi2=25.0, **config)), Eskf(initial, EskfConfig(**config))
+    err_g, err_p = _rms(_run(gated, bad), kin), _rms(_run(plain, bad), kin)
+    assert gated.n_rejected == 1 and plain.n_rejected == 0 and err_g < err_p
