@@ -94,9 +94,10 @@ class EskfConfig:
         quantization_aware: for a range with ``quantization_m`` > 0, use its real likelihood (the true
             range lies in the cell range ± quantization_m/2, blurred by the remaining noise) instead of a
             Gaussian of ``sigma``: the posterior moments of the range are matched exactly and applied as a
-            linear-Gaussian update. Off by default: it sharpens good runs (mmMAGIC, 5 BS: online ATE
-            −35 %) but each cell-edge crossing becomes a mm-level measurement, and with 2-3 BS or the
-            2.44 m industrial cells an imperfect IMU model then makes the filter diverge.
+            linear-Gaussian update. Off by default: it sharpens good runs (mmMAGIC, 4-5 BS: online ATE
+            −20 to −35 %) but each cell-edge crossing becomes a mm-level measurement, so with 2-3 BS or
+            the 2.44 m industrial cells an imperfect IMU model makes it worse than the Gaussian update
+            (V1_01 industrial, 5 BS: 4.0 vs 1.8 m), and together with a gate it can diverge.
         quantization_noise_floor_m: lower bound on that remaining noise (the receiver's thermal/multipath
             jitter inside the cell) [m].
     """
