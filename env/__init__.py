@@ -1,6 +1,9 @@
-"""Env: trajectories and datasets, the MuJoCo quadrotor, IMU synthesis, replay."""
+"""Env: trajectories and datasets, the MuJoCo quadrotor (kinematic replay and dynamic flight), IMU synthesis,
+replay, the geometric controller and the closed-loop hover runner."""
 
 from ._builtin import BUILTIN_MOTIONS, FlatMotion, builtin_motion
+from ._closed_loop import HoverConfig, fly_hover
+from ._control import GeometricController, GeometricGains
 from ._datasets import (
     DatasetError,
     EurocSequence,
@@ -11,6 +14,7 @@ from ._datasets import (
     load_tum,
     save_tum,
 )
+from ._dynamics import DynamicsConfig, QuadrotorDynamics
 from ._imu import (
     ADIS16448,
     ImuData,
@@ -41,13 +45,18 @@ __all__ = [
     "IMU_MODES",
     "RADIOS",
     "DatasetError",
+    "DynamicsConfig",
     "EurocSequence",
     "FlatMotion",
+    "GeometricController",
+    "GeometricGains",
+    "HoverConfig",
     "ImuData",
     "ImuNoiseModel",
     "ImuProfile",
     "Kinematics",
     "Motion",
+    "QuadrotorDynamics",
     "QuadrotorPhysics",
     "ReplayConfig",
     "ReplayResult",
@@ -57,6 +66,7 @@ __all__ = [
     "allan_deviation",
     "builtin_motion",
     "fit_allan_noise",
+    "fly_hover",
     "hf_std",
     "load_asl_ground_truth",
     "load_asl_imu",

@@ -19,7 +19,7 @@ from ._layout import PAPER_BS_POSITIONS, BsLayout
 from ._measurement import RangeMeasurement, ToaDiagnostics
 from ._numerology import Numerology
 from ._prs import PrsConfig, gold_sequence, legal_periodicities_slots, prs_c_init, prs_occasions, qpsk
-from ._range_model import RANGE_MODELS, RangeModel, epoch_times, simulate_ranges
+from ._range_model import RANGE_MODELS, RangeModel, RangeSampler, epoch_times, simulate_ranges
 from ._receiver import (
     DETECTORS,
     Detection,
@@ -52,6 +52,7 @@ __all__ = [
     "PrsConfig",
     "RangeMeasurement",
     "RangeModel",
+    "RangeSampler",
     "Scenario",
     "SidelobeWarning",
     "SignalRadio",

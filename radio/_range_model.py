@@ -99,3 +99,29 @@ def simulate_ranges(
         for i in range(len(t))
         for k in range(len(layout))
     ]
+
+
+class RangeSampler:
+    """Ranges epoch by epoch for a closed loop: the grid phase of each BS is drawn once, at construction.
+
+    ``measure(t, p_WU)`` returns one RangeMeasurement per BS for the true antenna position at ``t``.
+    """
+
+    def __init__(self, layout: BsLayout, scenario: Scenario | str, model: RangeModel,
+                 rng: np.random.Generator) -> None:
+        self.layout, self.scenario, self.model, self._rng = layout, get_scenario(scenario), model, rng
+        step = self.scenario.sample_spacing_m
+        self._phase = rng.uniform(0.0, step, len(layout)) if model.random_grid_phase else np.zeros(len(layout))
+        self.sigma_m = model.sigma_m(self.scenario)
+
+    def measure(self, t: float, p_WU: np.ndarray) -> list[RangeMeasurement]:
+        d = np.linalg.norm(np.asarray(p_WU, float)[None, :] - self.layout.p_WA, axis=1)
+        if self.model.kind == "gaussian":
+            z = d + self._rng.normal(0.0, self.scenario.quantization_sigma_m, d.shape)
+            cell = 0.0
+        else:
+            cell = self.scenario.sample_spacing_m
+            z = np.round((d + self._phase) / cell) * cell - self._phase
+            z = z + self._rng.normal(0.0, self.model.thermal_sigma_m, d.shape)
+        return [RangeMeasurement(float(t), k, self.layout.p_WA[k], float(z[k]), self.sigma_m, quantization_m=cell)
+                for k in range(len(d))]

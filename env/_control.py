@@ -1,0 +1,61 @@
+"""Controllers: a geometric SE(3) tracking controller (Lee, Leok and McClamroch, CDC 2010).
+
+Position and velocity errors give the desired force F = −k_p·e_p − k_v·e_v + m·(a_d − g_W); its
+projection on the body z axis is the collective thrust, its direction and the desired yaw give R_d, and
+the attitude error e_R = ½·vee(R_dᵀR − RᵀR_d) and rate error e_ω give the body torque
+τ = −k_R·e_R − k_ω·e_ω + ω × Jω. The quadrotor's mixer turns (thrust, torque) into rotor thrusts.
+It only ever sees the state it is given (the estimate, in closed loop).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from toa5g.estimators import G_W, quat_to_rot
+
+
+@dataclass(frozen=True, kw_only=True)
+class GeometricGains:
+    """Gains per unit mass (position) and per unit inertia (attitude).
+
+    Args:
+        kp, kv: position and velocity gains [1/s², 1/s] (times the mass).
+        kr, kw: attitude and rate gains [1/s², 1/s] (times the inertia, per axis).
+    """
+
+    kp: float = 4.0
+    kv: float = 3.0
+    kr: float = 400.0
+    kw: float = 40.0
+
+
+class GeometricController:
+    """Geometric SE(3) controller for a quadrotor of ``mass`` [kg] and diagonal ``inertia`` [kg·m²]."""
+
+    def __init__(self, mass: float, inertia: np.ndarray, gains: GeometricGains | None = None) -> None:
+        self.mass = float(mass)
+        self.inertia = np.asarray(inertia, float)
+        self.gains = gains or GeometricGains()
+
+    def __call__(self, p_WB: np.ndarray, v_WB: np.ndarray, q_WB: np.ndarray, w_WB_B: np.ndarray,
+                 p_ref: np.ndarray, v_ref: np.ndarray | None = None, a_ref: np.ndarray | None = None,
+                 yaw_ref: float = 0.0) -> tuple[float, np.ndarray]:
+        """(collective thrust [N], body torque [N·m]) to track the reference."""
+        g = self.gains
+        v_ref = np.zeros(3) if v_ref is None else v_ref
+        a_ref = np.zeros(3) if a_ref is None else a_ref
+        R = quat_to_rot(np.asarray(q_WB, float))
+        force = self.mass * (-g.kp * (p_WB - p_ref) - g.kv * (v_WB - v_ref) + a_ref - G_W)
+        thrust = float(force @ R[:, 2])
+        b3 = force / max(np.linalg.norm(force), 1e-9)
+        heading = np.array([np.cos(yaw_ref), np.sin(yaw_ref), 0.0])
+        b2 = np.cross(b3, heading)
+        b2 /= max(np.linalg.norm(b2), 1e-9)
+        R_d = np.column_stack([np.cross(b2, b3), b2, b3])
+        e_mat = 0.5 * (R_d.T @ R - R.T @ R_d)
+        e_r = np.array([e_mat[2, 1], e_mat[0, 2], e_mat[1, 0]])
+        J = self.inertia
+        torque = -g.kr * J * e_r - g.kw * J * w_WB_B + np.cross(w_WB_B, J * w_WB_B)
+        return max(thrust, 0.0), torque

@@ -1,0 +1,120 @@
+"""Dynamic flight: MuJoCo integrates the quadrotor under rotor thrusts (the "follow / hover" mode).
+
+Rotor thrust commands pass a first-order motor lag (time constant ``motor_tau_s``) and the actuator
+range; a linear drag −c·(v − wind) acts at the centre of mass. MuJoCo's own gyro/accelerometer read the
+flight: after ``mj_step`` the sensors hold the values of the state the step started from, so each
+IMU sample is stamped with that time. The model is compiled once; ``reset`` only rewrites the state.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import mujoco
+import numpy as np
+
+from . import _constants as names
+from ._physics import QuadrotorPhysics
+
+
+@dataclass(frozen=True, kw_only=True)
+class DynamicsConfig:
+    """Actuation and disturbance settings.
+
+    Args:
+        motor_tau_s: first-order motor time constant [s] (0: thrust follows the command at once).
+        drag_n_per_mps: linear drag coefficient [N/(m/s)] on the air-relative velocity.
+        wind_mps: (3,) constant wind in W [m/s].
+        gust_sigma_mps: std of a first-order Gauss–Markov gust added to the wind [m/s].
+        gust_tau_s: its correlation time [s].
+    """
+
+    motor_tau_s: float = 0.02
+    drag_n_per_mps: float = 0.1
+    wind_mps: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    gust_sigma_mps: float = 0.0
+    gust_tau_s: float = 2.0
+
+    def __post_init__(self) -> None:
+        for name in ("motor_tau_s", "drag_n_per_mps", "gust_sigma_mps"):
+            if not (np.isfinite(getattr(self, name)) and getattr(self, name) >= 0):
+                raise ValueError(f"DynamicsConfig.{name} must be a finite number >= 0, got {getattr(self, name)!r}")
+        if not self.gust_tau_s > 0:
+            raise ValueError(f"gust_tau_s must be > 0 s, got {self.gust_tau_s!r}")
+        if np.shape(self.wind_mps) != (3,) or not np.all(np.isfinite(self.wind_mps)):
+            raise ValueError(f"wind_mps must be 3 finite numbers [m/s], got {self.wind_mps!r}")
+
+
+class QuadrotorDynamics(QuadrotorPhysics):
+    """The quadrotor in dynamic flight (see the module docstring)."""
+
+    def __init__(self, config: DynamicsConfig | None = None) -> None:
+        super().__init__()
+        self.config = config or DynamicsConfig()
+        m = self.model
+        self._act = np.array([m.actuator(n).id for n in names.THRUST_ACTUATORS])
+        self.thrust_max_n = float(m.actuator_ctrlrange[self._act[0], 1])
+        self.dt = float(m.opt.timestep)
+        self._thrust = np.zeros(4)
+        self._gust = np.zeros(3)
+        self.inertia = np.array(m.body_inertia[self.body_id])
+        # mixer: [T, τx, τy, τz] = M · f from the rotor sites (thrust along body z) and the yaw gears
+        sites = [m.site(f"thrust_{r}").id for r in names.ROTORS]
+        pos = np.array([m.site_pos[s] for s in sites])
+        yaw = np.array([m.actuator_gear[a, 5] for a in self._act])
+        self.mixer = np.vstack([np.ones(4), pos[:, 1], -pos[:, 0], yaw])
+        self._unmix = np.linalg.inv(self.mixer)
+
+    @property
+    def t(self) -> float:
+        return float(self.data.time)
+
+    def reset_state(self, p_WB: np.ndarray, q_WB: np.ndarray, v_WB: np.ndarray | None = None,
+                    w_WB_B: np.ndarray | None = None, t: float = 0.0) -> None:
+        """Put the quadrotor in a state, rotors at hover thrust (no recompilation)."""
+        mujoco.mj_resetData(self.model, self.data)
+        d = self.data
+        d.qpos[self._qpos] = np.concatenate([np.asarray(p_WB, float), np.asarray(q_WB, float)])
+        d.qvel[self._qvel] = np.concatenate([np.zeros(3) if v_WB is None else v_WB,
+                                             np.zeros(3) if w_WB_B is None else w_WB_B])
+        d.time = t
+        self._thrust[:] = self.mass * 9.81 / 4.0
+        self._gust[:] = 0.0
+        d.ctrl[self._act] = self._thrust
+        mujoco.mj_forward(self.model, d)
+
+    def thrusts_for(self, collective_n: float, torque_B: np.ndarray) -> np.ndarray:
+        """Rotor thrusts [N] for a collective thrust and body torque, clipped to the actuator range."""
+        f = self._unmix @ np.concatenate([[collective_n], torque_B])
+        return np.clip(f, 0.0, self.thrust_max_n)
+
+    def step(self, thrust_cmd: np.ndarray, rng: np.random.Generator | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """Advance one physics step with rotor thrust commands [N]; returns the IMU of the step's start state."""
+        c = self.config
+        cmd = np.clip(np.asarray(thrust_cmd, float), 0.0, self.thrust_max_n)
+        if c.motor_tau_s > 0:
+            self._thrust += (cmd - self._thrust) * min(self.dt / c.motor_tau_s, 1.0)
+        else:
+            self._thrust[:] = cmd
+        d = self.data
+        d.ctrl[self._act] = self._thrust
+        wind = np.asarray(c.wind_mps, float)
+        if c.gust_sigma_mps > 0 and rng is not None:
+            a = np.exp(-self.dt / c.gust_tau_s)
+            self._gust = a * self._gust + c.gust_sigma_mps * np.sqrt(1 - a * a) * rng.standard_normal(3)
+            wind = wind + self._gust
+        d.xfrc_applied[self.body_id, :3] = -c.drag_n_per_mps * (d.qvel[self._qvel][:3] - wind)
+        mujoco.mj_step(self.model, d)
+        return d.sensordata[self._gyro].copy(), d.sensordata[self._acc].copy()
+
+    def state(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """(p_WB, q_WB, v_WB, w_WB_B) now."""
+        q, v = self.data.qpos[self._qpos], self.data.qvel[self._qvel]
+        return q[:3].copy(), q[3:7].copy(), v[:3].copy(), v[3:6].copy()
+
+    def in_contact(self) -> bool:
+        """True when the quadrotor touches anything (the floor, the room)."""
+        d = self.data
+        body = self.model.geom_bodyid
+        return any(body[d.contact[i].geom1] == self.body_id or body[d.contact[i].geom2] == self.body_id
+                   for i in range(d.ncon))
