@@ -1,0 +1,230 @@
+"""``ToA5GHover-v0``: hover with the estimator in the loop (Gymnasium).
+
+The policy sees only what the estimator believes; the truth is in ``info`` for scoring.
+
+Action (``Box(-1, 1, (4,), float32)``), by ``action``:
+    ``setpoint`` (default): position offset from the target (×``setpoint_range_m``) and yaw (×π), flown by
+    the geometric controller; ``ctbr``: collective thrust (0 … 2·m·g) and body rates (×``max_rate_radps``),
+    tracked by a rate loop; ``motors``: the four rotor thrusts (0 … thrust_max).
+Observation (``Box(float32)``), from the ESTIMATE (``observation="estimate"``) or, for privileged
+baselines, the truth (``observation="truth"``): position error to the target (3), velocity (3), the first
+two columns of R_WB (6, a continuous attitude), bias-corrected body rates (3), the last action (4), clipped
+to ±20 m, ±20 m/s, ±1, ±35 rad/s, ±1.
+Reward = ``alive`` (1) − ``position`` (|e_p|) − 0.1·``velocity`` (|v|) − 0.01·``action`` (|a|²), all from the
+TRUTH; the terms are in ``info["reward_terms"]`` and sum exactly to the reward.
+Termination: crash (contact or z < 5 cm), tilt > 60°, leaving the room, estimator divergence (non-finite
+estimate, or an estimate more than 3 m from the room); truncation after ``episode_s``.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from typing import Any, ClassVar
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+
+from toa5g.estimators import Estimator, GroundTruth, ImuSample, InitialState, make_estimator, quat_to_rot
+from toa5g.radio import BsLayout, RangeModel, RangeSampler
+
+from ._control import GeometricController, GeometricGains
+from ._dynamics import DynamicsConfig, QuadrotorDynamics
+from ._imu import ImuData, ImuNoiseModel, VibrationModel
+
+ACTIONS = ("setpoint", "ctbr", "motors")
+OBSERVATIONS = ("estimate", "truth")
+ROOM_HALF_M = (4.0, 4.0)  # |x|, |y| limits of the flight volume [m]
+ROOM_TOP_M = 3.5
+IMU_RATE_HZ = 200.0
+
+
+class ToA5GHoverEnv(gym.Env):
+    """Hover at ``target`` from a seeded random start with IMU + 5G ToA + an estimator in the loop.
+
+    Args:
+        estimator: registered name, or a callable ``initial -> Estimator`` (your own class).
+        scenario, bs, radio: ToA scenario, number of the paper's BS (or a (K, 3) array of positions), and
+            ``gaussian``/``quantized`` range model. range_rate_hz: ToA epochs per second.
+        action, observation: see the module docstring.
+        control_hz: env step rate (must divide the 1 kHz physics rate). episode_s: time limit [s].
+        target: hover point [m]. start_offset_m: half-width of the uniform start offset [m].
+        vibration: rotor vibration in the IMU. dynamics: motor lag, drag, wind (``DynamicsConfig``).
+        setpoint_range_m, max_rate_radps: action scales. render_mode: None or ``rgb_array``.
+    """
+
+    metadata: ClassVar[dict[str, Any]] = {"render_modes": ["rgb_array"], "render_fps": 30}
+
+    def __init__(self, estimator: str | Callable[[InitialState], Estimator] = "eskf", scenario: str = "mmmagic",
+                 bs: int | np.ndarray = 5, radio: str = "quantized", range_rate_hz: float = 5.0,
+                 action: str = "setpoint", observation: str = "estimate", control_hz: float = 100.0,
+                 episode_s: float = 30.0, target: tuple[float, float, float] = (0.0, 0.0, 1.0),
+                 start_offset_m: float = 0.3, vibration: bool = True, dynamics: DynamicsConfig | None = None,
+                 gains: GeometricGains | None = None, setpoint_range_m: float = 1.0, max_rate_radps: float = 3.0,
+                 render_mode: str | None = None) -> None:
+        if action not in ACTIONS:
+            raise ValueError(f"action must be one of {ACTIONS}, got {action!r}")
+        if observation not in OBSERVATIONS:
+            raise ValueError(f"observation must be one of {OBSERVATIONS}, got {observation!r}")
+        if render_mode not in (None, "rgb_array"):
+            raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
+        if not episode_s > 0:
+            raise ValueError(f"episode_s must be > 0 s, got {episode_s!r}")
+        self._dyn = QuadrotorDynamics(dynamics)
+        steps = 1.0 / (control_hz * self._dyn.dt) if control_hz > 0 else 0.0
+        if steps < 1 or abs(steps - round(steps)) > 1e-9:
+            raise ValueError(f"control_hz={control_hz} must divide the physics rate {1 / self._dyn.dt:g} Hz")
+        self._steps_per_control = round(steps)
+        self._steps_per_imu = round(1.0 / (IMU_RATE_HZ * self._dyn.dt))
+        self._steps_per_range = round(1.0 / (range_rate_hz * self._dyn.dt))
+        self.layout = BsLayout.paper(bs) if np.isscalar(bs) else BsLayout(p_WA=np.asarray(bs, float))
+        self._range_model = RangeModel(kind=radio, rate_hz=range_rate_hz)
+        self._scenario = scenario
+        if isinstance(estimator, str):
+            make_estimator(estimator, InitialState(t=0.0, p_WB=np.zeros(3), q_WB=[1, 0, 0, 0]))  # name check
+            self._factory = lambda initial: make_estimator(estimator, initial)
+        elif callable(estimator):
+            self._factory = estimator
+        else:
+            raise TypeError(f"estimator must be a registered name or a callable(initial) -> Estimator, "
+                            f"got {estimator!r}")
+        self.estimator_name = estimator if isinstance(estimator, str) else getattr(estimator, "__name__", "custom")
+        self.action_type, self.observation_type = action, observation
+        self.control_hz, self.episode_s = float(control_hz), float(episode_s)
+        self.target = np.asarray(target, float)
+        self.start_offset_m, self.vibration = float(start_offset_m), vibration
+        self.setpoint_range_m, self.max_rate_radps = float(setpoint_range_m), float(max_rate_radps)
+        self._controller = GeometricController(self._dyn.mass, self._dyn.inertia, gains)
+        self.render_mode = render_mode
+        self._renderer = None
+        self.action_space = spaces.Box(-1.0, 1.0, (4,), dtype=np.float32)
+        high = np.array([20.0] * 3 + [20.0] * 3 + [1.0] * 6 + [35.0] * 3 + [1.0] * 4, dtype=np.float32)
+        self.observation_space = spaces.Box(-high, high, dtype=np.float32)  # [m, m/s, -, rad/s, -]
+        self._estimator: Estimator | None = None
+        self.last_step_s = 0.0
+
+    # -- Gymnasium API ------------------------------------------------------------------------
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+        super().reset(seed=seed)
+        start_rng, imu_rng, radio_rng, self._dyn_rng = self.np_random.spawn(4)
+        p0 = self.target + start_rng.uniform(-self.start_offset_m, self.start_offset_m, 3)
+        q0 = np.array([1.0, 0.0, 0.0, 0.0])
+        self._dyn.reset_state(p0, q0)
+        n_imu = int(self.episode_s * IMU_RATE_HZ) + 2
+        zeros = np.zeros((n_imu, 3))
+        self._noise, _ = ImuNoiseModel(vibration=VibrationModel() if self.vibration else None).apply(
+            ImuData(np.arange(n_imu) / IMU_RATE_HZ, zeros, zeros), imu_rng)
+        self._ranges = RangeSampler(self.layout, self._scenario, self._range_model, radio_rng)
+        self._estimator = self._factory(InitialState(t=0.0, p_WB=p0, q_WB=q0))
+        self._gyro = np.zeros(3)
+        self._last_action = np.zeros(4, dtype=np.float32)
+        self._k_imu = self._step = 0
+        obs, _ = self._observe()
+        return obs, self._info({}, [], "")
+
+    def step(self, action):
+        if self._estimator is None:
+            raise RuntimeError("call reset() before step()")
+        a = np.asarray(action, dtype=np.float64)
+        if a.shape != (4,) or not np.all(np.isfinite(a)):
+            raise ValueError(f"action must be 4 finite numbers in [-1, 1], got {action!r}")
+        a = np.clip(a, -1.0, 1.0)
+        start = time.perf_counter()
+        s = self._estimator.estimate()
+        thrusts = self._thrusts(a, s)
+        measured = []
+        dyn = self._dyn
+        p_t, q_t, v_t, _ = dyn.state()
+        for _ in range(self._steps_per_control):
+            t_now = dyn.t
+            w_m, a_m = dyn.step(thrusts, self._dyn_rng)
+            if self._step % self._steps_per_imu == 0 and self._k_imu < len(self._noise):
+                self._gyro = w_m + self._noise.w_WB_B[self._k_imu]
+                self._estimator.process(ImuSample(t_now, self._gyro, a_m + self._noise.aproper_WB_B[self._k_imu]))
+                self._estimator.process(GroundTruth(t_now, p_t, q_t, v_t))
+                self._k_imu += 1
+            if self._step % self._steps_per_range == 0:
+                zs = self._ranges.measure(t_now, p_t)
+                for z in zs:
+                    self._estimator.process(z)
+                measured += zs
+            p_t, q_t, v_t, _ = dyn.state()
+            self._step += 1
+        self._last_action = a.astype(np.float32)
+        obs, s = self._observe()
+        terms = {"alive": 1.0, "position": -float(np.linalg.norm(p_t - self.target)),
+                 "velocity": -0.1 * float(np.linalg.norm(v_t)), "action": -0.01 * float(a @ a)}
+        reward = float(sum(terms.values()))
+        reason = self._termination(p_t, q_t, s)
+        truncated = not reason and dyn.t >= self.episode_s - 1e-9
+        self.last_step_s = time.perf_counter() - start  # wall time, kept out of info so info stays deterministic
+        return obs, reward, bool(reason), truncated, self._info(terms, measured, reason)
+
+    def render(self):
+        if self.render_mode != "rgb_array":
+            return None
+        import mujoco
+
+        if self._renderer is None:
+            self._renderer = mujoco.Renderer(self._dyn.model, 240, 320)
+        self._renderer.update_scene(self._dyn.data)
+        return self._renderer.render()
+
+    def close(self) -> None:
+        if self._renderer is not None:
+            self._renderer.close()
+            self._renderer = None
+
+    # -- internals ----------------------------------------------------------------------------
+    def _thrusts(self, a: np.ndarray, s) -> np.ndarray:
+        dyn = self._dyn
+        if self.action_type == "motors":
+            return (a + 1.0) * 0.5 * dyn.thrust_max_n
+        w_est = self._gyro - s.b_g
+        if self.action_type == "ctbr":
+            collective = (a[0] + 1.0) * dyn.mass * 9.81
+            rate_ref = a[1:] * self.max_rate_radps
+            J = dyn.inertia
+            torque = J * self._controller.gains.kw * (rate_ref - w_est) + np.cross(w_est, J * w_est)
+            return dyn.thrusts_for(collective, torque)
+        p_ref = self.target + a[:3] * self.setpoint_range_m
+        thrust, torque = self._controller(s.p_WB, s.v_WB, s.q_WB, w_est, p_ref, yaw_ref=float(a[3]) * np.pi)
+        return dyn.thrusts_for(thrust, torque)
+
+    def _observe(self):
+        s = self._estimator.estimate()
+        if self.observation_type == "truth":
+            p, q, v, w = self._dyn.state()
+        else:
+            p, q, v, w = s.p_WB, s.q_WB, s.v_WB, self._gyro - s.b_g
+        R = quat_to_rot(q)
+        obs = np.concatenate([p - self.target, v, R[:, 0], R[:, 1], w, self._last_action]).astype(np.float32)
+        obs = np.nan_to_num(obs, nan=0.0, posinf=0.0, neginf=0.0)  # a diverged estimate terminates the episode
+        return np.clip(obs, self.observation_space.low, self.observation_space.high), s
+
+    def _termination(self, p: np.ndarray, q: np.ndarray, s) -> str:
+        if not (np.all(np.isfinite(s.p_WB)) and np.all(np.isfinite(s.q_WB))):
+            return "estimator diverged (non-finite estimate)"
+        if np.any(np.abs(s.p_WB[:2]) > np.array(ROOM_HALF_M) + 3.0) or not -3.0 < s.p_WB[2] < ROOM_TOP_M + 3.0:
+            return "estimator diverged (estimate far outside the room)"
+        if p[2] < 0.05 or self._dyn.in_contact():
+            return "crashed"
+        tilt = np.degrees(np.arccos(np.clip(quat_to_rot(q)[2, 2], -1.0, 1.0)))
+        if tilt > 60.0:
+            return f"tilt {tilt:.0f} deg > 60"
+        if np.any(np.abs(p[:2]) > ROOM_HALF_M) or p[2] > ROOM_TOP_M:
+            return "left the room"
+        return ""
+
+    def _info(self, terms: dict[str, float], measured: list, reason: str) -> dict[str, Any]:
+        p, q, v, w = self._dyn.state()
+        s = self._estimator.estimate()
+        cov = s.cov
+        return {"t": self._dyn.t, "truth": {"p_WB": p, "q_WB": q, "v_WB": v, "w_WB_B": w},
+                "estimate": {"p_WB": s.p_WB, "q_WB": s.q_WB, "v_WB": s.v_WB, "b_g": s.b_g, "b_a": s.b_a},
+                "position_sigma_m": None if cov is None else float(np.sqrt(np.trace(cov[12:15, 12:15]))),
+                "position_error_m": float(np.linalg.norm(s.p_WB - p)) if np.all(np.isfinite(s.p_WB)) else None,
+                "ranges": {"t": np.array([z.t for z in measured]), "bs_id": np.array([z.bs_id for z in measured], int),
+                           "range_m": np.array([z.range for z in measured])},
+                "reward_terms": terms, "reason": reason}

@@ -1,0 +1,99 @@
+"""ToA5GHover-v0: registration, the Gymnasium checker, determinism, vector envs, bad input, rendering."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+import warnings
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from gymnasium.utils.env_checker import check_env
+
+import toa5g  # noqa: F401  (registers the environments)
+from toa5g.estimators import Eskf, EskfConfig
+
+
+def test_import_toa5g_registers_and_module_prefix_works():
+    code = ("import toa5g, sys; assert 'gymnasium' not in sys.modules; import gymnasium as gym; "
+            "gym.make('ToA5GHover-v0'); print('ok')")
+    assert subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout == "ok\n"
+    code = "import gymnasium as gym; gym.make('toa5g:ToA5GHover-v0'); print('ok')"
+    assert subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout == "ok\n"
+
+
+@pytest.mark.parametrize("action", ["setpoint", "ctbr", "motors"])
+def test_check_env_passes_without_warnings(action):
+    env = gym.make("ToA5GHover-v0", action=action, episode_s=2.0).unwrapped
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        check_env(env, skip_render_check=True)
+
+
+def _rollout(seed: int, steps: int = 200) -> list[np.ndarray]:
+    env = gym.make("ToA5GHover-v0", episode_s=5.0)
+    obs, _ = env.reset(seed=seed)
+    env.action_space.seed(seed)
+    out = [obs]
+    for _ in range(steps):
+        obs, reward, terminated, truncated, info = env.step(env.action_space.sample() * 0.1)
+        assert reward == pytest.approx(sum(info["reward_terms"].values()), abs=0)
+        out.append(obs)
+        if terminated or truncated:
+            break
+    return out
+
+
+def test_same_seed_same_bytes_other_seed_other_rollout():
+    a, b, c = _rollout(3), _rollout(3), _rollout(4)
+    assert len(a) == 201 and all(x.tobytes() == y.tobytes() for x, y in zip(a, b, strict=True))
+    assert any(x.tobytes() != y.tobytes() for x, y in zip(a, c, strict=True))
+
+
+@pytest.mark.parametrize("mode", ["sync", "async"])
+def test_vector_envs(mode):
+    envs = gym.make_vec("ToA5GHover-v0", num_envs=4, vectorization_mode=mode, episode_s=1.0)
+    obs, _ = envs.reset(seed=0)
+    assert obs.shape == (4, 19)
+    obs, reward, *_ = envs.step(np.zeros((4, 4), dtype=np.float32))
+    assert obs.shape == (4, 19) and reward.shape == (4,) and np.all(np.isfinite(obs))
+    envs.close()
+
+
+def test_bad_actions_and_configs_raise():
+    env = gym.make("ToA5GHover-v0", episode_s=1.0)
+    env.reset(seed=0)
+    for bad in (np.full(4, np.nan), np.zeros(3), np.array([0, 0, np.inf, 0])):
+        with pytest.raises(ValueError, match="action must be"):
+            env.step(bad)
+    with pytest.raises(KeyError, match="Did you mean 'eskf'"):
+        gym.make("ToA5GHover-v0", estimator="eskff")
+    with pytest.raises(TypeError, match="unexpected keyword"):
+        gym.make("ToA5GHover-v0", speed=3)
+    with pytest.raises(ValueError, match=r"2\.\.5 BS"):
+        gym.make("ToA5GHover-v0", bs=0)
+    with pytest.raises(ValueError, match="must divide the physics rate"):
+        gym.make("ToA5GHover-v0", control_hz=300.0)
+    with pytest.raises(ValueError, match="action must be one of"):
+        gym.make("ToA5GHover-v0", action="torques")
+
+
+def test_a_user_estimator_class_plugs_in_and_truth_is_only_in_info():
+    env = gym.make("ToA5GHover-v0", estimator=lambda initial: Eskf(initial, EskfConfig()), episode_s=2.0)
+    obs, info = env.reset(seed=0)
+    obs, _, _, _, info = env.step(np.zeros(4, dtype=np.float32))
+    est_err = obs[:3] + env.unwrapped.target - info["estimate"]["p_WB"]
+    assert np.allclose(est_err, 0.0, atol=1e-5)  # the observation is the estimate
+    assert "p_WB" in info["truth"] and info["position_sigma_m"] > 0 and len(info["ranges"]["range_m"]) == 5
+
+
+def test_rgb_array_render():
+    env = gym.make("ToA5GHover-v0", render_mode="rgb_array", episode_s=1.0)
+    env.reset(seed=0)
+    try:
+        frame = env.render()
+    except Exception as exc:  # no OpenGL context on this machine
+        pytest.skip(f"no GL for offscreen rendering: {exc}")
+    assert frame.shape == (240, 320, 3) and frame.dtype == np.uint8 and frame.std() > 0
+    env.close()
