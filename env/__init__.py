@@ -15,6 +15,7 @@ from ._datasets import (
     save_tum,
 )
 from ._dynamics import DynamicsConfig, QuadrotorDynamics
+from ._gym import ToA5GHoverEnv
 from ._imu import (
     ADIS16448,
     ImuData,
@@ -61,6 +62,7 @@ __all__ = [
     "ReplayConfig",
     "ReplayResult",
     "SplineMotion",
+    "ToA5GHoverEnv",
     "Trajectory",
     "VibrationModel",
     "allan_deviation",

@@ -13,7 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from toa5g.estimators import G_W, quat_to_rot
+from toa5g.estimators import G_W, quat_to_rot_single
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -46,16 +46,21 @@ class GeometricController:
         g = self.gains
         v_ref = np.zeros(3) if v_ref is None else v_ref
         a_ref = np.zeros(3) if a_ref is None else a_ref
-        R = quat_to_rot(np.asarray(q_WB, float))
+        R = quat_to_rot_single(np.asarray(q_WB, float))
         force = self.mass * (-g.kp * (p_WB - p_ref) - g.kv * (v_WB - v_ref) + a_ref - G_W)
         thrust = float(force @ R[:, 2])
         b3 = force / max(np.linalg.norm(force), 1e-9)
         heading = np.array([np.cos(yaw_ref), np.sin(yaw_ref), 0.0])
-        b2 = np.cross(b3, heading)
+        b2 = _cross(b3, heading)
         b2 /= max(np.linalg.norm(b2), 1e-9)
-        R_d = np.column_stack([np.cross(b2, b3), b2, b3])
+        R_d = np.column_stack([_cross(b2, b3), b2, b3])
         e_mat = 0.5 * (R_d.T @ R - R.T @ R_d)
         e_r = np.array([e_mat[2, 1], e_mat[0, 2], e_mat[1, 0]])
         J = self.inertia
-        torque = -g.kr * J * e_r - g.kw * J * w_WB_B + np.cross(w_WB_B, J * w_WB_B)
+        torque = -g.kr * J * e_r - g.kw * J * w_WB_B + _cross(w_WB_B, J * w_WB_B)
         return max(thrust, 0.0), torque
+
+
+def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """a × b for two 3-vectors (np.cross costs ~15 µs of overhead per call at this size)."""
+    return np.array([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]])

@@ -107,6 +107,32 @@ class QuadrotorDynamics(QuadrotorPhysics):
         mujoco.mj_step(self.model, d)
         return d.sensordata[self._gyro].copy(), d.sensordata[self._acc].copy()
 
+    def step_block(self, thrust_cmd: np.ndarray, n_steps: int,
+                   rng: np.random.Generator | None = None) -> tuple[float, np.ndarray, np.ndarray]:
+        """Advance ``n_steps`` physics steps in one MuJoCo call (thrust command, drag and wind held).
+
+        The motor lag is applied exactly over the block (f += (cmd − f)(1 − e^(−nΔt/τ))). Returns
+        (t, gyro, accelerometer) of the last step's start state, which is what MuJoCo's sensors hold.
+        """
+        c = self.config
+        cmd = np.clip(np.asarray(thrust_cmd, float), 0.0, self.thrust_max_n)
+        block = n_steps * self.dt
+        if c.motor_tau_s > 0:
+            self._thrust += (cmd - self._thrust) * (1.0 - np.exp(-block / c.motor_tau_s))
+        else:
+            self._thrust[:] = cmd
+        d = self.data
+        d.ctrl[self._act] = self._thrust
+        wind = np.asarray(c.wind_mps, float)
+        if c.gust_sigma_mps > 0 and rng is not None:
+            a = np.exp(-block / c.gust_tau_s)
+            self._gust = a * self._gust + c.gust_sigma_mps * np.sqrt(1 - a * a) * rng.standard_normal(3)
+            wind = wind + self._gust
+        d.xfrc_applied[self.body_id, :3] = -c.drag_n_per_mps * (d.qvel[self._qvel][:3] - wind)
+        t_last = d.time + (n_steps - 1) * self.dt
+        mujoco.mj_step(self.model, d, nstep=n_steps)
+        return t_last, d.sensordata[self._gyro].copy(), d.sensordata[self._acc].copy()
+
     def state(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """(p_WB, q_WB, v_WB, w_WB_B) now."""
         q, v = self.data.qpos[self._qpos], self.data.qvel[self._qvel]

@@ -26,10 +26,10 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from toa5g.estimators import Estimator, GroundTruth, ImuSample, InitialState, make_estimator, quat_to_rot
+from toa5g.estimators import Estimator, GroundTruth, ImuSample, InitialState, make_estimator, quat_to_rot_single
 from toa5g.radio import BsLayout, RangeModel, RangeSampler
 
-from ._control import GeometricController, GeometricGains
+from ._control import GeometricController, GeometricGains, _cross
 from ._dynamics import DynamicsConfig, QuadrotorDynamics
 from ._imu import ImuData, ImuNoiseModel, VibrationModel
 
@@ -48,7 +48,8 @@ class ToA5GHoverEnv(gym.Env):
         scenario, bs, radio: ToA scenario, number of the paper's BS (or a (K, 3) array of positions), and
             ``gaussian``/``quantized`` range model. range_rate_hz: ToA epochs per second.
         action, observation: see the module docstring.
-        control_hz: env step rate (must divide the 1 kHz physics rate). episode_s: time limit [s].
+        control_hz: env step rate (must divide the 200 Hz IMU rate; physics runs at 1 kHz in 5 ms MuJoCo
+            blocks, one IMU sample each, stamped at the block's last physics step). episode_s: time limit [s].
         target: hover point [m]. start_offset_m: half-width of the uniform start offset [m].
         vibration: rotor vibration in the IMU. dynamics: motor lag, drag, wind (``DynamicsConfig``).
         setpoint_range_m, max_rate_radps: action scales. render_mode: None or ``rgb_array``.
@@ -75,6 +76,8 @@ class ToA5GHoverEnv(gym.Env):
         steps = 1.0 / (control_hz * self._dyn.dt) if control_hz > 0 else 0.0
         if steps < 1 or abs(steps - round(steps)) > 1e-9:
             raise ValueError(f"control_hz={control_hz} must divide the physics rate {1 / self._dyn.dt:g} Hz")
+        if round(steps) % round(1.0 / (IMU_RATE_HZ * self._dyn.dt)):
+            raise ValueError(f"control_hz={control_hz} must divide the {IMU_RATE_HZ:g} Hz IMU rate (e.g. 100, 50)")
         self._steps_per_control = round(steps)
         self._steps_per_imu = round(1.0 / (IMU_RATE_HZ * self._dyn.dt))
         self._steps_per_range = round(1.0 / (range_rate_hz * self._dyn.dt))
@@ -135,22 +138,20 @@ class ToA5GHoverEnv(gym.Env):
         thrusts = self._thrusts(a, s)
         measured = []
         dyn = self._dyn
-        p_t, q_t, v_t, _ = dyn.state()
-        for _ in range(self._steps_per_control):
-            t_now = dyn.t
-            w_m, a_m = dyn.step(thrusts, self._dyn_rng)
-            if self._step % self._steps_per_imu == 0 and self._k_imu < len(self._noise):
-                self._gyro = w_m + self._noise.w_WB_B[self._k_imu]
-                self._estimator.process(ImuSample(t_now, self._gyro, a_m + self._noise.aproper_WB_B[self._k_imu]))
-                self._estimator.process(GroundTruth(t_now, p_t, q_t, v_t))
-                self._k_imu += 1
-            if self._step % self._steps_per_range == 0:
-                zs = self._ranges.measure(t_now, p_t)
+        for _ in range(self._steps_per_control // self._steps_per_imu):  # IMU blocks, stepped inside MuJoCo
+            if self._step % self._steps_per_range == 0:  # a ToA epoch at the block start
+                zs = self._ranges.measure(dyn.t, dyn.state()[0])
                 for z in zs:
                     self._estimator.process(z)
                 measured += zs
+            t_imu, w_m, a_m = dyn.step_block(thrusts, self._steps_per_imu, self._dyn_rng)
+            self._step += self._steps_per_imu
+            if self._k_imu < len(self._noise):
+                self._gyro = w_m + self._noise.w_WB_B[self._k_imu]
+                self._estimator.process(ImuSample(t_imu, self._gyro, a_m + self._noise.aproper_WB_B[self._k_imu]))
+                self._k_imu += 1
             p_t, q_t, v_t, _ = dyn.state()
-            self._step += 1
+            self._estimator.process(GroundTruth(dyn.t, p_t, q_t, v_t))
         self._last_action = a.astype(np.float32)
         obs, s = self._observe()
         terms = {"alive": 1.0, "position": -float(np.linalg.norm(p_t - self.target)),
@@ -186,7 +187,7 @@ class ToA5GHoverEnv(gym.Env):
             collective = (a[0] + 1.0) * dyn.mass * 9.81
             rate_ref = a[1:] * self.max_rate_radps
             J = dyn.inertia
-            torque = J * self._controller.gains.kw * (rate_ref - w_est) + np.cross(w_est, J * w_est)
+            torque = J * self._controller.gains.kw * (rate_ref - w_est) + _cross(w_est, J * w_est)
             return dyn.thrusts_for(collective, torque)
         p_ref = self.target + a[:3] * self.setpoint_range_m
         thrust, torque = self._controller(s.p_WB, s.v_WB, s.q_WB, w_est, p_ref, yaw_ref=float(a[3]) * np.pi)
@@ -198,7 +199,7 @@ class ToA5GHoverEnv(gym.Env):
             p, q, v, w = self._dyn.state()
         else:
             p, q, v, w = s.p_WB, s.q_WB, s.v_WB, self._gyro - s.b_g
-        R = quat_to_rot(q)
+        R = quat_to_rot_single(q)
         obs = np.concatenate([p - self.target, v, R[:, 0], R[:, 1], w, self._last_action]).astype(np.float32)
         obs = np.nan_to_num(obs, nan=0.0, posinf=0.0, neginf=0.0)  # a diverged estimate terminates the episode
         return np.clip(obs, self.observation_space.low, self.observation_space.high), s
@@ -210,7 +211,7 @@ class ToA5GHoverEnv(gym.Env):
             return "estimator diverged (estimate far outside the room)"
         if p[2] < 0.05 or self._dyn.in_contact():
             return "crashed"
-        tilt = np.degrees(np.arccos(np.clip(quat_to_rot(q)[2, 2], -1.0, 1.0)))
+        tilt = np.degrees(np.arccos(np.clip(quat_to_rot_single(q)[2, 2], -1.0, 1.0)))
         if tilt > 60.0:
             return f"tilt {tilt:.0f} deg > 60"
         if np.any(np.abs(p[:2]) > ROOM_HALF_M) or p[2] > ROOM_TOP_M:

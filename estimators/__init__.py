@@ -23,7 +23,16 @@ from ._metrics import (
 )
 from ._multilat import Multilateration, gauss_newton_fix
 from ._registry import Estimator, estimator_names, make_estimator, register_estimator
-from ._so3 import quat_conj, quat_exp, quat_log, quat_mul, quat_normalize, quat_to_rot, rot_to_quat
+from ._so3 import (
+    quat_conj,
+    quat_exp,
+    quat_log,
+    quat_mul,
+    quat_normalize,
+    quat_to_rot,
+    quat_to_rot_single,
+    rot_to_quat,
+)
 
 
 def _eskf(initial: InitialState, config: EskfConfig | None = None, **fields: float) -> Eskf:
@@ -90,6 +99,7 @@ __all__ = [
     "quat_mul",
     "quat_normalize",
     "quat_to_rot",
+    "quat_to_rot_single",
     "register_estimator",
     "rmse_xyz",
     "rot_to_quat",

@@ -1,0 +1,68 @@
+"""ToA5GHover-v0 speed: simulated seconds per CPU second with IMU + ToA + estimator, vs a bare MuJoCo loop.
+
+Both run the same model at the same 1 kHz physics rate in this process, one thread; the reset cost is
+the median of repeated ``reset()`` calls.
+
+    python benchmarks/bench_env.py [--quick]
+"""
+
+from __future__ import annotations
+
+import os
+
+for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):  # one core, set before numpy loads
+    os.environ.setdefault(_var, "1")
+
+import argparse  # noqa: E402
+import time  # noqa: E402
+
+import mujoco  # noqa: E402
+import numpy as np  # noqa: E402
+from _common import machine_line, median_time  # noqa: E402
+
+from toa5g.env import QuadrotorPhysics, ToA5GHoverEnv  # noqa: E402
+
+
+def bare_loop(sim_s: float) -> float:
+    """CPU seconds for ``sim_s`` of mj_step at hover thrust (no Python work besides the loop)."""
+    phys = QuadrotorPhysics()
+    phys.reset()
+    n = round(sim_s / phys.model.opt.timestep)
+    start = time.process_time()
+    for _ in range(n):
+        mujoco.mj_step(phys.model, phys.data)
+    return time.process_time() - start
+
+
+def env_loop(sim_s: float, estimator: str, radio: str) -> float:
+    """CPU seconds for ``sim_s`` of ToA5GHover-v0 holding its target."""
+    env = ToA5GHoverEnv(estimator=estimator, radio=radio, episode_s=sim_s + 1.0)
+    env.reset(seed=0)
+    hold = np.zeros(4, dtype=np.float32)
+    start = time.process_time()
+    for _ in range(round(sim_s * env.control_hz)):
+        env.step(hold)
+    return time.process_time() - start
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--quick", action="store_true", help="short run (CI smoke)")
+    args = parser.parse_args()
+    sim_s, repeats = (2.0, 1) if args.quick else (20.0, 3)
+    print(f"# ToA5GHover-v0, 1 kHz physics, 100 Hz control, {sim_s:g} s simulated, median of {repeats}, one thread")
+    print(f"# {machine_line()}")
+    print(f"{'loop':44s} {'sim s per CPU s':>16s} {'x slower than bare':>19s}")
+    bare = np.median([bare_loop(sim_s) for _ in range(repeats)])
+    print(f"{'bare MuJoCo mj_step loop':44s} {sim_s / bare:16.0f} {1.0:19.1f}")
+    for estimator, radio in (("truth", "quantized"), ("eskf", "quantized"), ("graph", "quantized")):
+        cpu = np.median([env_loop(sim_s, estimator, radio) for _ in range(repeats)])
+        label = f"env: IMU + {radio} ToA + {estimator}"
+        print(f"{label:44s} {sim_s / cpu:16.1f} {cpu / bare:19.1f}")
+    env = ToA5GHoverEnv(estimator="eskf")
+    reset_s = median_time(lambda: env.reset(seed=1), 5 if args.quick else 20)
+    print(f"# reset(): {reset_s * 1e3:.2f} ms median (state write + the episode's IMU noise draw; no recompilation)")
+
+
+if __name__ == "__main__":
+    main()
