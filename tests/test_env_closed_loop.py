@@ -86,3 +86,15 @@ def test_bad_flight_configs_raise():
     c = GeometricController(1.0, np.array([5e-3, 5e-3, 1e-2]))
     thrust, torque = c(np.zeros(3), np.zeros(3), np.array([1.0, 0, 0, 0]), np.zeros(3), np.zeros(3))
     assert thrust == pytest.approx(9.81) and np.allclose(torque, 0.0)
+
+
+def test_hover_cli_writes_json(tmp_path, capsys):
+    import json
+
+    from toa5g.cli import main
+
+    path = tmp_path / "h.json"
+    assert main(["hover", "--estimator", "truth", "--seconds", "6", "--json", str(path)]) == 0
+    r = json.loads(path.read_text())
+    assert {"rms_pos_err_m", "max_pos_err_m", "terminated", "reason", "sim_s", "wall_s", "ate_m"} <= set(r)
+    assert r["sim_s"] == 6.0 and "hover: truth" in capsys.readouterr().out

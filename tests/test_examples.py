@@ -43,3 +43,11 @@ def test_paper_table_example_with_the_signal_radio(tmp_path, euroc_dir, quadriga
     assert "signal/refined/quadriga" in capsys.readouterr().out
     (again,) = _load("paper_table").main(argv)  # a rerun reads the finished row back
     assert again == row and len((tmp_path / "e.jsonl").read_text().splitlines()) == 1
+
+
+def test_hover_estimators_example(tmp_path, capsys):
+    rows = _load("hover_estimators").main(["--seconds", "8", "--scenarios", "mmmagic", "--estimators", "truth",
+                                           "eskf", "--out", str(tmp_path / "h.jsonl")])
+    by = {r["estimator"]: r for r in rows}
+    assert by["truth"]["rms_pos_err_settled_m"] < 0.02 and not by["eskf"]["terminated"]
+    assert "| mmmagic | eskf |" in capsys.readouterr().out

@@ -1,4 +1,4 @@
-"""The ``toa5g`` command line: ``toa5g replay ...`` (more subcommands join as they land)."""
+"""The ``toa5g`` command line: ``toa5g replay ...`` (open loop) and ``toa5g hover ...`` (closed loop)."""
 
 from __future__ import annotations
 
@@ -114,17 +114,53 @@ def _num(value: float | None, digits: int = 3) -> str:
     return "–" if value is None else f"{value:.{digits}f}"
 
 
+def _hover_parser(sub: argparse._SubParsersAction) -> None:
+    from toa5g.estimators import estimator_names
+    from toa5g.radio import RANGE_MODELS, SCENARIOS
+
+    p = sub.add_parser("hover", help="closed-loop hover: MuJoCo flight, IMU + ToA, estimator in the loop",
+                       description="Hover at a target from a seeded random start; the geometric controller "
+                                   "flies on the estimate (ToA5GHover-v0). Prints RMS/max error and the ATE.")
+    p.add_argument("--estimator", default="eskf", help=f"one of {', '.join(estimator_names())} [default: %(default)s]")
+    p.add_argument("--scenario", choices=sorted(SCENARIOS), default="mmmagic", help="[default: %(default)s]")
+    p.add_argument("--bs", type=int, choices=(2, 3, 4, 5), default=5, help="[default: %(default)s]")
+    p.add_argument("--radio", choices=RANGE_MODELS, default="quantized", help="[default: %(default)s]")
+    p.add_argument("--seconds", type=float, default=30.0, help="flight time [s] [default: %(default)s]")
+    p.add_argument("--seed", type=int, default=0, help="[default: %(default)s]")
+    p.add_argument("--json", default=None, metavar="PATH", help="write the result as JSON")
+
+
+def _run_hover(args: argparse.Namespace) -> int:
+    import json
+    from pathlib import Path
+
+    from toa5g.env import HoverConfig, fly_hover
+
+    r = fly_hover(HoverConfig(estimator=args.estimator, scenario=args.scenario, bs=args.bs, radio=args.radio,
+                              duration_s=args.seconds, seed=args.seed))
+    if args.json:
+        Path(args.json).write_text(json.dumps(r, indent=2) + "\n")
+    settled = _num(r["rms_pos_err_settled_m"])
+    print(f"toa5g {__version__} hover: {r['estimator']} | {r['scenario']} | {r['bs']} BS | radio={r['radio']} | "
+          f"seed={r['seed']}\n  {r['sim_s']:.1f} s flown in {r['wall_s']:.2f} s wall | "
+          f"RMS error {r['rms_pos_err_m']:.3f} m "
+          f"(after 5 s: {settled} m), max {r['max_pos_err_m']:.3f} m | estimator ATE {_num(r['ate_m'])} m"
+          + (f"\n  terminated: {r['reason']}" if r["terminated"] else ""))
+    return 0
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="toa5g", description="5G ToA + IMU MAV localization toolkit.")
     parser.add_argument("--version", action="version", version=f"toa5g {__version__}")
     sub = parser.add_subparsers(dest="command")
     _replay_parser(sub)
+    _hover_parser(sub)
     args = parser.parse_args(["replay"] if argv is None and len(sys.argv) == 1 else argv)
     if args.command is None:
         parser.print_help()
         return 2
     try:
-        return _run_replay(args)
+        return _run_hover(args) if args.command == "hover" else _run_replay(args)
     except (ValueError, FileNotFoundError, KeyError, TypeError) as exc:
         parser.exit(2, f"toa5g: error: {exc}\n")
 
