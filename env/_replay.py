@@ -212,6 +212,10 @@ def run_replay(config: ReplayConfig = ReplayConfig(), estimator: Estimator | Non
             est_q.append(s.q_WB)
             est_cov.append(s.cov)
     est_t, est_p, est_q = np.array(est_t), np.array(est_p), np.array(est_q)
+    bad = ~np.all(np.isfinite(est_p), axis=1) | ~np.all(np.isfinite(est_q), axis=1)
+    if np.any(bad):
+        raise FloatingPointError(f"estimator {estimator_name!r} produced a non-finite pose at t={est_t[bad][0]:.3f} s "
+                                 f"({int(bad.sum())} of {len(bad)} estimates); it diverged or is broken")
 
     i_est, i_ref = associate(est_t, reference.t, max_diff=0.01)
     p_e, q_e = est_p[i_est], est_q[i_est]

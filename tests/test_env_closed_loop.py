@@ -10,7 +10,7 @@ import pytest
 from toa5g.env._closed_loop import HoverConfig, fly_hover
 from toa5g.env._control import GeometricController
 from toa5g.env._dynamics import DynamicsConfig, QuadrotorDynamics
-from toa5g.estimators import StateEstimate, register_estimator
+from toa5g.estimators import StateEstimate
 
 
 def test_mixer_hover_and_torque_signs():
@@ -72,10 +72,13 @@ class _Diverging:
         return StateEstimate(self._t, nan, np.array([1.0, 0, 0, 0]), nan, nan, nan, None)
 
 
-def test_a_diverging_estimator_ends_the_flight_with_a_reason():
-    register_estimator("test-diverging", _Diverging, overwrite=True)
-    r = fly_hover(HoverConfig(estimator="test-diverging", duration_s=2.0))
-    assert r["terminated"] and r["reason"].startswith("estimator diverged")
+def test_a_diverging_estimator_ends_the_episode_with_a_reason():
+    from toa5g.env import ToA5GHoverEnv
+
+    env = ToA5GHoverEnv(estimator=_Diverging, episode_s=2.0)  # a callable: nothing lands in the global registry
+    env.reset(seed=0)
+    obs, _, terminated, _, info = env.step(np.zeros(4, dtype=np.float32))
+    assert terminated and info["reason"].startswith("estimator diverged") and np.all(np.isfinite(obs))
 
 
 def test_bad_flight_configs_raise():

@@ -128,3 +128,18 @@ def test_cli_estimator_options(capsys):
         "lag_s": 2.5, "robust": "huber", "estimate_bs": True, "gate_chi2": None, "n": 3}
     assert main(["replay", "--estimator", "graph", "--option", "lag_s=2", "--duration-s", "10"]) == 0
     assert "solves" in capsys.readouterr().out
+
+
+def test_a_diverged_estimate_is_a_clear_error_not_a_nan_summary():
+    from toa5g.estimators import StateEstimate
+
+    class Broken:
+        def process(self, message):
+            self.t = message.t
+
+        def estimate(self):
+            nan = np.full(3, np.nan)
+            return StateEstimate(0.0, nan, np.array([1.0, 0, 0, 0]), nan, nan, nan, None)
+
+    with pytest.raises(FloatingPointError, match="non-finite pose"):
+        run_replay(ReplayConfig(duration_s=2), estimator=Broken())

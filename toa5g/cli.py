@@ -161,7 +161,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 2
     try:
         return _run_hover(args) if args.command == "hover" else _run_replay(args)
-    except (ValueError, FileNotFoundError, KeyError, TypeError) as exc:
+    except (ValueError, FileNotFoundError, KeyError, TypeError, FloatingPointError) as exc:
         parser.exit(2, f"toa5g: error: {exc}\n")
 
 
