@@ -90,22 +90,8 @@ class QuadrotorDynamics(QuadrotorPhysics):
 
     def step(self, thrust_cmd: np.ndarray, rng: np.random.Generator | None = None) -> tuple[np.ndarray, np.ndarray]:
         """Advance one physics step with rotor thrust commands [N]; returns the IMU of the step's start state."""
-        c = self.config
-        cmd = np.clip(np.asarray(thrust_cmd, float), 0.0, self.thrust_max_n)
-        if c.motor_tau_s > 0:
-            self._thrust += (cmd - self._thrust) * min(self.dt / c.motor_tau_s, 1.0)
-        else:
-            self._thrust[:] = cmd
-        d = self.data
-        d.ctrl[self._act] = self._thrust
-        wind = np.asarray(c.wind_mps, float)
-        if c.gust_sigma_mps > 0 and rng is not None:
-            a = np.exp(-self.dt / c.gust_tau_s)
-            self._gust = a * self._gust + c.gust_sigma_mps * np.sqrt(1 - a * a) * rng.standard_normal(3)
-            wind = wind + self._gust
-        d.xfrc_applied[self.body_id, :3] = -c.drag_n_per_mps * (d.qvel[self._qvel][:3] - wind)
-        mujoco.mj_step(self.model, d)
-        return d.sensordata[self._gyro].copy(), d.sensordata[self._acc].copy()
+        _, gyro, acc = self.step_block(thrust_cmd, 1, rng)
+        return gyro, acc
 
     def step_block(self, thrust_cmd: np.ndarray, n_steps: int,
                    rng: np.random.Generator | None = None) -> tuple[float, np.ndarray, np.ndarray]:

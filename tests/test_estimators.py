@@ -186,6 +186,13 @@ def test_multilateration_fix_and_its_geometry_covariance():
     assert np.allclose(est.estimate().p_WB, p_true, atol=1e-6)
 
 
+def _with_outlier(msgs, error_m, after_s=10.0):
+    """The stream with its first range after ``after_s`` off by ``error_m``."""
+    first = next(i for i, m in enumerate(msgs) if isinstance(m, RangeMeasurement) and m.t > after_s)
+    z = msgs[first]
+    return [*msgs[:first], RangeMeasurement(z.t, z.bs_id, z.p_WA, z.range + error_m, z.sigma), *msgs[first + 1:]]
+
+
 def _rms(p, kin, after=5.0):
     keep = kin.t > after
     return np.sqrt(np.mean(np.sum((p - kin.p_WB)[keep] ** 2, axis=1)))
@@ -215,9 +222,7 @@ def test_graph_policies_and_fixed_lag_track(options):
 
 def test_graph_robust_noise_resists_an_outlier_range():
     msgs, initial, kin = _scenario_stream(20.0, noise_free_imu=False)
-    first = next(i for i, m in enumerate(msgs) if isinstance(m, RangeMeasurement) and m.t > 10.0)
-    z = msgs[first]
-    bad = [*msgs[:first], RangeMeasurement(z.t, z.bs_id, z.p_WA, z.range + 15.0, z.sigma), *msgs[first + 1:]]
+    bad = _with_outlier(msgs, 15.0)
     config = EskfConfig(accel_noise_density=2e-3, gyro_noise_density=1.7e-4)
     errs = {}
     for robust in (None, "huber"):
@@ -440,9 +445,7 @@ def test_quantization_aware_update_beats_the_gaussian_one_on_quantized_ranges():
 
 def test_optional_gate_rejects_and_counts_an_outlier():
     msgs, initial, kin = _scenario_stream(20.0, noise_free_imu=False)
-    first = next(i for i, m in enumerate(msgs) if isinstance(m, RangeMeasurement) and m.t > 10.0)
-    z = msgs[first]
-    bad = [*msgs[:first], RangeMeasurement(z.t, z.bs_id, z.p_WA, z.range + 15.0, z.sigma), *msgs[first + 1:]]
+    bad = _with_outlier(msgs, 15.0)
     config = dict(accel_noise_density=2e-3, gyro_noise_density=1.7e-4)
     gated, plain = Eskf(initial, EskfConfig(gate_chi2=25.0, **config)), Eskf(initial, EskfConfig(**config))
     err_g, err_p = _rms(_run(gated, bad), kin), _rms(_run(plain, bad), kin)
