@@ -15,7 +15,7 @@ from ._datasets import (
     save_tum,
 )
 from ._dynamics import DynamicsConfig, QuadrotorDynamics
-from ._gym import ToA5GHoverEnv
+from ._gym import ToA5GHoverEnv, ToA5GTrackEnv
 from ._imu import (
     ADIS16448,
     ImuData,
@@ -63,6 +63,7 @@ __all__ = [
     "ReplayResult",
     "SplineMotion",
     "ToA5GHoverEnv",
+    "ToA5GTrackEnv",
     "Trajectory",
     "VibrationModel",
     "allan_deviation",

@@ -111,20 +111,21 @@ class ToA5GHoverEnv(gym.Env):
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
         super().reset(seed=seed)
         start_rng, imu_rng, radio_rng, self._dyn_rng = self.np_random.spawn(4)
-        p0 = self.target + start_rng.uniform(-self.start_offset_m, self.start_offset_m, 3)
+        p_ref, v_ref, _ = self.reference(0.0)
+        p0 = p_ref + start_rng.uniform(-self.start_offset_m, self.start_offset_m, 3)
         q0 = np.array([1.0, 0.0, 0.0, 0.0])
-        self._dyn.reset_state(p0, q0)
+        self._dyn.reset_state(p0, q0, v_ref)
         n_imu = int(self.episode_s * IMU_RATE_HZ) + 2
         zeros = np.zeros((n_imu, 3))
         self._noise, _ = ImuNoiseModel(vibration=VibrationModel() if self.vibration else None).apply(
             ImuData(np.arange(n_imu) / IMU_RATE_HZ, zeros, zeros), imu_rng)
         self._ranges = RangeSampler(self.layout, self._scenario, self._range_model, radio_rng)
-        self._estimator = self._factory(InitialState(t=0.0, p_WB=p0, q_WB=q0))
+        self._estimator = self._factory(InitialState(t=0.0, p_WB=p0, q_WB=q0, v_WB=v_ref))
         self._gyro = np.zeros(3)
         self._last_action = np.zeros(4, dtype=np.float32)
         self._k_imu = self._step = 0
         obs, _ = self._observe()
-        return obs, self._info({}, [], "")
+        return obs, self._info({}, [], "")  # fresh dicts and arrays every call
 
     def step(self, action):
         if self._estimator is None:
@@ -154,7 +155,7 @@ class ToA5GHoverEnv(gym.Env):
             self._estimator.process(GroundTruth(dyn.t, p_t, q_t, v_t))
         self._last_action = a.astype(np.float32)
         obs, s = self._observe()
-        terms = {"alive": 1.0, "position": -float(np.linalg.norm(p_t - self.target)),
+        terms = {"alive": 1.0, "position": -float(np.linalg.norm(p_t - self.reference(dyn.t)[0])),
                  "velocity": -0.1 * float(np.linalg.norm(v_t)), "action": -0.01 * float(a @ a)}
         reward = float(sum(terms.values()))
         reason = self._termination(p_t, q_t, s)
@@ -177,6 +178,10 @@ class ToA5GHoverEnv(gym.Env):
             self._renderer.close()
             self._renderer = None
 
+    def reference(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(position, velocity, acceleration) the vehicle should have at time ``t``: the hover target."""
+        return self.target, np.zeros(3), np.zeros(3)
+
     # -- internals ----------------------------------------------------------------------------
     def _thrusts(self, a: np.ndarray, s) -> np.ndarray:
         dyn = self._dyn
@@ -189,8 +194,9 @@ class ToA5GHoverEnv(gym.Env):
             J = dyn.inertia
             torque = J * self._controller.gains.kw * (rate_ref - w_est) + _cross(w_est, J * w_est)
             return dyn.thrusts_for(collective, torque)
-        p_ref = self.target + a[:3] * self.setpoint_range_m
-        thrust, torque = self._controller(s.p_WB, s.v_WB, s.q_WB, w_est, p_ref, yaw_ref=float(a[3]) * np.pi)
+        p_ref, v_ref, a_ref = self.reference(dyn.t)
+        thrust, torque = self._controller(s.p_WB, s.v_WB, s.q_WB, w_est, p_ref + a[:3] * self.setpoint_range_m,
+                                          v_ref, a_ref, yaw_ref=float(a[3]) * np.pi)
         return dyn.thrusts_for(thrust, torque)
 
     def _observe(self):
@@ -200,7 +206,8 @@ class ToA5GHoverEnv(gym.Env):
         else:
             p, q, v, w = s.p_WB, s.q_WB, s.v_WB, self._gyro - s.b_g
         R = quat_to_rot_single(q)
-        obs = np.concatenate([p - self.target, v, R[:, 0], R[:, 1], w, self._last_action]).astype(np.float32)
+        p_ref, v_ref, _ = self.reference(self._dyn.t)
+        obs = np.concatenate([p - p_ref, v - v_ref, R[:, 0], R[:, 1], w, self._last_action]).astype(np.float32)
         obs = np.nan_to_num(obs, nan=0.0, posinf=0.0, neginf=0.0)  # a diverged estimate terminates the episode
         return np.clip(obs, self.observation_space.low, self.observation_space.high), s
 
@@ -222,10 +229,41 @@ class ToA5GHoverEnv(gym.Env):
         p, q, v, w = self._dyn.state()
         s = self._estimator.estimate()
         cov = s.cov
-        return {"t": self._dyn.t, "truth": {"p_WB": p, "q_WB": q, "v_WB": v, "w_WB_B": w},
-                "estimate": {"p_WB": s.p_WB, "q_WB": s.q_WB, "v_WB": s.v_WB, "b_g": s.b_g, "b_a": s.b_a},
+        est = {name: np.array(getattr(s, name), dtype=float) for name in ("p_WB", "q_WB", "v_WB", "b_g", "b_a")}
+        return {"t": self._dyn.t, "truth": {"p_WB": p, "q_WB": q, "v_WB": v, "w_WB_B": w}, "estimate": est,
                 "position_sigma_m": None if cov is None else float(np.sqrt(np.trace(cov[12:15, 12:15]))),
                 "position_error_m": float(np.linalg.norm(s.p_WB - p)) if np.all(np.isfinite(s.p_WB)) else None,
                 "ranges": {"t": np.array([z.t for z in measured]), "bs_id": np.array([z.bs_id for z in measured], int),
                            "range_m": np.array([z.range for z in measured])},
                 "reward_terms": terms, "reason": reason}
+
+
+class ToA5GTrackEnv(ToA5GHoverEnv):
+    """Follow a reference trajectory (``ToA5GTrack-v0``): the card's "follow EuRoC" mode.
+
+    Everything is as in ``ToA5GHover-v0`` except that the target moves: ``reference`` is ``builtin:NAME``
+    (hover, circle, figure8, lissajous) or a EuRoC ASL folder (its ground truth, or ``ground_truth``), and
+    the controller gets its velocity and acceleration as feed-forward. Observation and reward use the error
+    to the reference at the current time; the episode is the reference's length unless ``episode_s`` is shorter.
+
+    Args:
+        reference: ``builtin:NAME`` or a EuRoC folder. ground_truth: a ground-truth file for the folder.
+        **kwargs: as ``ToA5GHoverEnv`` (``target`` is ignored).
+    """
+
+    def __init__(self, reference: str = "builtin:lissajous", ground_truth: str | None = None,
+                 episode_s: float | None = None, **kwargs: Any) -> None:
+        from ._replay import ReplayConfig, load_motion
+
+        self.motion, *_ = load_motion(ReplayConfig(sequence=reference, ground_truth=ground_truth))
+        length = self.motion.t_end - self.motion.t_start
+        super().__init__(episode_s=length if episode_s is None else min(episode_s, length), **kwargs)
+        self.reference_name = reference
+        # the reference on the control grid, evaluated once (the controller and the reward read it per step)
+        t = np.arange(round(self.episode_s * self.control_hz) + 1) / self.control_hz
+        k = self.motion.evaluate(self.motion.t_start + np.minimum(t, length))
+        self._ref = (k.p_WB, k.v_WB, k.a_WB)
+
+    def reference(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        i = min(round(t * self.control_hz), len(self._ref[0]) - 1)
+        return self._ref[0][i], self._ref[1][i], self._ref[2][i]

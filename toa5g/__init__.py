@@ -4,7 +4,7 @@ Subpackages: ``toa5g.radio`` (ranges), ``toa5g.estimators`` (filters, metrics), 
 (trajectories, datasets, MuJoCo, IMU synthesis, replay, closed-loop flight, Gymnasium envs),
 ``toa5g.assets`` (MJCF models).
 
-``import toa5g`` registers the Gymnasium environments (``ToA5GHover-v0``) without importing gymnasium
+``import toa5g`` registers the Gymnasium environments (``ToA5GHover-v0``, ``ToA5GTrack-v0``) without importing gymnasium
 itself, so ``import toa5g.radio`` / ``toa5g.estimators`` stay light: if gymnasium is already loaded they
 are registered at once, otherwise right after gymnasium's own import finishes.
 """
@@ -19,7 +19,7 @@ try:
 except PackageNotFoundError:  # running from a source tree that is not installed
     __version__ = "0+unknown"
 
-ENV_IDS = {"ToA5GHover-v0": "toa5g.env._gym:ToA5GHoverEnv"}
+ENV_IDS = {"ToA5GHover-v0": "toa5g.env._gym:ToA5GHoverEnv", "ToA5GTrack-v0": "toa5g.env._gym:ToA5GTrackEnv"}
 
 
 def register_envs() -> None:
