@@ -124,8 +124,8 @@ class ToA5GHoverEnv(gym.Env):
         self._gyro = np.zeros(3)
         self._last_action = np.zeros(4, dtype=np.float32)
         self._k_imu = self._step = 0
-        obs, _ = self._observe()
-        return obs, self._info({}, [], "")  # fresh dicts and arrays every call
+        obs, s = self._observe()
+        return obs, self._info({}, [], "", s)  # fresh dicts and arrays every call
 
     def step(self, action):
         if self._estimator is None:
@@ -151,7 +151,7 @@ class ToA5GHoverEnv(gym.Env):
                 self._gyro = w_m + self._noise.w_WB_B[self._k_imu]
                 self._estimator.process(ImuSample(t_imu, self._gyro, a_m + self._noise.aproper_WB_B[self._k_imu]))
                 self._k_imu += 1
-            p_t, q_t, v_t, _ = dyn.state()
+            truth = p_t, q_t, v_t, _ = dyn.state()
             self._estimator.process(GroundTruth(dyn.t, p_t, q_t, v_t))
         self._last_action = a.astype(np.float32)
         obs, s = self._observe()
@@ -161,7 +161,7 @@ class ToA5GHoverEnv(gym.Env):
         reason = self._termination(p_t, q_t, s)
         truncated = not reason and dyn.t >= self.episode_s - 1e-9
         self.last_step_s = time.perf_counter() - start  # wall time, kept out of info so info stays deterministic
-        return obs, reward, bool(reason), truncated, self._info(terms, measured, reason)
+        return obs, reward, bool(reason), truncated, self._info(terms, measured, reason, s, truth)
 
     def render(self):
         if self.render_mode != "rgb_array":
@@ -225,9 +225,10 @@ class ToA5GHoverEnv(gym.Env):
             return "left the room"
         return ""
 
-    def _info(self, terms: dict[str, float], measured: list, reason: str) -> dict[str, Any]:
-        p, q, v, w = self._dyn.state()
-        s = self._estimator.estimate()
+    def _info(self, terms: dict[str, float], measured: list, reason: str, s, truth: tuple | None = None
+              ) -> dict[str, Any]:
+        """``s``: the estimate now; ``truth``: (p, q, v, w) now (read from the physics if not given)."""
+        p, q, v, w = self._dyn.state() if truth is None else truth
         cov = s.cov
         est = {name: np.array(getattr(s, name), dtype=float) for name in ("p_WB", "q_WB", "v_WB", "b_g", "b_a")}
         return {"t": self._dyn.t, "truth": {"p_WB": p, "q_WB": q, "v_WB": v, "w_WB_B": w}, "estimate": est,

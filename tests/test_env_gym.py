@@ -99,18 +99,23 @@ def test_rgb_array_render():
     env.close()
 
 
+def _track_errors(env) -> tuple[list[float], bool, dict]:
+    """Hold the reference (setpoint action 0) for a whole episode: distances to it, terminated, last info."""
+    env.reset(seed=0)
+    errs = []
+    while True:
+        _, _, terminated, truncated, info = env.step(np.zeros(4, dtype=np.float32))
+        errs.append(np.linalg.norm(info["truth"]["p_WB"] - env.unwrapped.reference(info["t"])[0]))
+        if terminated or truncated:
+            return errs, terminated, info
+
+
 def test_track_env_passes_the_checker_and_follows_its_reference():
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         check_env(gym.make("ToA5GTrack-v0", episode_s=2.0).unwrapped, skip_render_check=True)
         env = gym.make("ToA5GTrack-v0", estimator="truth", episode_s=20.0)  # the passive checker runs too
-        env.reset(seed=0)
-        errs = []
-        while True:
-            _, _, terminated, truncated, info = env.step(np.zeros(4, dtype=np.float32))
-            errs.append(np.linalg.norm(info["truth"]["p_WB"] - env.unwrapped.reference(info["t"])[0]))
-            if terminated or truncated:
-                break
+        errs, terminated, _ = _track_errors(env)
     assert not terminated and len(errs) == 2000
     assert np.sqrt(np.mean(np.square(errs[500:]))) < 0.05  # measured 0.027 m on the built-in Lissajous
 
@@ -118,12 +123,6 @@ def test_track_env_passes_the_checker_and_follows_its_reference():
 def test_track_env_follows_a_euroc_ground_truth(sequences):
     folder, gt = sequences["V1_01_easy"]
     env = gym.make("ToA5GTrack-v0", reference=str(folder), ground_truth=str(gt), estimator="eskf", episode_s=20.0)
-    env.reset(seed=0)
-    errs = []
-    while True:
-        _, _, terminated, truncated, info = env.step(np.zeros(4, dtype=np.float32))
-        errs.append(np.linalg.norm(info["truth"]["p_WB"] - env.unwrapped.reference(info["t"])[0]))
-        if terminated or truncated:
-            break
+    errs, terminated, info = _track_errors(env)
     assert not terminated, info["reason"]
     assert np.sqrt(np.mean(np.square(errs[500:]))) < 0.6  # the ESKF's own error dominates (see the note)
