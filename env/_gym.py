@@ -10,8 +10,8 @@ Observation (``Box(float32)``), from the ESTIMATE (``observation="estimate"``) o
 baselines, the truth (``observation="truth"``): position error to the target (3), velocity (3), the first
 two columns of R_WB (6, a continuous attitude), bias-corrected body rates (3), the last action (4), clipped
 to ±20 m, ±20 m/s, ±1, ±35 rad/s, ±1.
-Reward = ``alive`` (1) − ``position`` (|e_p|) − 0.1·``velocity`` (|v|) − 0.01·``action`` (|a|²), all from the
-TRUTH; the terms are in ``info["reward_terms"]`` and sum exactly to the reward.
+Reward = ``alive`` (1) − ``position`` (|e_p|) − 0.1·``velocity`` (|v − v_ref|, v_ref = 0 when hovering)
+− 0.01·``action`` (|a|²), all from the TRUTH; the terms are in ``info["reward_terms"]`` and sum exactly to the reward.
 Termination: crash (contact or z < 5 cm), tilt > 60°, leaving the room, estimator divergence (non-finite
 estimate, or an estimate more than 3 m from the room); truncation after ``episode_s``.
 """
@@ -155,8 +155,9 @@ class ToA5GHoverEnv(gym.Env):
             self._estimator.process(GroundTruth(dyn.t, p_t, q_t, v_t))
         self._last_action = a.astype(np.float32)
         obs, s = self._observe()
-        terms = {"alive": 1.0, "position": -float(np.linalg.norm(p_t - self.reference(dyn.t)[0])),
-                 "velocity": -0.1 * float(np.linalg.norm(v_t)), "action": -0.01 * float(a @ a)}
+        p_ref, v_ref, _ = self.reference(dyn.t)
+        terms = {"alive": 1.0, "position": -float(np.linalg.norm(p_t - p_ref)),
+                 "velocity": -0.1 * float(np.linalg.norm(v_t - v_ref)), "action": -0.01 * float(a @ a)}
         reward = float(sum(terms.values()))
         reason = self._termination(p_t, q_t, s)
         truncated = not reason and dyn.t >= self.episode_s - 1e-9
