@@ -303,11 +303,9 @@ def stored_channels_for(path: str | os.PathLike, channel_model: str, motion: Mot
             ``max_offset_m`` from the trajectory (a file for another sequence).
     """
     channels = load_quadriga(path, t0_ns)
-    with np.load(path, allow_pickle=False) as z:
-        stored_model = str(z["scenario"]) if "scenario" in z.files else channel_model
-    if stored_model != channel_model:
-        raise ChannelFileError(f"{path}: channels of {stored_model!r}, but the run's scenario uses {channel_model!r}; "
-                               "pick the matching --scenario or file")
+    if channels.channel_model and channels.channel_model != channel_model:
+        raise ChannelFileError(f"{path}: channels of {channels.channel_model!r}, but the run's scenario uses "
+                               f"{channel_model!r}; pick the matching --scenario or file")
     if channels.n_links < n_bs:
         raise ChannelFileError(f"{path}: {channels.n_links} BS stored, {n_bs} requested")
     keep = (channels.t >= t_start) & (channels.t <= t_end)  # the estimator starts at t_start: nothing before

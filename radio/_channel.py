@@ -35,6 +35,7 @@ class MultipathChannels:
         gains: (K, N, P) complex path coefficients [amplitude].
         carrier_hz: carrier frequency [Hz].
         name: where the channels came from.
+        channel_model: the channel model a stored file says it holds (e.g. ``mmMAGIC_Indoor_LOS``), "" if unknown.
     """
 
     t: np.ndarray
@@ -44,6 +45,7 @@ class MultipathChannels:
     gains: np.ndarray
     carrier_hz: float
     name: str = ""
+    channel_model: str = ""
 
     def __post_init__(self) -> None:
         k, n = len(self.p_bs_W), len(self.t)
@@ -74,7 +76,7 @@ class MultipathChannels:
         li = slice(None) if links is None else links
         ei = slice(None) if epochs is None else epochs
         return MultipathChannels(self.t[ei], self.p_bs_W[li], self.p_rx_W[ei], self.delays_s[li][:, ei],
-                                 self.gains[li][:, ei], self.carrier_hz, self.name)
+                                 self.gains[li][:, ei], self.carrier_hz, self.name, self.channel_model)
 
     def delay_spread_s(self) -> np.ndarray:
         """(K, N) RMS delay spread of the paths, power-weighted [s]."""
@@ -142,7 +144,7 @@ def load_quadriga(path: str | os.PathLike, t0_ns: int | None = None) -> Multipat
         raise ChannelFileError(f"{path}: epoch times t_s are not increasing")
     name = f"{data.get('sequence', path.parent.name)}/{data.get('scenario', path.stem)}"
     return MultipathChannels(t, np.asarray(data["p_bs_W"], float), np.asarray(data["p_rx_W"], float),
-                             delays, gains, float(data["fc_hz"]), str(name))
+                             delays, gains, float(data["fc_hz"]), str(name), str(data.get("scenario", "")))
 
 
 @dataclass(frozen=True, kw_only=True)
