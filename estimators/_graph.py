@@ -176,13 +176,10 @@ class FactorGraph:
                          rot_to_quat(pose.rotation().matrix()), np.array(bias.gyroscope()),
                          np.array(bias.accelerometer())]
                 k_cur = k
-                j = i - 1  # the sample held over the node's time
-                if j >= 0 and self._samples[j][0] < state[0]:
-                    _hold(state, self._samples[j][1], self._samples[j][2], t)
-                else:
-                    state[0] = t
-            else:
+            if i > 0:  # the previous sample is held from the node (or the previous sample) up to this one
                 _hold(state, self._samples[i - 1][1], self._samples[i - 1][2], t)
+            else:  # nothing is integrated before the first sample (as in the filter)
+                state[0] = t
             out_t.append(t)
             out_p.append(state[1].copy())
             out_q.append(state[3].copy())
