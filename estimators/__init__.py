@@ -22,6 +22,7 @@ from ._metrics import (
     umeyama_se3,
 )
 from ._multilat import Multilateration, gauss_newton_fix
+from ._quantized import QuantizedSites, cell_posterior
 from ._registry import Estimator, estimator_names, make_estimator, register_estimator
 from ._so3 import (
     quat_conj,
@@ -53,7 +54,17 @@ register_estimator("multilat", lambda initial: Multilateration(initial))
 
 
 def _graph(initial: InitialState, config: GraphConfig | None = None, **fields) -> FactorGraph:
-    return FactorGraph(initial, config or GraphConfig(**fields))
+    """``fields`` may mix GraphConfig and EskfConfig (IMU noise) fields, so one ``--option`` list serves both."""
+    if config is None:
+        imu_fields = {k: fields.pop(k) for k in list(fields)
+                      if k in EskfConfig.__dataclass_fields__ and k not in GraphConfig.__dataclass_fields__}
+        if imu_fields:
+            if "imu" in fields:
+                raise ValueError(f"pass the IMU noise either as imu=EskfConfig(...) or as fields {sorted(imu_fields)}, "
+                                 "not both")
+            fields["imu"] = EskfConfig(**imu_fields)
+        config = GraphConfig(**fields)
+    return FactorGraph(initial, config)
 
 
 register_estimator("graph", _graph)
@@ -83,10 +94,12 @@ __all__ = [
     "Message",
     "Multilateration",
     "PositionBound",
+    "QuantizedSites",
     "RelativePoseError",
     "StateEstimate",
     "TruthEstimator",
     "associate",
+    "cell_posterior",
     "ate",
     "ate_se3",
     "estimator_names",

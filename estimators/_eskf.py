@@ -24,14 +24,14 @@ P ← (I − KH)P, no gating) for comparison.
 
 from __future__ import annotations
 
-import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
 from toa5g.radio import RangeMeasurement
 
 from ._messages import GroundTruth, ImuSample, InitialState, Message, StateEstimate
+from ._quantized import QuantizedSites, cell_blur_m, cell_posterior
 from ._registry import check_time, checked_imu, usable_range
 from ._so3 import quat_conj, quat_log, quat_mul, quat_mul_exp_single, quat_to_rot_single, skew
 
@@ -100,6 +100,12 @@ class EskfConfig:
             (V1_01 industrial, 5 BS: 4.0 vs 1.8 m), and together with a gate it can diverge.
         quantization_noise_floor_m: lower bound on that remaining noise (the receiver's thermal/multipath
             jitter inside the cell) [m].
+        ep_passes: expectation-propagation passes of ``smoothed_trajectory()`` over the ranges that declare
+            ``quantization_m`` (0: the plain RTS). Each pass replaces every such range by a Gaussian "site"
+            chosen so that the smoothed marginal of that range matches its posterior under the cell
+            likelihood, given all other data; the filter and RTS are then rerun on the sites. Offline only:
+            the online estimate is not touched. Costs one filter run per pass.
+        ep_damping: fraction of the new site taken per pass (natural parameters), in (0, 1].
     """
 
     gyro_noise_density: float = 4.0e-3
@@ -117,10 +123,18 @@ class EskfConfig:
     smoother: bool = True
     quantization_aware: bool = False
     quantization_noise_floor_m: float = 0.005
+    ep_passes: int = 0
+    ep_damping: float = 0.5
 
     def __post_init__(self) -> None:
+        if not (isinstance(self.ep_passes, int) and self.ep_passes >= 0):
+            raise ValueError(f"EskfConfig.ep_passes must be an int >= 0, got {self.ep_passes!r}")
+        if self.ep_passes and not self.smoother:
+            raise ValueError("ep_passes > 0 needs smoother=True (the passes run on the smoothed marginals)")
+        if not 0.0 < self.ep_damping <= 1.0:
+            raise ValueError(f"EskfConfig.ep_damping must be in (0, 1], got {self.ep_damping!r}")
         for name, value in vars(self).items():
-            if name in ("joseph", "relinearize", "smoother", "quantization_aware"):
+            if name in ("joseph", "relinearize", "smoother", "quantization_aware", "ep_passes", "ep_damping"):
                 continue
             if name == "gate_chi2":
                 if value is not None and not value > 0:
@@ -153,6 +167,10 @@ class Eskf:
         self._ticks_x: list[np.ndarray] = []
         self._ticks_epoch: list[int] = []
         self._epoch_t, self._epoch_p = float("nan"), self._p.copy()  # linearization point of the epoch
+        self._range_epoch: list[int] = []  # per fused range: its smoother epoch
+        self._initial = initial
+        self._log: list[Message] = []  # the inputs, kept for the expectation-propagation passes
+        self._ep: tuple[int, Eskf] | None = None
 
     # -- protocol -----------------------------------------------------------------------------
     def process(self, message: Message) -> None:
@@ -162,6 +180,8 @@ class Eskf:
             w, a = checked_imu(message)
             self._propagate_to(message.t)
             self._imu = (w, a)
+            if self.config.ep_passes:
+                self._log.append(message)
             if self.config.smoother:
                 self._ticks_t.append(self._t)
                 self._ticks_x.append(self._nominal())
@@ -180,6 +200,9 @@ class Eskf:
             self._update_range(message)
             if self.config.smoother:
                 self._epochs[-1][3:5] = [self._nominal(), self._P.copy()]
+                self._range_epoch.append(len(self._epochs) - 1)
+            if self.config.ep_passes:
+                self._log.append(message)
 
     def estimate(self) -> StateEstimate:
         """The current state and its error covariance (copies)."""
@@ -187,25 +210,21 @@ class Eskf:
                              self._b_g.copy(), self._b_a.copy(), self._P.copy())
 
     def smoothed_trajectory(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """(t, p_WB, q_WB) at every IMU tick after the RTS backward pass over the range epochs."""
+        """(t, p_WB, q_WB) at every IMU tick after the RTS backward pass over the range epochs.
+
+        With ``ep_passes`` and quantized ranges, the RTS of the expectation-propagation result instead.
+        """
         if not self.config.smoother:
             raise RuntimeError("this ESKF was built with smoother=False: nothing recorded to smooth")
         if not self._ticks_t:
             raise RuntimeError("no IMU samples processed yet: nothing to smooth")
+        if self.config.ep_passes and any(isinstance(m, RangeMeasurement) and m.quantization_m > 0
+                                         for m in self._log):
+            if self._ep is None or self._ep[0] != len(self._log):
+                self._ep = (len(self._log), self._expectation_propagation())
+            return self._ep[1].smoothed_trajectory()
         n = len(self._epochs)
-        x_s = [None] * n  # smoothed nominal per epoch
-        to_post = [np.zeros(15)] * n  # x_s ⊖ x⁺ per epoch
-        to_pred = [np.zeros(15)] * n  # x_s ⊖ x⁻ per epoch
-        if n:
-            x_s[-1] = self._epochs[-1][3]
-            to_pred[-1] = _boxminus(x_s[-1], self._epochs[-1][1])
-        for k in range(n - 2, -1, -1):
-            _, _, _, x_post, p_post, _ = self._epochs[k]
-            _, _, p_pred1, _, _, phi1 = self._epochs[k + 1]
-            gain = np.linalg.solve(p_pred1, phi1 @ p_post).T  # C = P⁺ Φᵀ (P⁻)⁻¹ (P⁻ symmetric)
-            to_post[k] = gain @ to_pred[k + 1]
-            x_s[k] = _boxplus(x_post, to_post[k])
-            to_pred[k] = _boxminus(x_s[k], self._epochs[k][1])
+        _, to_post, to_pred, _ = self._rts(covariance=False)
         t_epoch = np.array([e[0] for e in self._epochs])
         out_p, out_q = [], []
         for t, x, k in zip(self._ticks_t, self._ticks_x, self._ticks_epoch, strict=True):
@@ -220,6 +239,56 @@ class Eskf:
             out_p.append(y[12:15])
             out_q.append(y[15:19])
         return np.array(self._ticks_t), np.array(out_p), np.array(out_q)
+
+    def _rts(self, covariance: bool) -> tuple[list, list, list, list]:
+        """Per epoch: smoothed nominal, x_s ⊖ x⁺, x_s ⊖ x⁻ and (if ``covariance``) the smoothed covariance."""
+        n = len(self._epochs)
+        x_s, p_s = [None] * n, [None] * n
+        to_post = [np.zeros(15)] * n
+        to_pred = [np.zeros(15)] * n
+        if n:
+            x_s[-1], p_s[-1] = self._epochs[-1][3], self._epochs[-1][4]
+            to_pred[-1] = _boxminus(x_s[-1], self._epochs[-1][1])
+        for k in range(n - 2, -1, -1):
+            _, _, _, x_post, p_post, _ = self._epochs[k]
+            _, _, p_pred1, _, _, phi1 = self._epochs[k + 1]
+            gain = np.linalg.solve(p_pred1, phi1 @ p_post).T  # C = P⁺ Φᵀ (P⁻)⁻¹ (P⁻ symmetric)
+            to_post[k] = gain @ to_pred[k + 1]
+            x_s[k] = _boxplus(x_post, to_post[k])
+            to_pred[k] = _boxminus(x_s[k], self._epochs[k][1])
+            if covariance:
+                p_s[k] = p_post + gain @ (p_s[k + 1] - p_pred1) @ gain.T
+        return x_s, to_post, to_pred, p_s
+
+    def _range_marginals(self, p_wa: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Smoothed mean and variance of each fused range (BS positions ``p_wa``), linearized at the smoothed pose."""
+        x_s, _, _, p_s = self._rts(covariance=True)
+        k = np.asarray(self._range_epoch)
+        p = np.array([x_s[i][12:15] for i in k])
+        cov = np.array([p_s[i][P, P] for i in k])
+        diff = p - p_wa
+        d = np.linalg.norm(diff, axis=1)
+        u = diff / np.maximum(d, 1e-9)[:, None]
+        return d, np.einsum("ni,nij,nj->n", u, cov, u)
+
+    def _expectation_propagation(self) -> Eskf:
+        """Run the EP passes (see ``EskfConfig.ep_passes``) and return the filter run on the final sites."""
+        cfg = replace(self.config, ep_passes=0, quantization_aware=False, gate_chi2=None, smoother=True)
+        idx = [i for i, m in enumerate(self._log) if isinstance(m, RangeMeasurement)]
+        zs = [self._log[i] for i in idx]
+        sites = QuantizedSites(zs, self.config.quantization_noise_floor_m, self.config.ep_damping)
+        p_wa = np.array([m.p_WA for m in zs])
+
+        def rerun() -> Eskf:
+            run = Eskf(self._initial, cfg)
+            new = dict(zip(idx, zip(*sites.measurements(), strict=True), strict=True))
+            for i, m in enumerate(self._log):
+                run.process(replace(m, range=float(new[i][0]), sigma=float(new[i][1])) if i in new else m)
+            return run
+
+        for _ in range(self.config.ep_passes):
+            sites.update(*rerun()._range_marginals(p_wa))
+        return rerun()
 
     # -- internals ----------------------------------------------------------------------------
     def _nominal(self) -> np.ndarray:
@@ -267,8 +336,8 @@ class Eskf:
             self.n_rejected += 1
             return
         if self.config.quantization_aware and z.quantization_m > 0:
-            moments = _cell_posterior(d, S - z.sigma ** 2, z.range, z.quantization_m, max(
-                np.sqrt(max(z.sigma ** 2 - z.quantization_m ** 2 / 12.0, 0.0)), self.config.quantization_noise_floor_m))
+            moments = cell_posterior(d, S - z.sigma ** 2, z.range, z.quantization_m,
+                                     cell_blur_m(z, self.config.quantization_noise_floor_m))
             if moments is not None:
                 self._apply_range_posterior(PH, S - z.sigma ** 2, d, *moments)
                 return
@@ -299,31 +368,6 @@ class Eskf:
         self._v = self._v + dx[V]
         self._b_a = self._b_a + dx[BA]
         self._p = self._p + dx[P]
-
-
-MIN_CELL_MASS = 1e-3
-"""Below this prior probability of the measured cell the range is fused as a Gaussian (and gated) instead."""
-
-
-def _cell_posterior(m: float, P: float, z: float, cell: float, sigma_t: float) -> tuple[float, float] | None:
-    """Mean and variance of a range with prior N(m, P) given that range + N(0, sigma_t²) lies in z ± cell/2.
-
-    With τ² = P + σ_t², α, β the cell edges standardized by τ and Z = Φ(β) − Φ(α):
-    E = m + (P/τ)(φ(α) − φ(β))/Z and V = P − (P²/τ²)[((φ(α) − φ(β))/Z)² − (αφ(α) − βφ(β))/Z].
-    None when the cell is implausible under the prior (Z < MIN_CELL_MASS): the caller falls back to a Gaussian.
-    """
-    tau = math.sqrt(P + sigma_t ** 2)
-    alpha, beta = (z - 0.5 * cell - m) / tau, (z + 0.5 * cell - m) / tau
-    mass = 0.5 * (math.erf(beta / math.sqrt(2.0)) - math.erf(alpha / math.sqrt(2.0)))
-    if mass < MIN_CELL_MASS:
-        return None
-    pa, pb = math.exp(-0.5 * alpha * alpha), math.exp(-0.5 * beta * beta)
-    pa, pb = pa / math.sqrt(2.0 * math.pi), pb / math.sqrt(2.0 * math.pi)
-    ratio = (pa - pb) / mass
-    mean = m + P / tau * ratio
-    var = P - (P * P / (tau * tau)) * (ratio * ratio - (alpha * pa - beta * pb) / mass)
-    # a cell edge cannot tell more than one Gaussian measurement of the blur: keeps P positive definite
-    return mean, min(max(var, P * sigma_t ** 2 / (P + sigma_t ** 2)), P)
 
 
 def _boxminus(x: np.ndarray, y: np.ndarray) -> np.ndarray:

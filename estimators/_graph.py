@@ -28,6 +28,7 @@ from toa5g.radio import RangeMeasurement
 
 from ._eskf import G_W, EskfConfig
 from ._messages import ImuSample, InitialState, Message, StateEstimate
+from ._quantized import QuantizedSites
 from ._registry import check_time, checked_imu, usable_range
 from ._so3 import quat_mul_exp_single, quat_to_rot_single, rot_to_quat
 
@@ -49,7 +50,14 @@ class GraphConfig:
         integration_sigma: preintegration integration-noise sigma (its square ≥ 1e-7 keeps the solves determinate).
         relinearize_threshold, relinearize_skip: iSAM2 parameters.
         covariance: compute the newest node's marginal covariance after each update (for NEES).
-        imu: noise densities and prior spread, shared with the ESKF.
+        ep_passes: expectation-propagation passes of ``smoothed_trajectory()`` over the ranges that declare
+            ``quantization_m`` (see ``toa5g.estimators.QuantizedSites``); each pass is a batch
+            Levenberg–Marquardt solve of the whole graph with Gaussian sites in place of those ranges plus
+            its ``Marginals``. 0: the iSAM2 solution. Not applied with ``lag_s`` (the smoothed output is
+            then the delayed one) or ``estimate_bs``.
+        ep_damping: fraction of each new site taken per pass, in (0, 1].
+        imu: noise densities and prior spread, shared with the ESKF (its ``quantization_noise_floor_m``
+            is the blur inside a cell).
     """
 
     policy: str = "epochs"
@@ -63,6 +71,8 @@ class GraphConfig:
     relinearize_threshold: float = 0.1
     relinearize_skip: int = 10
     covariance: bool = True
+    ep_passes: int = 6
+    ep_damping: float = 0.5
     imu: EskfConfig = field(default_factory=EskfConfig)
 
     def __post_init__(self) -> None:
@@ -74,6 +84,10 @@ class GraphConfig:
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0):
                 raise ValueError(f"GraphConfig.{name} must be a finite number > 0, got {value!r}")
+        if not (isinstance(self.ep_passes, int) and self.ep_passes >= 0):
+            raise ValueError(f"GraphConfig.ep_passes must be an int >= 0, got {self.ep_passes!r}")
+        if not 0.0 < self.ep_damping <= 1.0:
+            raise ValueError(f"GraphConfig.ep_damping must be in (0, 1], got {self.ep_damping!r}")
         if self.lag_s is not None and not self.lag_s > 0:
             raise ValueError(f"lag_s must be > 0 s or None, got {self.lag_s!r}")
 
@@ -118,6 +132,11 @@ class FactorGraph:
         self._clocks: set[int] = set()
         self._node_sample: list[int] = []  # len(self._samples) when each node was created
         self._newest_cov: np.ndarray | None = None
+        # expectation propagation: every factor but the ranges, and each range with its node
+        self._ep = bool(config.ep_passes) and config.lag_s is None and not config.estimate_bs
+        self._static = gtsam.NonlinearFactorGraph()
+        self._ranges: list[tuple[int, RangeMeasurement]] = []
+        self._ep_nodes: tuple[int, list[tuple]] | None = None
         self.n_rejected = 0
         self.update_s: list[float] = []
         self._add_first_node(initial, bias)
@@ -165,13 +184,18 @@ class FactorGraph:
             self._solve()
         if self.config.lag_s is None:
             self._refresh_nodes(range(len(self._node_t)))
+        nodes = self._node_est
+        if self._ep and any(z.quantization_m > 0 for _, z in self._ranges):
+            if self._ep_nodes is None or self._ep_nodes[0] != len(self._ranges):
+                self._ep_nodes = (len(self._ranges), self._expectation_propagation())
+            nodes = self._ep_nodes[1]
         t_nodes = np.array(self._node_t)
         out_t, out_p, out_q = [], [], []
         k_cur, state = -1, None
         for i, (t, _, _) in enumerate(self._samples):
             k = int(np.searchsorted(t_nodes, t, side="right")) - 1
             if k != k_cur:  # restart from the node at or before this sample
-                pose, vel, bias = self._node_est[k]
+                pose, vel, bias = nodes[k]
                 state = [t_nodes[k], np.array(pose.translation()), np.array(vel),
                          rot_to_quat(pose.rotation().matrix()), np.array(bias.gyroscope()),
                          np.array(bias.accelerometer())]
@@ -200,10 +224,10 @@ class FactorGraph:
 
         pose = g.Pose3(g.Rot3(quat_to_rot_single(initial.q_WB)), initial.p_WB)
         sig_pose = np.r_[np.full(3, imu.sigma_theta0_rad), np.full(3, imu.sigma_p0_m)]
-        self._graph.add(g.PriorFactorPose3(X(0), pose, g.noiseModel.Diagonal.Sigmas(sig_pose)))
-        self._graph.add(g.PriorFactorVector(V(0), initial.v_WB, g.noiseModel.Isotropic.Sigma(3, imu.sigma_v0_mps)))
+        self._add(g.PriorFactorPose3(X(0), pose, g.noiseModel.Diagonal.Sigmas(sig_pose)))
+        self._add(g.PriorFactorVector(V(0), initial.v_WB, g.noiseModel.Isotropic.Sigma(3, imu.sigma_v0_mps)))
         sig_bias = np.r_[np.full(3, imu.sigma_ba0_mps2), np.full(3, imu.sigma_bg0_radps)]
-        self._graph.add(g.PriorFactorConstantBias(B(0), bias, g.noiseModel.Diagonal.Sigmas(sig_bias)))
+        self._add(g.PriorFactorConstantBias(B(0), bias, g.noiseModel.Diagonal.Sigmas(sig_bias)))
         self._values.insert(X(0), pose)
         self._values.insert(V(0), initial.v_WB)
         self._values.insert(B(0), bias)
@@ -238,7 +262,7 @@ class FactorGraph:
         i = len(self._node_t)
         pose, vel, bias = self._node_est[-1]
         nav = self._pim.predict(g.NavState(pose, vel), bias)
-        self._graph.add(g.CombinedImuFactor(X(i - 1), V(i - 1), X(i), V(i), B(i - 1), B(i), self._pim))
+        self._add(g.CombinedImuFactor(X(i - 1), V(i - 1), X(i), V(i), B(i - 1), B(i), self._pim))
         self._values.insert(X(i), nav.pose())
         self._values.insert(V(i), nav.velocity())
         self._values.insert(B(i), bias)
@@ -276,26 +300,72 @@ class FactorGraph:
 
     def _add_range(self, i: int, z: RangeMeasurement) -> None:
         g = self._gtsam
-        from gtsam.symbol_shorthand import C, L, X
+        from gtsam.symbol_shorthand import C, L
 
         p_wa = np.asarray(z.p_WA, float)
         if self.config.policy == "paper" or self.config.estimate_bs:
             if tuple(p_wa) not in self._landmarks:  # a new BS: its variable and prior
                 key = self._landmarks[tuple(p_wa)] = len(self._landmarks)
-                self._graph.add(g.PriorFactorPoint3(L(key), p_wa,
-                                                    g.noiseModel.Isotropic.Sigma(3, self.config.bs_prior_sigma_m)))
+                self._add(g.PriorFactorPoint3(L(key), p_wa,
+                                              g.noiseModel.Isotropic.Sigma(3, self.config.bs_prior_sigma_m)))
                 self._values.insert(L(key), p_wa)
-            key = self._landmarks[tuple(p_wa)]
-            self._graph.add(g.RangeFactor3D(X(i), L(key), z.range, self._noise(z.sigma)))
-            self._stamps[L(key)] = z.t  # landmarks stay in the fixed-lag window
-        else:
-            if i not in self._clocks:
-                self._graph.add(g.PriorFactorDouble(C(i), 0.0, g.noiseModel.Isotropic.Sigma(1, _CLOCK_SIGMA_S)))
-                self._values.insert(C(i), 0.0)
-                self._stamps[C(i)] = self._node_t[i]
-                self._clocks.add(i)
-            self._graph.add(g.PseudorangeFactorArm(X(i), C(i), z.range, p_wa, np.zeros(3), 0.0,
-                                                   self._noise(z.sigma)))
+            self._stamps[L(self._landmarks[tuple(p_wa)])] = z.t  # landmarks stay in the fixed-lag window
+        elif i not in self._clocks:
+            self._add(g.PriorFactorDouble(C(i), 0.0, g.noiseModel.Isotropic.Sigma(1, _CLOCK_SIGMA_S)))
+            self._values.insert(C(i), 0.0)
+            self._stamps[C(i)] = self._node_t[i]
+            self._clocks.add(i)
+        self._graph.add(self._range_factor(i, z, z.range, self._noise(z.sigma)))
+        if self._ep:
+            self._ranges.append((i, z))
+
+    def _range_factor(self, i: int, z: RangeMeasurement, value: float, noise):
+        """The factor of range ``value`` from node ``i`` to the BS of ``z`` (a landmark or a fixed point)."""
+        g = self._gtsam
+        from gtsam.symbol_shorthand import C, L, X
+
+        if self.config.policy == "paper" or self.config.estimate_bs:
+            return g.RangeFactor3D(X(i), L(self._landmarks[tuple(np.asarray(z.p_WA, float))]), value, noise)
+        return g.PseudorangeFactorArm(X(i), C(i), value, np.asarray(z.p_WA, float), np.zeros(3), 0.0, noise)
+
+    def _add(self, factor) -> None:
+        """Add a factor that is not a range (kept for the expectation-propagation solves)."""
+        self._graph.add(factor)
+        if self._ep:
+            self._static.add(factor)
+
+    def _expectation_propagation(self) -> list[tuple]:
+        """EP passes over the quantized ranges (see ``GraphConfig.ep_passes``): the nodes of the final solve."""
+        g = self._gtsam
+        from gtsam.symbol_shorthand import B, V, X
+
+        zs = [z for _, z in self._ranges]
+        sites = QuantizedSites(zs, self.config.imu.quantization_noise_floor_m, self.config.ep_damping)
+        p_wa = np.array([z.p_WA for z in zs])
+        nodes = [i for i, _ in self._ranges]
+
+        def solve(values):
+            graph = g.NonlinearFactorGraph()
+            graph.push_back(self._static)
+            for (i, z), value, sigma in zip(self._ranges, *sites.measurements(), strict=True):
+                noise = self._noise(sigma) if z.quantization_m == 0 else g.noiseModel.Isotropic.Sigma(1, sigma)
+                graph.add(self._range_factor(i, z, float(value), noise))
+            return graph, g.LevenbergMarquardtOptimizer(graph, values, g.LevenbergMarquardtParams()).optimize()
+
+        graph, values = solve(self._solver.calculateEstimate())
+        for _ in range(self.config.ep_passes):
+            marginals = g.Marginals(graph, values)
+            cov_p = {}
+            for i in set(nodes):
+                rot = values.atPose3(X(i)).rotation().matrix()
+                cov_p[i] = rot @ marginals.marginalCovariance(X(i))[3:, 3:] @ rot.T  # δp_W = R δt_B
+            diff = np.array([values.atPose3(X(i)).translation() for i in nodes]) - p_wa
+            d = np.linalg.norm(diff, axis=1)
+            u = diff / np.maximum(d, 1e-9)[:, None]
+            sites.update(d, np.array([uk @ cov_p[i] @ uk for uk, i in zip(u, nodes, strict=True)]))
+            graph, values = solve(values)
+        return [(values.atPose3(X(i)), np.array(values.atVector(V(i))), values.atConstantBias(B(i)))
+                for i in range(len(self._node_t))]
 
     def _solve(self) -> None:
         g = self._gtsam

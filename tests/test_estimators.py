@@ -411,36 +411,79 @@ def test_fixed_lag_graph_publishes_a_delayed_estimate():
 def test_cell_posterior_moments_match_numerical_integration(m, P, z, cell, sig):
     from scipy.stats import norm
 
-    from toa5g.estimators._eskf import _cell_posterior
+    from toa5g.estimators._quantized import cell_posterior
 
     r = np.linspace(m - 12 * np.sqrt(P), m + 12 * np.sqrt(P), 200_001)
     w = norm.pdf(r, m, np.sqrt(P)) * (norm.cdf((z + cell / 2 - r) / sig) - norm.cdf((z - cell / 2 - r) / sig))
     w /= w.sum()
-    mean, var = _cell_posterior(m, P, z, cell, sig)
+    mean, var = cell_posterior(m, P, z, cell, sig)
     assert mean == pytest.approx(np.sum(w * r), abs=1e-6)
     assert var == pytest.approx(np.sum(w * (r - np.sum(w * r)) ** 2), rel=1e-4)
 
 
-def test_quantization_aware_update_beats_the_gaussian_one_on_quantized_ranges():
-    motion = builtin_motion("lissajous", 40.0)
-    t = np.arange(0.0, 40.0, 0.005)
+def _quantized_stream(seconds: float):
+    """A Lissajous flight with a datasheet-noise IMU and the ``quantized`` mmMAGIC ranges of 5 BS."""
+    motion = builtin_motion("lissajous", seconds)
+    t = np.arange(0.0, seconds, 0.005)
     kin = motion.evaluate(t)
     imu = QuadrotorPhysics().ideal_imu(kin)
     rng = np.random.default_rng(1)
     noise_w, noise_a = rng.normal(0, 2.4e-3, (len(t), 3)), rng.normal(0, 0.03, (len(t), 3))
     imu = type(imu)(imu.t, imu.w_WB_B + noise_w, imu.aproper_WB_B + noise_a)
-    t_toa = np.arange(0.0, 40.0, 0.2)
+    t_toa = np.arange(0.0, seconds, 0.2)
     ranges = simulate_ranges(t_toa, motion.evaluate(t_toa).p_WB, BsLayout.paper(5), "mmmagic", RangeModel(), rng)
     assert ranges[0].quantization_m == pytest.approx(0.61, abs=0.001)
     msgs = [m for _, _, m in sorted([(s.t, 0, s) for s in imu.samples()] + [(z.t, 2, z) for z in ranges],
                                     key=lambda x: x[:2])]
     initial = InitialState(t=0.0, p_WB=kin.p_WB[0], q_WB=kin.q_WB[0], v_WB=kin.v_WB[0])
+    return msgs, initial, kin
+
+
+_DATASHEET = dict(accel_noise_density=2e-3, gyro_noise_density=1.7e-4)
+
+
+def test_quantization_aware_update_beats_the_gaussian_one_on_quantized_ranges():
+    msgs, initial, kin = _quantized_stream(40.0)
     out = {}
     for aware in (True, False):
-        cfg = EskfConfig(accel_noise_density=2e-3, gyro_noise_density=1.7e-4, quantization_aware=aware)
-        out[aware] = _rms(_run(Eskf(initial, cfg), msgs), kin)
+        out[aware] = _rms(_run(Eskf(initial, EskfConfig(quantization_aware=aware, **_DATASHEET)), msgs), kin)
     assert out[True] < 0.8 * out[False], out
     assert not EskfConfig().quantization_aware  # opt-in: it can diverge with weak geometry (see its docstring)
+
+
+def test_expectation_propagation_sites_match_the_cell_posterior_in_one_undamped_pass():
+    from toa5g.estimators import QuantizedSites
+    from toa5g.estimators._quantized import cell_posterior
+
+    m0, p0 = 10.0, 0.04  # a Gaussian prior on the range itself; one quantized range of it
+    z = RangeMeasurement(0.0, 0, np.zeros(3), 10.3, float(np.hypot(0.61 / np.sqrt(12), 0.005)), quantization_m=0.61)
+    sites = QuantizedSites([z], floor_m=0.005, damping=1.0)
+
+    def marginal():
+        lam = 1.0 / p0 + sites.lam[0]
+        return (m0 / p0 + sites.nu[0]) / lam, 1.0 / lam
+
+    sites.update(*map(np.atleast_1d, marginal()))
+    mean, var = marginal()
+    m_t, v_t = cell_posterior(m0, p0, 10.3, 0.61, 0.005)
+    assert mean == pytest.approx(m_t, abs=1e-9) and var == pytest.approx(v_t, rel=1e-9)
+    sites.update(*map(np.atleast_1d, marginal()))  # a fixed point: a second pass changes nothing
+    assert marginal() == pytest.approx((m_t, v_t), rel=1e-9)
+
+
+def test_expectation_propagation_smoothers_beat_the_rts_on_quantized_ranges():
+    msgs, initial, kin = _quantized_stream(40.0)
+    imu = EskfConfig(**_DATASHEET)
+    runs = {"eskf": (Eskf(initial, EskfConfig(ep_passes=6, **_DATASHEET)), Eskf(initial, imu)),
+            "graph": (make_estimator("graph", initial, imu=imu), make_estimator("graph", initial, imu=imu,
+                                                                                 ep_passes=0))}
+    err = {}
+    for name, (ep, plain) in runs.items():
+        on_ep, on_plain = _run(ep, msgs), _run(plain, msgs)
+        assert np.array_equal(on_ep, on_plain)  # EP is offline: the online estimate is untouched
+        err[name] = _rms(ep.smoothed_trajectory()[1], kin), _rms(plain.smoothed_trajectory()[1], kin)
+        assert err[name][0] < 0.8 * err[name][1], err
+    assert err["graph"][0] == pytest.approx(err["eskf"][0], rel=0.2), err
 
 
 def test_optional_gate_rejects_and_counts_an_outlier():
