@@ -2,7 +2,7 @@
 replay, the geometric controller and the closed-loop hover runner."""
 
 from ._builtin import BUILTIN_MOTIONS, FlatMotion, builtin_motion
-from ._closed_loop import HoverConfig, fly_hover
+from ._closed_loop import HoverConfig, TrackConfig, fly_hover, fly_track
 from ._control import GeometricController, GeometricGains
 from ._datasets import (
     DatasetError,
@@ -64,12 +64,14 @@ __all__ = [
     "SplineMotion",
     "ToA5GHoverEnv",
     "ToA5GTrackEnv",
+    "TrackConfig",
     "Trajectory",
     "VibrationModel",
     "allan_deviation",
     "builtin_motion",
     "fit_allan_noise",
     "fly_hover",
+    "fly_track",
     "hf_std",
     "load_asl_ground_truth",
     "load_asl_imu",

@@ -1,7 +1,9 @@
-"""Closed-loop hover experiments: ``ToA5GHover-v0`` flown by its built-in geometric controller.
+"""Closed-loop experiments flown by the built-in geometric controller (setpoint action 0).
 
-``fly_hover(...)`` holds the target (setpoint action 0) from a seeded random start and scores the flight:
-RMS / max distance to the target (over the whole flight and after ``settle_s``) and the estimator's ATE.
+``fly_hover(...)`` holds the target of ``ToA5GHover-v0`` from a seeded random start; ``fly_track(...)``
+follows the reference of ``ToA5GTrack-v0`` (built-in or a EuRoC ground truth). Both score the flight the
+same way: RMS / max distance to where the vehicle should be (over the whole flight and after ``settle_s``)
+and the estimator's ATE over the flight.
 """
 
 from __future__ import annotations
@@ -14,7 +16,7 @@ import numpy as np
 
 from ._control import GeometricGains
 from ._dynamics import DynamicsConfig
-from ._gym import ToA5GHoverEnv
+from ._gym import ToA5GHoverEnv, ToA5GTrackEnv
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -43,26 +45,57 @@ class HoverConfig:
     seed: int = 0
 
 
+@dataclass(frozen=True, kw_only=True)
+class TrackConfig(HoverConfig):
+    """One closed-loop tracking flight (``ToA5GTrack-v0``): the hover fields plus the reference.
+
+    Args:
+        reference: ``builtin:NAME`` or a EuRoC ASL folder. ground_truth: a ground-truth file for the folder.
+        duration_s: flight time [s]; None: the whole reference. (``target`` is not used.)
+    """
+
+    reference: str = "builtin:lissajous"
+    ground_truth: str | None = None
+    duration_s: float | None = None
+
+
+def _env_kwargs(config: HoverConfig, dynamics: DynamicsConfig | None, gains: GeometricGains | None) -> dict:
+    return dict(estimator=config.estimator, scenario=config.scenario, bs=config.bs, radio=config.radio,
+                control_hz=config.control_hz, start_offset_m=config.start_offset_m, vibration=config.vibration,
+                dynamics=dynamics, gains=gains)
+
+
 def fly_hover(config: HoverConfig = HoverConfig(), dynamics: DynamicsConfig | None = None,
               gains: GeometricGains | None = None) -> dict[str, Any]:
     """Fly one hover episode with the geometric controller and score it (see the module docstring)."""
     wall0 = time.perf_counter()
-    env = ToA5GHoverEnv(estimator=config.estimator, scenario=config.scenario, bs=config.bs, radio=config.radio,
-                        control_hz=config.control_hz, episode_s=config.duration_s, target=config.target,
-                        start_offset_m=config.start_offset_m, vibration=config.vibration, dynamics=dynamics,
-                        gains=gains)
+    env = ToA5GHoverEnv(episode_s=config.duration_s, target=config.target, **_env_kwargs(config, dynamics, gains))
+    return _fly(env, config, wall0)
+
+
+def fly_track(config: TrackConfig = TrackConfig(), dynamics: DynamicsConfig | None = None,
+              gains: GeometricGains | None = None) -> dict[str, Any]:
+    """Fly one tracking episode with the geometric controller and score it (see the module docstring)."""
+    wall0 = time.perf_counter()
+    env = ToA5GTrackEnv(reference=config.reference, ground_truth=config.ground_truth, episode_s=config.duration_s,
+                        **_env_kwargs(config, dynamics, gains))
+    return {"reference": config.reference, **_fly(env, config, wall0)}
+
+
+def _fly(env: ToA5GHoverEnv, config: HoverConfig, wall0: float) -> dict[str, Any]:
     _, info = env.reset(seed=config.seed)
     hold = np.zeros(4, dtype=np.float32)
-    true_p, est_p, reason = [], [], ""
+    true_p, est_p, ref_p, reason = [], [], [], ""
     while True:
         _, _, terminated, truncated, info = env.step(hold)
         true_p.append(info["truth"]["p_WB"])
         est_p.append(info["estimate"]["p_WB"])
+        ref_p.append(env.reference(info["t"])[0])
         if terminated or truncated:
             reason = info["reason"]
             break
     true_p, est_p = np.array(true_p), np.array(est_p)
-    err = np.linalg.norm(true_p - env.target, axis=1)
+    err = np.linalg.norm(true_p - np.array(ref_p), axis=1)
     settled = err[round(config.settle_s * config.control_hz):]
     finite = np.all(np.isfinite(est_p), axis=1)
     return {

@@ -101,3 +101,20 @@ def test_hover_cli_writes_json(tmp_path, capsys):
     r = json.loads(path.read_text())
     assert {"rms_pos_err_m", "max_pos_err_m", "terminated", "reason", "sim_s", "wall_s", "ate_m"} <= set(r)
     assert r["sim_s"] == 6.0 and "hover: truth" in capsys.readouterr().out
+
+
+def test_track_cli_follows_a_euroc_reference_and_writes_json(tmp_path, sequences, capsys):
+    import json
+
+    from toa5g.cli import main
+
+    folder, gt = sequences["V1_01_easy"]
+    path = tmp_path / "t.json"
+    argv = ["track", "--reference", str(folder), "--ground-truth", str(gt), "--estimator", "eskf", "--seconds", "12",
+            "--json", str(path)]
+    assert main(argv) == 0
+    r = json.loads(path.read_text())
+    assert {"reference", "rms_pos_err_m", "max_pos_err_m", "terminated", "reason", "sim_s", "wall_s", "ate_m"} <= set(r)
+    assert r["sim_s"] == 12.0 and not r["terminated"]
+    assert r["rms_pos_err_settled_m"] < 0.6 and r["ate_m"] < 0.5  # measured 0.29 / 0.24 m over the whole flight
+    assert "track: " in capsys.readouterr().out

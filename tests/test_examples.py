@@ -5,6 +5,8 @@ from __future__ import annotations
 import importlib.util
 from pathlib import Path
 
+import pytest
+
 EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
 
 
@@ -51,3 +53,25 @@ def test_hover_estimators_example(tmp_path, capsys):
     by = {r["estimator"]: r for r in rows}
     assert by["truth"]["rms_pos_err_settled_m"] < 0.02 and not by["eskf"]["terminated"]
     assert "| mmmagic | eskf |" in capsys.readouterr().out
+
+
+def test_track_estimators_example(tmp_path, sequences, capsys):
+    folder, gt = sequences["V1_01_easy"]
+    rows = _load("track_estimators").main(["--reference", str(folder), "--ground-truth", str(gt), "--seconds", "10",
+                                           "--scenarios", "mmmagic", "--estimators", "truth", "eskf",
+                                           "--out", str(tmp_path / "t.jsonl")])
+    by = {r["estimator"]: r for r in rows}
+    assert by["truth"]["rms_pos_err_settled_m"] < 0.05 and by["truth"]["ate_m"] == 0.0
+    assert not by["eskf"]["terminated"] and by["eskf"]["ate_m"] > 0.0
+    assert "| mmmagic | eskf | 10.0 |" in capsys.readouterr().out
+    assert len((tmp_path / "t.jsonl").read_text().splitlines()) == 2
+
+
+def test_random_rollout_example(capsys):
+    rows = _load("random_rollout").main(["--episodes", "2", "--seconds", "3"])
+    assert len(rows) == 2 and all(r["steps"] <= 300 for r in rows)
+    for r in rows:  # the reward terms add up to the return
+        assert sum(r["terms"].values()) == pytest.approx(r["return"])
+    (zero,) = _load("random_rollout").main(["--policy", "zero", "--episodes", "1", "--seconds", "3"])
+    assert zero["steps"] == 300 and not zero["terminated"]  # zero setpoints hover to the time limit
+    assert "episode 1:" in capsys.readouterr().out

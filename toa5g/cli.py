@@ -1,4 +1,5 @@
-"""The ``toa5g`` command line: ``toa5g replay ...`` (open loop) and ``toa5g hover ...`` (closed loop)."""
+"""The ``toa5g`` command line: ``toa5g replay ...`` (open loop), ``toa5g hover ...`` and ``toa5g track ...``
+(closed loop)."""
 
 from __future__ import annotations
 
@@ -114,35 +115,52 @@ def _num(value: float | None, digits: int = 3) -> str:
     return "–" if value is None else f"{value:.{digits}f}"
 
 
-def _hover_parser(sub: argparse._SubParsersAction) -> None:
+def _closed_loop_parser(sub: argparse._SubParsersAction, name: str) -> None:
     from toa5g.estimators import estimator_names
     from toa5g.radio import RANGE_MODELS, SCENARIOS
 
-    p = sub.add_parser("hover", help="closed-loop hover: MuJoCo flight, IMU + ToA, estimator in the loop",
-                       description="Hover at a target from a seeded random start; the geometric controller "
-                                   "flies on the estimate (ToA5GHover-v0). Prints RMS/max error and the ATE.")
+    if name == "hover":
+        p = sub.add_parser("hover", help="closed-loop hover: MuJoCo flight, IMU + ToA, estimator in the loop",
+                           description="Hover at a target from a seeded random start; the geometric controller "
+                                       "flies on the estimate (ToA5GHover-v0). Prints RMS/max error and the ATE.")
+        p.add_argument("--seconds", type=float, default=30.0, help="flight time [s] [default: %(default)s]")
+    else:
+        p = sub.add_parser("track", help="closed-loop tracking of a built-in or EuRoC reference, estimator in the loop",
+                           description="Follow a reference trajectory; the geometric controller flies on the "
+                                       "estimate (ToA5GTrack-v0). Prints the RMS/max tracking error and the ATE.")
+        p.add_argument("--reference", default="builtin:lissajous",
+                       help="builtin:NAME (hover, circle, figure8, lissajous) or a EuRoC ASL folder "
+                            "[default: %(default)s]")
+        p.add_argument("--ground-truth", default=None, metavar="FILE",
+                       help="ground-truth file to use instead of the folder's (ASL csv or TUM txt)")
+        p.add_argument("--seconds", type=float, default=None, help="flight time [s] [default: the whole reference]")
     p.add_argument("--estimator", default="eskf", help=f"one of {', '.join(estimator_names())} [default: %(default)s]")
     p.add_argument("--scenario", choices=sorted(SCENARIOS), default="mmmagic", help="[default: %(default)s]")
     p.add_argument("--bs", type=int, choices=(2, 3, 4, 5), default=5, help="[default: %(default)s]")
     p.add_argument("--radio", choices=RANGE_MODELS, default="quantized", help="[default: %(default)s]")
-    p.add_argument("--seconds", type=float, default=30.0, help="flight time [s] [default: %(default)s]")
     p.add_argument("--seed", type=int, default=0, help="[default: %(default)s]")
     p.add_argument("--json", default=None, metavar="PATH", help="write the result as JSON")
 
 
-def _run_hover(args: argparse.Namespace) -> int:
+def _run_closed_loop(args: argparse.Namespace) -> int:
     import json
     from pathlib import Path
 
-    from toa5g.env import HoverConfig, fly_hover
+    from toa5g.env import HoverConfig, TrackConfig, fly_hover, fly_track
 
-    r = fly_hover(HoverConfig(estimator=args.estimator, scenario=args.scenario, bs=args.bs, radio=args.radio,
-                              duration_s=args.seconds, seed=args.seed))
+    common = dict(estimator=args.estimator, scenario=args.scenario, bs=args.bs, radio=args.radio,
+                  duration_s=args.seconds, seed=args.seed)
+    if args.command == "hover":
+        r = fly_hover(HoverConfig(**common))
+        what = ""
+    else:
+        r = fly_track(TrackConfig(reference=args.reference, ground_truth=args.ground_truth, **common))
+        what = f" {r['reference']} |"
     if args.json:
         Path(args.json).write_text(json.dumps(r, indent=2) + "\n")
     settled = _num(r["rms_pos_err_settled_m"])
-    print(f"toa5g {__version__} hover: {r['estimator']} | {r['scenario']} | {r['bs']} BS | radio={r['radio']} | "
-          f"seed={r['seed']}\n  {r['sim_s']:.1f} s flown in {r['wall_s']:.2f} s wall | "
+    print(f"toa5g {__version__} {args.command}:{what} {r['estimator']} | {r['scenario']} | {r['bs']} BS | "
+          f"radio={r['radio']} | seed={r['seed']}\n  {r['sim_s']:.1f} s flown in {r['wall_s']:.2f} s wall | "
           f"RMS error {r['rms_pos_err_m']:.3f} m "
           f"(after 5 s: {settled} m), max {r['max_pos_err_m']:.3f} m | estimator ATE {_num(r['ate_m'])} m"
           + (f"\n  terminated: {r['reason']}" if r["terminated"] else ""))
@@ -154,13 +172,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--version", action="version", version=f"toa5g {__version__}")
     sub = parser.add_subparsers(dest="command")
     _replay_parser(sub)
-    _hover_parser(sub)
+    _closed_loop_parser(sub, "hover")
+    _closed_loop_parser(sub, "track")
     args = parser.parse_args(["replay"] if argv is None and len(sys.argv) == 1 else argv)
     if args.command is None:
         parser.print_help()
         return 2
     try:
-        return _run_hover(args) if args.command == "hover" else _run_replay(args)
+        return _run_replay(args) if args.command == "replay" else _run_closed_loop(args)
     except (ValueError, FileNotFoundError, KeyError, TypeError, FloatingPointError) as exc:
         parser.exit(2, f"toa5g: error: {exc}\n")
 

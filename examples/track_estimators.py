@@ -1,0 +1,59 @@
+"""Track a reference with each estimator in the loop: a EuRoC ground truth (the card's "follow EuRoC" mode)
+or a built-in trajectory, per scenario.
+
+    python examples/track_estimators.py --reference ../shared/euroc/V1_01_easy \
+        --ground-truth ../shared/euroc/V1_01_easy/groundtruth_tum/V1_01_easy_original.txt
+    python examples/track_estimators.py --estimators truth eskf --scenarios mmmagic --seconds 30
+
+Prints the RMS tracking error after a 5 s settle beside each estimator's ATE over the flight; rows are
+appended to ``--out`` (JSONL) as they finish.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+from toa5g.env import TrackConfig, fly_track
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def main(argv: list[str] | None = None) -> list[dict]:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--reference", default="builtin:lissajous", help="builtin:NAME or a EuRoC ASL folder")
+    parser.add_argument("--ground-truth", default=None, help="ground-truth file for the folder")
+    parser.add_argument("--estimators", nargs="+", default=["truth", "eskf", "ekf", "graph"])
+    parser.add_argument("--scenarios", nargs="+", default=["mmmagic", "3gpp", "industrial"])
+    parser.add_argument("--radio", default="quantized", choices=("gaussian", "quantized"))
+    parser.add_argument("--seconds", type=float, default=None, help="flight time [s] (default: the whole reference)")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--out", type=Path, default=REPO / "results" / "track.jsonl")
+    args = parser.parse_args(argv)
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    rows = []
+    with open(args.out, "a") as sink:
+        for scenario in args.scenarios:
+            for name in args.estimators:
+                r = fly_track(TrackConfig(reference=args.reference, ground_truth=args.ground_truth, estimator=name,
+                                          scenario=scenario, radio=args.radio, duration_s=args.seconds,
+                                          seed=args.seed))
+                sink.write(json.dumps(r) + "\n")
+                sink.flush()
+                rows.append(r)
+    print(f"# track {Path(args.reference).name}, 5 BS, {args.radio} ranges, seed {args.seed}: "
+          "geometric controller on the estimate")
+    print("| scenario | estimator | flown [s] | RMS tracking error after 5 s [m] | max [m] | estimator ATE [m] | "
+          "terminated |")
+    print("|---|---|---|---|---|---|---|")
+    for r in rows:
+        settled = "–" if r["rms_pos_err_settled_m"] is None else f"{r['rms_pos_err_settled_m']:.3f}"
+        ate = "–" if r["ate_m"] is None else f"{r['ate_m']:.3f}"
+        print(f"| {r['scenario']} | {r['estimator']} | {r['sim_s']:.1f} | {settled} | {r['max_pos_err_m']:.3f} | "
+              f"{ate} | {r['reason'] or 'no'} |")
+    return rows
+
+
+if __name__ == "__main__":
+    main()
