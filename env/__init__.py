@@ -27,6 +27,7 @@ from ._imu import (
     hf_std,
 )
 from ._physics import QuadrotorPhysics
+from ._recording import EpisodeRecorder, RunLog, blueprint, estimator_color, write_recording
 from ._replay import (
     IMU_MODES,
     RADIOS,
@@ -47,6 +48,7 @@ __all__ = [
     "RADIOS",
     "DatasetError",
     "DynamicsConfig",
+    "EpisodeRecorder",
     "EurocSequence",
     "FlatMotion",
     "GeometricController",
@@ -61,6 +63,7 @@ __all__ = [
     "QuadrotorPhysics",
     "ReplayConfig",
     "ReplayResult",
+    "RunLog",
     "SplineMotion",
     "ToA5GHoverEnv",
     "ToA5GTrackEnv",
@@ -68,7 +71,9 @@ __all__ = [
     "Trajectory",
     "VibrationModel",
     "allan_deviation",
+    "blueprint",
     "builtin_motion",
+    "estimator_color",
     "fit_allan_noise",
     "fly_hover",
     "fly_track",
@@ -84,4 +89,5 @@ __all__ = [
     "save_tum",
     "stored_channels_for",
     "write_outputs",
+    "write_recording",
 ]

@@ -8,6 +8,7 @@ and the estimator's ATE over the flight.
 
 from __future__ import annotations
 
+import os
 import time
 from dataclasses import dataclass
 from typing import Any
@@ -59,26 +60,34 @@ class TrackConfig(HoverConfig):
     duration_s: float | None = None
 
 
-def _env_kwargs(config: HoverConfig, dynamics: DynamicsConfig | None, gains: GeometricGains | None) -> dict:
+def _env_kwargs(config: HoverConfig, dynamics: DynamicsConfig | None, gains: GeometricGains | None,
+                record_path: str | os.PathLike | None) -> dict:
     return dict(estimator=config.estimator, scenario=config.scenario, bs=config.bs, radio=config.radio,
                 control_hz=config.control_hz, start_offset_m=config.start_offset_m, vibration=config.vibration,
-                dynamics=dynamics, gains=gains)
+                dynamics=dynamics, gains=gains, record_path=record_path)
 
 
 def fly_hover(config: HoverConfig = HoverConfig(), dynamics: DynamicsConfig | None = None,
-              gains: GeometricGains | None = None) -> dict[str, Any]:
-    """Fly one hover episode with the geometric controller and score it (see the module docstring)."""
+              gains: GeometricGains | None = None, record_path: str | os.PathLike | None = None) -> dict[str, Any]:
+    """Fly one hover episode with the geometric controller and score it (see the module docstring).
+
+    ``record_path``: also write the flight as a Rerun recording (``.rrd``).
+    """
     wall0 = time.perf_counter()
-    env = ToA5GHoverEnv(episode_s=config.duration_s, target=config.target, **_env_kwargs(config, dynamics, gains))
+    env = ToA5GHoverEnv(episode_s=config.duration_s, target=config.target,
+                        **_env_kwargs(config, dynamics, gains, record_path))
     return _fly(env, config, wall0)
 
 
 def fly_track(config: TrackConfig = TrackConfig(), dynamics: DynamicsConfig | None = None,
-              gains: GeometricGains | None = None) -> dict[str, Any]:
-    """Fly one tracking episode with the geometric controller and score it (see the module docstring)."""
+              gains: GeometricGains | None = None, record_path: str | os.PathLike | None = None) -> dict[str, Any]:
+    """Fly one tracking episode with the geometric controller and score it (see the module docstring).
+
+    ``record_path``: also write the flight as a Rerun recording (``.rrd``).
+    """
     wall0 = time.perf_counter()
     env = ToA5GTrackEnv(reference=config.reference, ground_truth=config.ground_truth, episode_s=config.duration_s,
-                        **_env_kwargs(config, dynamics, gains))
+                        **_env_kwargs(config, dynamics, gains, record_path))
     return {"reference": config.reference, **_fly(env, config, wall0)}
 
 
@@ -94,6 +103,7 @@ def _fly(env: ToA5GHoverEnv, config: HoverConfig, wall0: float) -> dict[str, Any
         if terminated or truncated:
             reason = info["reason"]
             break
+    env.close()
     true_p, est_p = np.array(true_p), np.array(est_p)
     err = np.linalg.norm(true_p - np.array(ref_p), axis=1)
     settled = err[round(config.settle_s * config.control_hz):]

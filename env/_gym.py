@@ -18,8 +18,10 @@ estimate, or an estimate more than 3 m from the room); truncation after ``episod
 
 from __future__ import annotations
 
+import os
 import time
 from collections.abc import Callable
+from pathlib import Path
 from typing import Any, ClassVar
 
 import gymnasium as gym
@@ -32,6 +34,7 @@ from toa5g.radio import BsLayout, RangeModel, RangeSampler
 from ._control import GeometricController, GeometricGains, _cross
 from ._dynamics import DynamicsConfig, QuadrotorDynamics
 from ._imu import ImuData, ImuNoiseModel, VibrationModel
+from ._recording import EpisodeRecorder
 
 ACTIONS = ("setpoint", "ctbr", "motors")
 OBSERVATIONS = ("estimate", "truth")
@@ -53,6 +56,9 @@ class ToA5GHoverEnv(gym.Env):
         target: hover point [m]. start_offset_m: half-width of the uniform start offset [m].
         vibration: rotor vibration in the IMU. dynamics: motor lag, drag, wind (``DynamicsConfig``).
         setpoint_range_m, max_rate_radps: action scales. render_mode: None or ``rgb_array``.
+        record_path: write every episode as a Rerun recording (``.rrd``; see ``toa5g.env.write_recording``):
+            the first to this path, episode n ≥ 1 to ``<stem>-ep<n>.rrd`` beside it. Written when the
+            episode ends (or at the next reset / close); off by default, and it never changes the episode.
     """
 
     metadata: ClassVar[dict[str, Any]] = {"render_modes": ["rgb_array"], "render_fps": 30}
@@ -63,7 +69,7 @@ class ToA5GHoverEnv(gym.Env):
                  episode_s: float = 30.0, target: tuple[float, float, float] = (0.0, 0.0, 1.0),
                  start_offset_m: float = 0.3, vibration: bool = True, dynamics: DynamicsConfig | None = None,
                  gains: GeometricGains | None = None, setpoint_range_m: float = 1.0, max_rate_radps: float = 3.0,
-                 render_mode: str | None = None) -> None:
+                 render_mode: str | None = None, record_path: str | os.PathLike | None = None) -> None:
         if action not in ACTIONS:
             raise ValueError(f"action must be one of {ACTIONS}, got {action!r}")
         if observation not in OBSERVATIONS:
@@ -106,6 +112,12 @@ class ToA5GHoverEnv(gym.Env):
         self.observation_space = spaces.Box(-high, high, dtype=np.float32)  # [m, m/s, -, rad/s, -]
         self._estimator: Estimator | None = None
         self.last_step_s = 0.0
+        if record_path is not None and Path(record_path).suffix != ".rrd":
+            raise ValueError(f"record_path {str(record_path)!r}: expected a file name ending in .rrd")
+        self.record_path = None if record_path is None else Path(record_path)
+        self._recorder: EpisodeRecorder | None = None
+        self._episode = -1
+        self.recordings: list[Path] = []  # the files written so far
 
     # -- Gymnasium API ------------------------------------------------------------------------
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
@@ -124,6 +136,14 @@ class ToA5GHoverEnv(gym.Env):
         self._gyro = np.zeros(3)
         self._last_action = np.zeros(4, dtype=np.float32)
         self._k_imu = self._step = 0
+        self._finish_recording("reset before the episode ended")
+        self._episode += 1
+        if self.record_path is not None:
+            path = self.record_path if self._episode == 0 else self.record_path.with_name(
+                f"{self.record_path.stem}-ep{self._episode}.rrd")
+            config = {"env": type(self).__name__, "seed": seed, "episode": self._episode, **self._record_config()}
+            self._recorder = EpisodeRecorder(path, f"{type(self).__name__} episode {self._episode}",
+                                             self.estimator_name, self.layout.p_WA, config)
         obs, s = self._observe()
         return obs, self._info({}, [], "", s)  # fresh dicts and arrays every call
 
@@ -141,16 +161,24 @@ class ToA5GHoverEnv(gym.Env):
         dyn = self._dyn
         for _ in range(self._steps_per_control // self._steps_per_imu):  # IMU blocks, stepped inside MuJoCo
             if self._step % self._steps_per_range == 0:  # a ToA epoch at the block start
-                zs = self._ranges.measure(dyn.t, dyn.state()[0])
+                p_now = dyn.state()[0]
+                zs = self._ranges.measure(dyn.t, p_now)
                 for z in zs:
+                    rejected = getattr(self._estimator, "n_rejected", 0)
                     self._estimator.process(z)
+                    if self._recorder is not None:
+                        self._recorder.ranges.append((z.t, z.bs_id, z.range, z.sigma, float(
+                            np.linalg.norm(p_now - z.p_WA)), getattr(self._estimator, "n_rejected", 0) > rejected))
                 measured += zs
             t_imu, w_m, a_m = dyn.step_block(thrusts, self._steps_per_imu, self._dyn_rng)
             self._step += self._steps_per_imu
             if self._k_imu < len(self._noise):
                 self._gyro = w_m + self._noise.w_WB_B[self._k_imu]
-                self._estimator.process(ImuSample(t_imu, self._gyro, a_m + self._noise.aproper_WB_B[self._k_imu]))
+                sample = ImuSample(t_imu, self._gyro, a_m + self._noise.aproper_WB_B[self._k_imu])
+                self._estimator.process(sample)
                 self._k_imu += 1
+                if self._recorder is not None:
+                    self._recorder.imu.append((t_imu, sample.w_WB_B, sample.aproper_WB_B))
             truth = p_t, q_t, v_t, _ = dyn.state()
             self._estimator.process(GroundTruth(dyn.t, p_t, q_t, v_t))
         self._last_action = a.astype(np.float32)
@@ -162,6 +190,11 @@ class ToA5GHoverEnv(gym.Env):
         reason = self._termination(p_t, q_t, s)
         truncated = not reason and dyn.t >= self.episode_s - 1e-9
         self.last_step_s = time.perf_counter() - start  # wall time, kept out of info so info stays deterministic
+        if self._recorder is not None:
+            self._recorder.steps.append((dyn.t, p_t, q_t, np.array(s.p_WB, float), np.array(s.q_WB, float),
+                                         None if s.cov is None else s.cov[12:15, 12:15].copy(), terms, p_ref))
+            if reason or truncated:
+                self._finish_recording(reason or "time limit")
         return obs, reward, bool(reason), truncated, self._info(terms, measured, reason, s, truth)
 
     def render(self):
@@ -175,6 +208,7 @@ class ToA5GHoverEnv(gym.Env):
         return self._renderer.render()
 
     def close(self) -> None:
+        self._finish_recording("env closed before the episode ended")
         if self._renderer is not None:
             self._renderer.close()
             self._renderer = None
@@ -184,6 +218,17 @@ class ToA5GHoverEnv(gym.Env):
         return self.target, np.zeros(3), np.zeros(3)
 
     # -- internals ----------------------------------------------------------------------------
+    def _record_config(self) -> dict[str, Any]:
+        return {"estimator": self.estimator_name, "scenario": self._scenario, "bs": self.layout.p_WA.tolist(),
+                "radio": self._range_model.kind, "action": self.action_type, "observation": self.observation_type,
+                "control_hz": self.control_hz, "episode_s": self.episode_s, "target": self.target.tolist(),
+                "start_offset_m": self.start_offset_m, "vibration": self.vibration}
+
+    def _finish_recording(self, reason: str) -> None:
+        recorder, self._recorder = self._recorder, None
+        if recorder is not None and (path := recorder.finish(reason)) is not None:
+            self.recordings.append(path)
+
     def _thrusts(self, a: np.ndarray, s) -> np.ndarray:
         dyn = self._dyn
         if self.action_type == "motors":

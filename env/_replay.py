@@ -55,6 +55,7 @@ from ._builtin import builtin_motion
 from ._datasets import load_euroc, save_tum
 from ._imu import ImuData, ImuNoiseModel, VibrationModel
 from ._physics import QuadrotorPhysics
+from ._recording import RunLog, write_recording
 from ._trajectory import Kinematics, Motion, SplineMotion, Trajectory
 
 IMU_MODES = ("sim", "real")
@@ -154,7 +155,8 @@ def load_motion(config: ReplayConfig) -> tuple[Motion, Trajectory, ImuData | Non
 
 
 def run_replay(config: ReplayConfig = ReplayConfig(), estimator: Estimator | None = None,
-               estimator_options: dict[str, Any] | None = None) -> ReplayResult:
+               estimator_options: dict[str, Any] | None = None,
+               record_path: str | os.PathLike | None = None) -> ReplayResult:
     """Run one replay and score it against the reference trajectory.
 
     Args:
@@ -162,6 +164,8 @@ def run_replay(config: ReplayConfig = ReplayConfig(), estimator: Estimator | Non
         estimator: an estimator object to use instead of ``config.estimator`` (built from the
             same initial state by the caller).
         estimator_options: keyword options for the registered estimator's factory.
+        record_path: also write the run as a Rerun recording (``.rrd``) there, after it is scored (also when
+            the estimator diverged: the recording then ends at the last finite estimate).
     """
     wall0 = time.perf_counter()
     rng = np.random.default_rng(config.seed)
@@ -194,10 +198,12 @@ def run_replay(config: ReplayConfig = ReplayConfig(), estimator: Estimator | Non
     stream += [(z.t, 2, z) for z in ranges]
     stream.sort(key=lambda item: (item[0], item[1]))
 
-    predict_s, update_s = [], []
+    predict_s, update_s, gated = [], [], []
     est_t, est_p, est_q, est_cov = [], [], [], []
     clock = time.perf_counter
     for _, kind, message in stream:
+        if kind == 2:
+            rejected = getattr(estimator, "n_rejected", 0)
         start = clock()
         estimator.process(message)
         elapsed = clock() - start
@@ -205,6 +211,7 @@ def run_replay(config: ReplayConfig = ReplayConfig(), estimator: Estimator | Non
             predict_s.append(elapsed)
         elif kind == 2:
             update_s.append(elapsed)
+            gated.append(getattr(estimator, "n_rejected", 0) > rejected)
         else:  # after the IMU sample and truth at this tick: record the estimate
             s = estimator.estimate()
             est_t.append(message.t)
@@ -214,6 +221,12 @@ def run_replay(config: ReplayConfig = ReplayConfig(), estimator: Estimator | Non
     est_t, est_p, est_q = np.array(est_t), np.array(est_p), np.array(est_q)
     bad = ~np.all(np.isfinite(est_p), axis=1) | ~np.all(np.isfinite(est_q), axis=1)
     if np.any(bad):
+        if record_path is not None:
+            n = int(np.argmax(bad))
+            log = _run_log(name, estimator_name, layout, truth, est_t[:n], est_p[:n], est_q[:n], est_cov[:n], ranges,
+                           gated, motion, imu, config)
+            log.events.append((float(est_t[n]), "ERROR", f"estimator {estimator_name!r} diverged (non-finite pose)"))
+            write_recording(record_path, log)
         raise FloatingPointError(f"estimator {estimator_name!r} produced a non-finite pose at t={est_t[bad][0]:.3f} s "
                                  f"({int(bad.sum())} of {len(bad)} estimates); it diverged or is broken")
 
@@ -221,9 +234,9 @@ def run_replay(config: ReplayConfig = ReplayConfig(), estimator: Estimator | Non
     p_e, q_e = est_p[i_est], est_q[i_est]
     p_r, q_r = reference.p_WB[i_ref], reference.q_WB[i_ref]
     rel = rpe(p_e, q_e, p_r, q_r, delta=config.rpe_delta)
-    ate_smoothed = None
+    ate_smoothed, smoothed = None, None
     if callable(getattr(estimator, "smoothed_trajectory", None)):
-        s_t, s_p, _ = estimator.smoothed_trajectory()
+        s_t, s_p, _ = smoothed = estimator.smoothed_trajectory()
         i_s, i_r = associate(s_t, reference.t, max_diff=0.01)
         ate_smoothed = ate(s_p[i_s], reference.p_WB[i_r])
     bound = None
@@ -268,7 +281,36 @@ def run_replay(config: ReplayConfig = ReplayConfig(), estimator: Estimator | Non
         "config": dataclasses.asdict(config),
         "version": __version__,
     }
+    if record_path is not None:
+        log = _run_log(name, estimator_name, layout, truth, est_t, est_p, est_q, est_cov, ranges, gated, motion, imu,
+                       config)
+        log.smoothed = None if smoothed is None else smoothed[:2]
+        log.summary = {k: v for k, v in summary.items() if k != "config"}
+        log.events.append((float(est_t[-1]), "INFO", f"replay finished: ATE {summary['ate_m']:.3f} m"
+                           + ("" if ate_smoothed is None else f", smoothed {ate_smoothed:.3f} m")
+                           + f", {sum(gated)} ranges gated"))
+        write_recording(record_path, log)
     return ReplayResult(summary, est_t, est_p, est_q, reference, ranges)
+
+
+def _run_log(name: str, estimator_name: str, layout: BsLayout, truth: Kinematics, t: np.ndarray, p: np.ndarray,
+             q: np.ndarray, cov: list, ranges: list[RangeMeasurement], gated: list[bool], motion: Motion,
+             imu: ImuData, config: ReplayConfig) -> RunLog:
+    """The replay's arrays for its recording (estimates on the truth's ticks; ranges with their true distance)."""
+    n = len(t)
+    cov_p = np.full((n, 3, 3), np.nan)
+    for i, c in enumerate(cov[:n]):
+        if c is not None:
+            cov_p[i] = c[12:15, 12:15]
+    r_t = np.array([z.t for z in ranges])
+    r_p = np.array([z.p_WA for z in ranges]).reshape(-1, 3)
+    true_m = np.linalg.norm(motion.evaluate(r_t).p_WB - r_p, axis=1) if len(r_t) else np.zeros(0)
+    return RunLog(name=name, estimator=estimator_name, bs_p=layout.p_WA, t=t, truth_p=truth.p_WB[:n],
+                  truth_q=truth.q_WB[:n], est_p=p, est_q=q, est_cov_p=cov_p, range_t=r_t,
+                  range_bs=np.array([z.bs_id for z in ranges], int), range_m=np.array([z.range for z in ranges]),
+                  range_sigma=np.array([z.sigma for z in ranges]), range_true_m=true_m,
+                  range_gated=np.array(gated, bool), imu_t=imu.t, gyro=imu.w_WB_B, accel=imu.aproper_WB_B,
+                  config=dataclasses.asdict(config))
 
 
 def simulate_replay_ranges(config: ReplayConfig, motion: Motion, t_start: float, t_end: float, layout: BsLayout,

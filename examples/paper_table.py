@@ -71,6 +71,8 @@ def main(argv: list[str] | None = None) -> list[dict]:
                         help="estimator option for every run (as toa5g replay --option)")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--out", type=Path, default=REPO / "results" / "table.jsonl")
+    parser.add_argument("--rrd-dir", type=Path, default=None,
+                        help="also write each run as a Rerun recording there (one .rrd per run)")
     args = parser.parse_args(argv)
 
     args.out.parent.mkdir(parents=True, exist_ok=True)
@@ -103,8 +105,12 @@ def main(argv: list[str] | None = None) -> list[dict]:
                                         sequence=str(folder), ground_truth=_ground_truth(folder), imu=imu,
                                         scenario=scenario, bs=bs, radio=args.radio, detector=detector or "paper",
                                         channel=channel or "model", estimator=estimator, seed=args.seed)
-                                    done[key] = {**run_replay(config, estimator_options=options).summary,
-                                                 "options": label}
+                                    parts = [name, imu, scenario, f"{bs}bs", args.radio, detector,
+                                             channel and args.channel, estimator, label, f"seed{args.seed}"]
+                                    rrd = None if args.rrd_dir is None else args.rrd_dir / (
+                                        "_".join(str(k) for k in parts if k).replace(" ", "_") + ".rrd")
+                                    done[key] = {**run_replay(config, estimator_options=options,
+                                                              record_path=rrd).summary, "options": label}
                                     sink.write(json.dumps(done[key]) + "\n")
                                     sink.flush()
                                 rows.append(done[key])

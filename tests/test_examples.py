@@ -39,9 +39,11 @@ def test_toa_error_table_example(tmp_path, quadriga_file, capsys):
 def test_paper_table_example_with_the_signal_radio(tmp_path, euroc_dir, quadriga_file, capsys):
     argv = ["--euroc", str(euroc_dir), "--quadriga", str(quadriga_file("V1_01_easy", "mmmagic").parents[1]),
             "--sequences", "V1_01_easy", "--imu", "real", "--scenarios", "mmmagic", "--bs", "5", "--radio", "signal",
-            "--detectors", "refined", "--out", str(tmp_path / "e.jsonl")]
+            "--detectors", "refined", "--out", str(tmp_path / "e.jsonl"), "--rrd-dir", str(tmp_path / "rrd")]
     (row,) = _load("paper_table").main(argv)
     assert row["detector"] == "refined" and row["ate_m"] < 0.05
+    (rrd,) = (tmp_path / "rrd").iterdir()  # one recording per run
+    assert rrd.name == "V1_01_easy_real_mmmagic_5bs_signal_refined_quadriga_eskf_seed0.rrd"
     assert "signal/refined/quadriga" in capsys.readouterr().out
     (again,) = _load("paper_table").main(argv)  # a rerun reads the finished row back
     assert again == row and len((tmp_path / "e.jsonl").read_text().splitlines()) == 1

@@ -50,6 +50,7 @@ def _replay_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--rpe-delta", type=int, default=1, help="RPE delta [frames at 200 Hz] [default: %(default)s]")
     p.add_argument("--json", default=None, metavar="PATH", help="write the summary as JSON")
     p.add_argument("--traj-out", default=None, metavar="PATH", help="write the estimate as a TUM file")
+    p.add_argument("--rrd", default=None, metavar="PATH", help="write the run as a Rerun recording (.rrd)")
 
 
 def _run_replay(args: argparse.Namespace) -> int:
@@ -60,9 +61,9 @@ def _run_replay(args: argparse.Namespace) -> int:
                           radio=args.radio, rate_hz=args.rate_hz, detector=args.detector, channel=args.channel,
                           snr_db=None if args.link_budget else args.snr_db, estimator=args.estimator, seed=args.seed,
                           duration_s=args.duration_s, rpe_delta=args.rpe_delta)
-    result = run_replay(config, estimator_options=parse_options(args.option))
+    result = run_replay(config, estimator_options=parse_options(args.option), record_path=args.rrd)
     write_outputs(result, args.json, args.traj_out)
-    print(format_summary(result.summary))
+    print(format_summary(result.summary) + _recording_line(args.rrd))
     return 0
 
 
@@ -140,6 +141,7 @@ def _closed_loop_parser(sub: argparse._SubParsersAction, name: str) -> None:
     p.add_argument("--radio", choices=RANGE_MODELS, default="quantized", help="[default: %(default)s]")
     p.add_argument("--seed", type=int, default=0, help="[default: %(default)s]")
     p.add_argument("--json", default=None, metavar="PATH", help="write the result as JSON")
+    p.add_argument("--rrd", default=None, metavar="PATH", help="write the flight as a Rerun recording (.rrd)")
 
 
 def _run_closed_loop(args: argparse.Namespace) -> int:
@@ -151,10 +153,11 @@ def _run_closed_loop(args: argparse.Namespace) -> int:
     common = dict(estimator=args.estimator, scenario=args.scenario, bs=args.bs, radio=args.radio,
                   duration_s=args.seconds, seed=args.seed)
     if args.command == "hover":
-        r = fly_hover(HoverConfig(**common))
+        r = fly_hover(HoverConfig(**common), record_path=args.rrd)
         what = ""
     else:
-        r = fly_track(TrackConfig(reference=args.reference, ground_truth=args.ground_truth, **common))
+        r = fly_track(TrackConfig(reference=args.reference, ground_truth=args.ground_truth, **common),
+                      record_path=args.rrd)
         what = f" {r['reference']} |"
     if args.json:
         Path(args.json).write_text(json.dumps(r, indent=2) + "\n")
@@ -163,8 +166,16 @@ def _run_closed_loop(args: argparse.Namespace) -> int:
           f"radio={r['radio']} | seed={r['seed']}\n  {r['sim_s']:.1f} s flown in {r['wall_s']:.2f} s wall | "
           f"RMS error {r['rms_pos_err_m']:.3f} m "
           f"(after 5 s: {settled} m), max {r['max_pos_err_m']:.3f} m | estimator ATE {_num(r['ate_m'])} m"
-          + (f"\n  terminated: {r['reason']}" if r["terminated"] else ""))
+          + (f"\n  terminated: {r['reason']}" if r["terminated"] else "") + _recording_line(args.rrd))
     return 0
+
+
+def _recording_line(path: str | None) -> str:
+    if path is None:
+        return ""
+    from pathlib import Path
+
+    return f"\n  recording: {path} ({Path(path).stat().st_size / 1e6:.1f} MB; open with: rerun {path})"
 
 
 def main(argv: Sequence[str] | None = None) -> int:
