@@ -5,18 +5,20 @@ its result) and written at the end in whole columns with ``send_columns``: one c
 one per sample. The recording is headless (a file sink; no viewer is spawned) and reads the run's
 results without feeding anything back, so a run computes the same numbers with or without it.
 
-Entity paths (W is ``world``, z up, metres; one timeline ``time``, seconds since the start of the run):
+Entity paths (W is ``world``, z up, metres; one timeline ``time``, seconds since the start of the run;
+``<est>`` is the estimator's name, so runs of several estimators overlay in one viewer):
 
 * ``world/room`` (volume and floor), ``world/bs`` (labelled BS points), ``world/truth/path`` and
-  ``world/<estimator>/path`` (line strips; ``world/<estimator>/smoothed`` offline), ``world/truth/body``
-  and ``world/<estimator>/body`` (the pose over time, a box shape under it), ``world/<estimator>/covariance``
-  (the position 3-sigma ellipsoid at each range epoch), ``world/ranges`` (BS → estimate lines per epoch,
-  coloured by residual; gated ranges red, outliers beyond 3 sigma of the truth orange and labelled);
-* ``plots/error/{x,y,z,norm}``, ``plots/error/running_ate``, ``plots/consistency/{nees,sigma}``,
-  ``plots/range/bs<k>``, ``plots/residual/bs<k>``, ``plots/imu/gyro/{x,y,z}``, ``plots/imu/accel/{x,y,z}``,
-  ``plots/reward/<term>`` (env episodes);
-* ``log`` (text events: gated ranges, divergence, episode end and why) and ``run`` (the config and the
-  summary as JSON).
+  ``world/<est>/path`` (line strips; ``world/<est>/smoothed`` offline; ``world/reference/path`` when
+  tracking), ``world/truth/body`` and ``world/<est>/body`` (the pose over time, a box shape under it),
+  ``world/<est>/covariance`` (the position 3-sigma ellipsoid at each range epoch), ``world/<est>/ranges``
+  (BS → estimate lines per epoch, coloured by residual; gated ranges red, outliers beyond 3 sigma of the
+  truth orange, both labelled);
+* ``plots/error/<est>/{x,y,z,norm,running_ate,attitude_deg}``, ``plots/consistency/<est>/{nees_position,
+  sigma_position_m}``, ``plots/residual/<est>/bs<k>``, ``plots/range/bs<k>``, ``plots/imu/{gyro,accel}/{x,y,z}``,
+  ``plots/reward/<est>/<term>`` (env episodes);
+* ``log`` (text events: gated ranges, divergence, the end of the run and why) and ``run/<est>`` (the config
+  and the summary as JSON; ``run/<est>/config`` holds the config alone).
 
 A default blueprint is stored in the file: the 3D scene beside stacked time-series views.
 """
@@ -57,6 +59,8 @@ class RunLog:
     ``range_m``, ``range_sigma``, ``range_true_m`` (the true distance) and ``range_gated`` (bool: the estimator
     rejected it). ``imu_t``/``gyro``/``accel``: the IMU stream. ``reward``: term → (N,) on ``t`` (env runs).
     ``events``: (t, level, text). ``smoothed``: (t, p) of the offline smoother. ``config``/``summary``: JSON-ready.
+    ``recording_id``: runs that differ only in the estimator should share it (default: ``name``), so their
+    files open as ONE recording in the viewer (``rerun a.rrd b.rrd``) with the estimators side by side.
     """
 
     name: str
@@ -83,6 +87,7 @@ class RunLog:
     reference_p: np.ndarray | None = None
     config: dict[str, Any] = field(default_factory=dict)
     summary: dict[str, Any] | None = None
+    recording_id: str | None = None
 
 
 class EpisodeRecorder:
@@ -112,7 +117,8 @@ class EpisodeRecorder:
                      range_gated=np.array(r[5], bool), imu_t=None if imu is None else np.array(imu[0]),
                      gyro=None if imu is None else np.array(imu[1]), accel=None if imu is None else np.array(imu[2]),
                      reward={k: np.array([x[k] for x in terms]) for k in terms[0]}, events=self.events,
-                     reference_p=np.array(p_ref), config=self.config)
+                     reference_p=np.array(p_ref), config=self.config,
+                     recording_id=f"{self.name} seed={self.config.get('seed')}")
         return write_recording(self.path, log)
 
 
@@ -145,7 +151,7 @@ def write_recording(path: str | os.PathLike, log: RunLog) -> Path:
     if path.suffix != ".rrd":
         raise ValueError(f"recording path {str(path)!r}: expected a file name ending in .rrd")
     path.parent.mkdir(parents=True, exist_ok=True)
-    rec = rr.RecordingStream("toa5g", recording_id=f"{log.name}/{log.estimator}")
+    rec = rr.RecordingStream("toa5g", recording_id=log.recording_id or log.name)
     rec.save(path, default_blueprint=blueprint(log.estimator))
     try:
         _scene(rec, rr, log)
@@ -212,7 +218,7 @@ def _ranges(rec, rr, log: RunLog) -> None:
     colors[log.range_gated] = (255, 0, 0)
     labels = np.where(log.range_gated, "gated", np.where(outlier, "outlier", ""))
     strips = np.stack([log.bs_p[log.range_bs], p_hat], axis=1).astype(np.float32)
-    rec.send_columns("world/ranges", indexes=_time(rr, epochs),
+    rec.send_columns(f"world/{log.estimator}/ranges", indexes=_time(rr, epochs),
                      columns=rr.LineStrips3D.columns(strips=list(strips), colors=colors, labels=labels.tolist())
                      .partition(counts))
     if log.est_cov_p is not None:
@@ -227,37 +233,39 @@ def _ranges(rec, rr, log: RunLog) -> None:
                                                          colors=[estimator_color(log.estimator)] * int(keep.sum())))
     for k in np.unique(log.range_bs):
         sel = log.range_bs == k
-        rec.send_columns(f"plots/range/bs{k + 1}", indexes=_time(rr, log.range_t[sel]),
-                         columns=rr.Scalars.columns(scalars=log.range_m[sel]))
-        rec.send_columns(f"plots/residual/bs{k + 1}", indexes=_time(rr, log.range_t[sel]),
-                         columns=rr.Scalars.columns(scalars=residual[sel]))
+        _scalars(rec, rr, f"plots/range/bs{k + 1}", log.range_t[sel], log.range_m[sel])
+        _scalars(rec, rr, f"plots/residual/{log.estimator}/bs{k + 1}", log.range_t[sel], residual[sel])
+
+
+def _scalars(rec, rr, path: str, t: np.ndarray, values: np.ndarray) -> None:
+    rec.send_columns(path, indexes=_time(rr, t), columns=rr.Scalars.columns(scalars=np.asarray(values, float)))
 
 
 def _series(rec, rr, log: RunLog) -> None:
+    est = log.estimator
     err = log.est_p - log.truth_p
     for i, axis in enumerate("xyz"):
-        rec.send_columns(f"plots/error/{axis}", indexes=_time(rr, log.t), columns=rr.Scalars.columns(scalars=err[:, i]))
+        _scalars(rec, rr, f"plots/error/{est}/{axis}", log.t, err[:, i])
     sq = np.sum(err ** 2, axis=1)
-    rec.send_columns("plots/error/norm", indexes=_time(rr, log.t), columns=rr.Scalars.columns(scalars=np.sqrt(sq)))
-    running = np.sqrt(np.cumsum(sq) / np.arange(1, len(sq) + 1))
-    rec.send_columns("plots/error/running_ate", indexes=_time(rr, log.t), columns=rr.Scalars.columns(scalars=running))
+    _scalars(rec, rr, f"plots/error/{est}/norm", log.t, np.sqrt(sq))
+    _scalars(rec, rr, f"plots/error/{est}/running_ate", log.t, np.sqrt(np.cumsum(sq) / np.arange(1, len(sq) + 1)))
+    for series in ("norm", "running_ate"):
+        rec.log(f"plots/error/{est}/{series}", rr.SeriesLines(colors=[estimator_color(est)], names=[
+            f"{est} {series.replace('_', ' ')}"]), static=True)
+    att = np.degrees(np.linalg.norm(quat_log(quat_mul(quat_conj(log.est_q), log.truth_q)), axis=1))
+    _scalars(rec, rr, f"plots/error/{est}/attitude_deg", log.t, att)
     if log.est_cov_p is not None:
         ok = np.all(np.isfinite(log.est_cov_p), axis=(1, 2))
         nees = np.einsum("ni,ni->n", err[ok], np.linalg.solve(log.est_cov_p[ok], err[ok][:, :, None])[:, :, 0])
-        rec.send_columns("plots/consistency/nees_position", indexes=_time(rr, log.t[ok]),
-                         columns=rr.Scalars.columns(scalars=nees))
-        sigma = np.sqrt(np.trace(log.est_cov_p[ok], axis1=1, axis2=2))
-        rec.send_columns("plots/consistency/sigma_position_m", indexes=_time(rr, log.t[ok]),
-                         columns=rr.Scalars.columns(scalars=sigma))
-    att = np.degrees(np.linalg.norm(quat_log(quat_mul(quat_conj(log.est_q), log.truth_q)), axis=1))
-    rec.send_columns("plots/error/attitude_deg", indexes=_time(rr, log.t), columns=rr.Scalars.columns(scalars=att))
+        _scalars(rec, rr, f"plots/consistency/{est}/nees_position", log.t[ok], nees)
+        _scalars(rec, rr, f"plots/consistency/{est}/sigma_position_m", log.t[ok],
+                 np.sqrt(np.trace(log.est_cov_p[ok], axis1=1, axis2=2)))
     if log.imu_t is not None:
         for name, data in (("gyro", log.gyro), ("accel", log.accel)):
             for i, axis in enumerate("xyz"):
-                rec.send_columns(f"plots/imu/{name}/{axis}", indexes=_time(rr, log.imu_t),
-                                 columns=rr.Scalars.columns(scalars=data[:, i]))
+                _scalars(rec, rr, f"plots/imu/{name}/{axis}", log.imu_t, data[:, i])
     for term, values in log.reward.items():
-        rec.send_columns(f"plots/reward/{term}", indexes=_time(rr, log.t), columns=rr.Scalars.columns(scalars=values))
+        _scalars(rec, rr, f"plots/reward/{est}/{term}", log.t, values)
 
 
 def _text(rec, rr, log: RunLog) -> None:
@@ -269,8 +277,9 @@ def _text(rec, rr, log: RunLog) -> None:
                          columns=rr.TextLog.columns(text=[e[2] for e in ev], level=[e[1] for e in ev]))
     doc = {"run": log.name, "estimator": log.estimator, "config": log.config, "summary": log.summary}
     text = json.dumps(doc, indent=2, default=str)
-    rec.log("run", rr.TextDocument(f"```json\n{text}\n```", media_type=rr.MediaType.MARKDOWN), static=True)
-    rec.log("run/config", rr.AnyValues(config_json=json.dumps(log.config, default=str)), static=True)
+    rec.log(f"run/{log.estimator}", rr.TextDocument(f"```json\n{text}\n```", media_type=rr.MediaType.MARKDOWN),
+            static=True)
+    rec.log(f"run/{log.estimator}/config", rr.AnyValues(config_json=json.dumps(log.config, default=str)), static=True)
 
 
 def _residual_colors(normalized: np.ndarray) -> np.ndarray:

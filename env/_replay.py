@@ -310,7 +310,8 @@ def _run_log(name: str, estimator_name: str, layout: BsLayout, truth: Kinematics
                   range_bs=np.array([z.bs_id for z in ranges], int), range_m=np.array([z.range for z in ranges]),
                   range_sigma=np.array([z.sigma for z in ranges]), range_true_m=true_m,
                   range_gated=np.array(gated, bool), imu_t=imu.t, gyro=imu.w_WB_B, accel=imu.aproper_WB_B,
-                  config=dataclasses.asdict(config))
+                  config=dataclasses.asdict(config),
+                  recording_id="/".join(f"{k}={v}" for k, v in dataclasses.asdict(config).items() if k != "estimator"))
 
 
 def simulate_replay_ranges(config: ReplayConfig, motion: Motion, t_start: float, t_end: float, layout: BsLayout,

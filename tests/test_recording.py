@@ -53,15 +53,15 @@ def test_replay_recording_verifies_reads_back_and_changes_nothing(tmp_path):
     chunks = _chunks(path)
     for entity in ("/world/room", "/world/room/floor", "/world/bs", "/world/truth/path", "/world/eskf/path",
                    "/world/eskf/smoothed", "/world/truth/body", "/world/eskf/body", "/world/eskf/covariance",
-                   "/world/ranges", "/plots/error/x", "/plots/error/running_ate", "/plots/consistency/nees_position",
-                   "/plots/range/bs1", "/plots/residual/bs5", "/plots/imu/gyro/x", "/plots/imu/accel/z", "/log",
-                   "/run", "/run/config"):
+                   "/world/eskf/ranges", "/plots/error/eskf/x", "/plots/error/eskf/running_ate",
+                   "/plots/consistency/eskf/nees_position", "/plots/range/bs1", "/plots/residual/eskf/bs5",
+                   "/plots/imu/gyro/x", "/plots/imu/accel/z", "/log", "/run/eskf", "/run/eskf/config"):
         assert entity in chunks, entity
     n_poses, n_epochs = len(plain.t), len({z.t for z in plain.measurements})
-    assert _rows(chunks, "/world/eskf/body") == _rows(chunks, "/plots/error/x") == n_poses
-    assert _rows(chunks, "/world/ranges") == _rows(chunks, "/world/eskf/covariance") == n_epochs
+    assert _rows(chunks, "/world/eskf/body") == _rows(chunks, "/plots/error/eskf/x") == n_poses
+    assert _rows(chunks, "/world/eskf/ranges") == _rows(chunks, "/world/eskf/covariance") == n_epochs
     assert _rows(chunks, "/plots/range/bs1") == sum(z.bs_id == 0 for z in plain.measurements)
-    stored = json.loads(_text_of(chunks, "/run/config", "config_json"))
+    stored = json.loads(_text_of(chunks, "/run/eskf/config", "config_json"))
     assert stored == json.loads(json.dumps(plain.summary["config"]))
     assert "replay finished: ATE" in _text_of(chunks, "/log", "TextLog:text")
 
@@ -85,11 +85,11 @@ def test_env_episodes_are_recorded_one_file_each(tmp_path):
     assert env.unwrapped.recordings == files
     _verify(*files)
     chunks = _chunks(files[1])
-    assert _rows(chunks, "/plots/reward/position") == _rows(chunks, "/world/truth/body") == steps // 2 == 100
-    assert {"/plots/reward/alive", "/plots/reward/velocity", "/plots/reward/action", "/world/reference/path",
-            "/plots/imu/gyro/x", "/world/ranges"} <= set(chunks)
+    assert _rows(chunks, "/plots/reward/eskf/position") == _rows(chunks, "/world/truth/body") == steps // 2 == 100
+    assert {"/plots/reward/eskf/alive", "/plots/reward/eskf/velocity", "/plots/reward/eskf/action",
+            "/plots/imu/gyro/x", "/world/eskf/ranges"} <= set(chunks)
     assert "episode ended: time limit" in _text_of(chunks, "/log", "TextLog:text")
-    assert json.loads(_text_of(chunks, "/run/config", "config_json"))["episode"] == 1
+    assert json.loads(_text_of(chunks, "/run/eskf/config", "config_json"))["episode"] == 1
 
 
 def test_recording_paths_are_checked_and_the_cli_writes_one(tmp_path, capsys):
@@ -124,3 +124,17 @@ def test_a_diverging_replay_still_leaves_its_recording(tmp_path):
     chunks = _chunks(path)
     assert 150 <= _rows(chunks, "/world/truth/body") <= 201  # the finite part, up to the first bad estimate
     assert "diverged" in _text_of(chunks, "/log", "TextLog:text")
+
+
+def test_runs_that_differ_only_in_the_estimator_share_one_recording(tmp_path):
+    from rerun.chunk import RrdReader
+
+    ids, entities = [], set()
+    for name in ("eskf", "ekf"):
+        path = tmp_path / f"{name}.rrd"
+        run_replay(ReplayConfig(duration_s=4.0, estimator=name), record_path=path)
+        (entry,) = RrdReader(path).recordings()
+        ids.append(entry.recording_id)
+        entities |= set(_chunks(path))
+    assert ids[0] == ids[1]  # `rerun eskf.rrd ekf.rrd` opens one recording with both estimators
+    assert {"/world/eskf/path", "/world/ekf/path", "/plots/error/eskf/norm", "/plots/error/ekf/norm"} <= entities
