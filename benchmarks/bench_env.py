@@ -34,9 +34,9 @@ def bare_loop(sim_s: float) -> float:
     return time.process_time() - start
 
 
-def env_loop(sim_s: float, estimator: str, radio: str) -> float:
+def env_loop(sim_s: float, estimator: str, radio: str, options: dict | None = None) -> float:
     """CPU seconds for ``sim_s`` of ToA5GHover-v0 holding its target."""
-    env = ToA5GHoverEnv(estimator=estimator, radio=radio, episode_s=sim_s + 1.0)
+    env = ToA5GHoverEnv(estimator=estimator, radio=radio, episode_s=sim_s + 1.0, estimator_options=options)
     env.reset(seed=0)
     hold = np.zeros(4, dtype=np.float32)
     start = time.process_time()
@@ -52,13 +52,16 @@ def main() -> None:
     sim_s, repeats = (2.0, 1) if args.quick else (20.0, 3)
     print(f"# ToA5GHover-v0, 1 kHz physics, 100 Hz control, {sim_s:g} s simulated, median of {repeats}, one thread")
     print(f"# {machine_line()}")
-    print(f"{'loop':44s} {'sim s per CPU s':>16s} {'x slower than bare':>19s}")
+    print(f"{'loop':72s} {'sim s per CPU s':>16s} {'x slower than bare':>19s}")
     bare = np.median([bare_loop(sim_s) for _ in range(repeats)])
-    print(f"{'bare MuJoCo mj_step loop':44s} {sim_s / bare:16.0f} {1.0:19.1f}")
-    for estimator, radio in (("truth", "quantized"), ("eskf", "quantized"), ("graph", "quantized")):
-        cpu = np.median([env_loop(sim_s, estimator, radio) for _ in range(repeats)])
-        label = f"env: IMU + {radio} ToA + {estimator}"
-        print(f"{label:44s} {sim_s / cpu:16.1f} {cpu / bare:19.1f}")
+    print(f"{'bare MuJoCo mj_step loop':72s} {sim_s / bare:16.0f} {1.0:19.1f}")
+    for estimator, radio, options in (("truth", "quantized", None), ("eskf", "quantized", None),
+                                      ("eskf", "quantized", {"cov_block_s": 0.04, "smoother": False}),
+                                      ("graph", "quantized", None)):
+        cpu = np.median([env_loop(sim_s, estimator, radio, options) for _ in range(repeats)])
+        extra = "" if options is None else " (" + ", ".join(f"{k}={v}" for k, v in options.items()) + ")"
+        label = f"env: IMU + {radio} ToA + {estimator}{extra}"
+        print(f"{label:72s} {sim_s / cpu:16.1f} {cpu / bare:19.1f}")
     env = ToA5GHoverEnv(estimator="eskf")
     reset_s = median_time(lambda: env.reset(seed=1), 5 if args.quick else 20)
     print(f"# reset(): {reset_s * 1e3:.2f} ms median (state write + the episode's IMU noise draw; no recompilation)")

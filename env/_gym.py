@@ -48,6 +48,7 @@ class ToA5GHoverEnv(gym.Env):
 
     Args:
         estimator: registered name, or a callable ``initial -> Estimator`` (your own class).
+        estimator_options: keyword options for a registered estimator's factory (e.g. ``{"cov_block_s": 0.04}``).
         scenario, bs, radio: ToA scenario, number of the paper's BS (or a (K, 3) array of positions), and
             ``gaussian``/``quantized`` range model. range_rate_hz: ToA epochs per second.
         action, observation: see the module docstring.
@@ -69,7 +70,8 @@ class ToA5GHoverEnv(gym.Env):
                  episode_s: float = 30.0, target: tuple[float, float, float] = (0.0, 0.0, 1.0),
                  start_offset_m: float = 0.3, vibration: bool = True, dynamics: DynamicsConfig | None = None,
                  gains: GeometricGains | None = None, setpoint_range_m: float = 1.0, max_rate_radps: float = 3.0,
-                 render_mode: str | None = None, record_path: str | os.PathLike | None = None) -> None:
+                 render_mode: str | None = None, record_path: str | os.PathLike | None = None,
+                 estimator_options: dict[str, Any] | None = None) -> None:
         if action not in ACTIONS:
             raise ValueError(f"action must be one of {ACTIONS}, got {action!r}")
         if observation not in OBSERVATIONS:
@@ -90,9 +92,12 @@ class ToA5GHoverEnv(gym.Env):
         self.layout = BsLayout.paper(bs) if np.isscalar(bs) else BsLayout(p_WA=np.asarray(bs, float))
         self._range_model = RangeModel(kind=radio, rate_hz=range_rate_hz)
         self._scenario = scenario
+        options = dict(estimator_options or {})
         if isinstance(estimator, str):
-            make_estimator(estimator, InitialState(t=0.0, p_WB=np.zeros(3), q_WB=[1, 0, 0, 0]))  # name check
-            self._factory = lambda initial: make_estimator(estimator, initial)
+            make_estimator(estimator, InitialState(t=0.0, p_WB=np.zeros(3), q_WB=[1, 0, 0, 0]), **options)  # check
+            self._factory = lambda initial: make_estimator(estimator, initial, **options)
+        elif options:
+            raise TypeError("estimator_options apply to a registered estimator name; a callable builds its own")
         elif callable(estimator):
             self._factory = estimator
         else:

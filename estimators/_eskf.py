@@ -106,6 +106,10 @@ class EskfConfig:
             likelihood, given all other data; the filter and RTS are then rerun on the sites. Offline only:
             the online estimate is not touched. Costs one filter run per pass.
         ep_damping: fraction of the new site taken per pass (natural parameters), in (0, 1].
+        cov_block_s: propagate the covariance in blocks of this length [s] (one Φ per block, from the block's
+            first attitude and its mean ω̂ and â; flushed before every range update) instead of at every IMU
+            sample (0). The nominal state is still integrated per sample. ``estimate().cov`` is then the
+            covariance at the last block boundary or update (at most ``cov_block_s`` old).
     """
 
     gyro_noise_density: float = 4.0e-3
@@ -125,8 +129,11 @@ class EskfConfig:
     quantization_noise_floor_m: float = 0.005
     ep_passes: int = 0
     ep_damping: float = 0.5
+    cov_block_s: float = 0.0
 
     def __post_init__(self) -> None:
+        if not (np.isfinite(self.cov_block_s) and self.cov_block_s >= 0):
+            raise ValueError(f"EskfConfig.cov_block_s must be a finite number >= 0 s, got {self.cov_block_s!r}")
         if not (isinstance(self.ep_passes, int) and self.ep_passes >= 0):
             raise ValueError(f"EskfConfig.ep_passes must be an int >= 0, got {self.ep_passes!r}")
         if self.ep_passes and not self.smoother:
@@ -134,7 +141,8 @@ class EskfConfig:
         if not 0.0 < self.ep_damping <= 1.0:
             raise ValueError(f"EskfConfig.ep_damping must be in (0, 1], got {self.ep_damping!r}")
         for name, value in vars(self).items():
-            if name in ("joseph", "relinearize", "smoother", "quantization_aware", "ep_passes", "ep_damping"):
+            if name in ("joseph", "relinearize", "smoother", "quantization_aware", "ep_passes", "ep_damping",
+                        "cov_block_s"):
                 continue
             if name == "gate_chi2":
                 if value is not None and not value > 0:
@@ -171,6 +179,7 @@ class Eskf:
         self._initial = initial
         self._log: list[Message] = []  # the inputs, kept for the expectation-propagation passes
         self._ep: tuple[int, Eskf] | None = None
+        self._block: list | None = None  # covariance block being accumulated: [R at its start, Σω̂Δt, ΣâΔt, ΣΔt]
 
     # -- protocol -----------------------------------------------------------------------------
     def process(self, message: Message) -> None:
@@ -192,6 +201,7 @@ class Eskf:
                 self.n_rejected += 1  # a NaN/inf range or a non-positive sigma carries no information
                 return
             self._propagate_to(message.t)
+            self._flush_covariance()
             if self._epoch_t != self._t:  # the first range of a new epoch
                 self._epoch_t, self._epoch_p = self._t, self._p.copy()
             if self.config.smoother and (not self._epochs or self._epochs[-1][0] != self._t):
@@ -305,17 +315,34 @@ class Eskf:
         a = a_m - self._b_a
         R = self._R
         acc_W = R @ a + G_W
-        Phi = transition(R, w, a, dt)
-        self._P = Phi @ self._P @ Phi.T
-        self._P[np.diag_indices(15)] += self._qc * dt
-        if self.config.smoother:
-            self._phi_acc = Phi @ self._phi_acc
+        if self.config.cov_block_s > 0:
+            if self._block is None:
+                self._block = [R, np.zeros(3), np.zeros(3), 0.0]
+            block = self._block
+            block[1], block[2], block[3] = block[1] + w * dt, block[2] + a * dt, block[3] + dt
+            if block[3] >= self.config.cov_block_s - 1e-12:
+                self._flush_covariance()
+        else:
+            self._propagate_covariance(R, w, a, dt)
         # Nominal state (exact for constant ω and a over the interval in the body frame).
         self._p = self._p + self._v * dt + 0.5 * acc_W * dt * dt
         self._v = self._v + acc_W * dt
         self._q = quat_mul_exp_single(self._q, w * dt)
         self._R = quat_to_rot_single(self._q)
         self._t = t
+
+    def _propagate_covariance(self, R: np.ndarray, w: np.ndarray, a: np.ndarray, dt: float) -> None:
+        Phi = transition(R, w, a, dt)
+        self._P = Phi @ self._P @ Phi.T
+        self._P[np.diag_indices(15)] += self._qc * dt
+        if self.config.smoother:
+            self._phi_acc = Phi @ self._phi_acc
+
+    def _flush_covariance(self) -> None:
+        """Apply the covariance block accumulated so far (``cov_block_s``), if any."""
+        block, self._block = self._block, None
+        if block is not None and block[3] > 0:
+            self._propagate_covariance(block[0], block[1] / block[3], block[2] / block[3], block[3])
 
     def _update_range(self, z: RangeMeasurement) -> None:
         p_lin = self._p if self.config.relinearize else self._epoch_p
@@ -415,6 +442,7 @@ class EskfPaper(Eskf):
     def _batch_update(self) -> None:
         zs, self._pending = self._pending, []
         self._propagate_to(zs[0].t)
+        self._flush_covariance()
         p_wa = np.array([z.p_WA for z in zs])
         diff = self._p - p_wa
         d = np.linalg.norm(diff, axis=1)

@@ -493,3 +493,17 @@ def test_optional_gate_rejects_and_counts_an_outlier():
     gated, plain = Eskf(initial, EskfConfig(gate_chi2=25.0, **config)), Eskf(initial, EskfConfig(**config))
     err_g, err_p = _rms(_run(gated, bad), kin), _rms(_run(plain, bad), kin)
     assert gated.n_rejected == 1 and plain.n_rejected == 0 and err_g < err_p
+
+
+def test_covariance_blocks_keep_the_filter_and_its_smoother():
+    msgs, initial, kin = _scenario_stream(30.0, noise_free_imu=False)
+    exact, blocked = Eskf(initial, EskfConfig(**_DATASHEET)), Eskf(initial, EskfConfig(cov_block_s=0.04, **_DATASHEET))
+    p_exact, p_blocked = _run(exact, msgs), _run(blocked, msgs)
+    assert np.max(np.linalg.norm(p_exact - p_blocked, axis=1)) < 0.01
+    # the covariance right after the last range epoch (both flushed there) agrees to a few per cent
+    last = [e[4] for e in (exact._epochs[-1], blocked._epochs[-1])]
+    assert np.allclose(np.sqrt(np.diag(last[1])), np.sqrt(np.diag(last[0])), rtol=0.05)
+    s_exact, s_blocked = exact.smoothed_trajectory()[1], blocked.smoothed_trajectory()[1]
+    assert _rms(s_blocked, kin) == pytest.approx(_rms(s_exact, kin), rel=0.05)
+    with pytest.raises(ValueError, match="cov_block_s"):
+        EskfConfig(cov_block_s=-0.1)
