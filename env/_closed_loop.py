@@ -31,6 +31,7 @@ class HoverConfig:
         target: (3,) hover point in W [m]; start_offset_m: half-width of the uniform start offset [m].
         settle_s: the first seconds are left out of ``rms_pos_err_settled_m`` (the start transient).
         vibration: rotor vibration in the IMU model. seed: the episode seed.
+        estimator_options: keyword options for the estimator's factory (``--option`` on the CLI).
     """
 
     estimator: str = "eskf"
@@ -44,6 +45,7 @@ class HoverConfig:
     settle_s: float = 5.0
     vibration: bool = True
     seed: int = 0
+    estimator_options: dict[str, Any] | None = None
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -64,7 +66,7 @@ def _env_kwargs(config: HoverConfig, dynamics: DynamicsConfig | None, gains: Geo
                 record_path: str | os.PathLike | None) -> dict:
     return dict(estimator=config.estimator, scenario=config.scenario, bs=config.bs, radio=config.radio,
                 control_hz=config.control_hz, start_offset_m=config.start_offset_m, vibration=config.vibration,
-                dynamics=dynamics, gains=gains, record_path=record_path)
+                dynamics=dynamics, gains=gains, record_path=record_path, estimator_options=config.estimator_options)
 
 
 def fly_hover(config: HoverConfig = HoverConfig(), dynamics: DynamicsConfig | None = None,
@@ -110,7 +112,8 @@ def _fly(env: ToA5GHoverEnv, config: HoverConfig, wall0: float) -> dict[str, Any
     finite = np.all(np.isfinite(est_p), axis=1)
     return {
         "estimator": config.estimator, "scenario": config.scenario, "bs": config.bs, "radio": config.radio,
-        "seed": config.seed, "rms_pos_err_m": float(np.sqrt(np.mean(err ** 2))), "max_pos_err_m": float(err.max()),
+        "seed": config.seed, "estimator_options": config.estimator_options or {},
+        "rms_pos_err_m": float(np.sqrt(np.mean(err ** 2))), "max_pos_err_m": float(err.max()),
         "rms_pos_err_settled_m": float(np.sqrt(np.mean(settled ** 2))) if settled.size else None,
         "ate_m": float(np.sqrt(np.mean(np.sum((est_p[finite] - true_p[finite]) ** 2, axis=1)))) if finite.any()
         else None,

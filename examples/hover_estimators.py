@@ -1,6 +1,7 @@
 """Swap estimators in one closed-loop experiment: hover with each estimator in the loop, per scenario.
 
-    python examples/hover_estimators.py [--seconds 30] [--estimators truth imu eskf ekf graph]
+    python examples/hover_estimators.py [--seconds 30] [--estimators truth imu eskf ekf graph] [--seeds 0 1 2]
+    python examples/hover_estimators.py --estimators eskf --option quantization_aware=true --seeds 0 1 2 3 4
 
 Prints RMS distance to the target after a 5 s settle, the max, and each estimator's ATE; rows are appended
 to ``--out`` (JSONL) as they finish.
@@ -12,6 +13,7 @@ import argparse
 import json
 from pathlib import Path
 
+from toa5g.cli import parse_options
 from toa5g.env import HoverConfig, fly_hover
 
 REPO = Path(__file__).resolve().parents[1]
@@ -23,27 +25,32 @@ def main(argv: list[str] | None = None) -> list[dict]:
     parser.add_argument("--scenarios", nargs="+", default=["mmmagic", "3gpp", "industrial"])
     parser.add_argument("--radio", default="quantized", choices=("gaussian", "quantized"))
     parser.add_argument("--seconds", type=float, default=30.0)
-    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--seeds", type=int, nargs="+", default=[0])
+    parser.add_argument("--option", action="append", default=[], metavar="KEY=VALUE",
+                        help="estimator option for every flight (as toa5g hover --option)")
     parser.add_argument("--out", type=Path, default=REPO / "results" / "hover.jsonl")
     args = parser.parse_args(argv)
+    options = parse_options(args.option)
     args.out.parent.mkdir(parents=True, exist_ok=True)
     rows = []
     with open(args.out, "a") as sink:
         for scenario in args.scenarios:
             for name in args.estimators:
-                r = fly_hover(HoverConfig(estimator=name, scenario=scenario, radio=args.radio,
-                                          duration_s=args.seconds, seed=args.seed))
-                sink.write(json.dumps(r) + "\n")
-                sink.flush()
-                rows.append(r)
-    print(f"# hover {args.seconds:g} s, 5 BS, {args.radio} ranges, seed {args.seed}: "
-          "geometric controller on the estimate")
-    print("| scenario | estimator | RMS after 5 s [m] | max [m] | estimator ATE [m] | terminated | sim s / wall s |")
-    print("|---|---|---|---|---|---|---|")
+                for seed in args.seeds:
+                    r = fly_hover(HoverConfig(estimator=name, scenario=scenario, radio=args.radio,
+                                              duration_s=args.seconds, seed=seed, estimator_options=options))
+                    sink.write(json.dumps(r) + "\n")
+                    sink.flush()
+                    rows.append(r)
+    label = " ".join(args.option) or "default options"
+    print(f"# hover {args.seconds:g} s, 5 BS, {args.radio} ranges, {label}: geometric controller on the estimate")
+    print("| scenario | estimator | seed | RMS after 5 s [m] | max [m] | estimator ATE [m] | terminated | "
+          "sim s / wall s |")
+    print("|---|---|---|---|---|---|---|---|")
     for r in rows:
         settled = "–" if r["rms_pos_err_settled_m"] is None else f"{r['rms_pos_err_settled_m']:.3f}"
         ate = "–" if r["ate_m"] is None else f"{r['ate_m']:.3f}"
-        print(f"| {r['scenario']} | {r['estimator']} | {settled} | {r['max_pos_err_m']:.3f} | {ate} | "
+        print(f"| {r['scenario']} | {r['estimator']} | {r['seed']} | {settled} | {r['max_pos_err_m']:.3f} | {ate} | "
               f"{r['reason'] or 'no'} | {r['sim_s'] / r['wall_s']:.1f} |")
     return rows
 

@@ -54,7 +54,7 @@ def test_hover_estimators_example(tmp_path, capsys):
                                            "eskf", "--out", str(tmp_path / "h.jsonl")])
     by = {r["estimator"]: r for r in rows}
     assert by["truth"]["rms_pos_err_settled_m"] < 0.02 and not by["eskf"]["terminated"]
-    assert "| mmmagic | eskf |" in capsys.readouterr().out
+    assert "| mmmagic | eskf | 0 |" in capsys.readouterr().out
 
 
 def test_track_estimators_example(tmp_path, sequences, capsys):

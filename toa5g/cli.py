@@ -139,6 +139,8 @@ def _closed_loop_parser(sub: argparse._SubParsersAction, name: str) -> None:
     p.add_argument("--scenario", choices=sorted(SCENARIOS), default="mmmagic", help="[default: %(default)s]")
     p.add_argument("--bs", type=int, choices=(2, 3, 4, 5), default=5, help="[default: %(default)s]")
     p.add_argument("--radio", choices=RANGE_MODELS, default="quantized", help="[default: %(default)s]")
+    p.add_argument("--option", action="append", default=[], metavar="KEY=VALUE",
+                   help="estimator option, repeatable (e.g. quantization_aware=true, cov_block_s=0.04)")
     p.add_argument("--seed", type=int, default=0, help="[default: %(default)s]")
     p.add_argument("--json", default=None, metavar="PATH", help="write the result as JSON")
     p.add_argument("--rrd", default=None, metavar="PATH", help="write the flight as a Rerun recording (.rrd)")
@@ -151,7 +153,7 @@ def _run_closed_loop(args: argparse.Namespace) -> int:
     from toa5g.env import HoverConfig, TrackConfig, fly_hover, fly_track
 
     common = dict(estimator=args.estimator, scenario=args.scenario, bs=args.bs, radio=args.radio,
-                  duration_s=args.seconds, seed=args.seed)
+                  duration_s=args.seconds, seed=args.seed, estimator_options=parse_options(args.option))
     if args.command == "hover":
         r = fly_hover(HoverConfig(**common), record_path=args.rrd)
         what = ""
