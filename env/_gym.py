@@ -33,7 +33,7 @@ from toa5g.radio import BsLayout, RangeModel, RangeSampler
 
 from ._control import GeometricController, GeometricGains, _cross
 from ._dynamics import DynamicsConfig, QuadrotorDynamics
-from ._imu import ImuData, ImuNoiseModel, VibrationModel
+from ._imu import ADIS16448, ImuData, ImuNoiseModel, ImuProfile, VibrationModel
 from ._recording import EpisodeRecorder
 
 ACTIONS = ("setpoint", "ctbr", "motors")
@@ -54,8 +54,11 @@ class ToA5GHoverEnv(gym.Env):
         action, observation: see the module docstring.
         control_hz: env step rate (must divide the 200 Hz IMU rate; physics runs at 1 kHz in 5 ms MuJoCo
             blocks, one IMU sample each, stamped at the block's last physics step). episode_s: time limit [s].
-        target: hover point [m]. start_offset_m: half-width of the uniform start offset [m].
-        vibration: rotor vibration in the IMU. dynamics: motor lag, drag, wind (``DynamicsConfig``).
+        target: hover point [m]. start_offset_m: half-width of the uniform start offset [m], one number or
+            (x, y, z).
+        imu: the IMU noise profile (``ImuProfile``), or the path of an ASL ``sensor.yaml``; None: ADIS16448.
+        vibration: rotor vibration in the IMU: True (the EuRoC-like default), False, or a ``VibrationModel``.
+        dynamics: motor lag, drag, wind (``DynamicsConfig``).
         setpoint_range_m, max_rate_radps: action scales. render_mode: None or ``rgb_array``.
         record_path: write every episode as a Rerun recording (``.rrd``; see ``toa5g.env.write_recording``):
             the first to this path, episode n ≥ 1 to ``<stem>-ep<n>.rrd`` beside it. Written when the
@@ -68,7 +71,8 @@ class ToA5GHoverEnv(gym.Env):
                  bs: int | np.ndarray = 5, radio: str = "quantized", range_rate_hz: float = 5.0,
                  action: str = "setpoint", observation: str = "estimate", control_hz: float = 100.0,
                  episode_s: float = 30.0, target: tuple[float, float, float] = (0.0, 0.0, 1.0),
-                 start_offset_m: float = 0.3, vibration: bool = True, dynamics: DynamicsConfig | None = None,
+                 start_offset_m: float | tuple[float, float, float] = 0.3, imu: ImuProfile | str | None = None,
+                 vibration: bool | VibrationModel = True, dynamics: DynamicsConfig | None = None,
                  gains: GeometricGains | None = None, setpoint_range_m: float = 1.0, max_rate_radps: float = 3.0,
                  render_mode: str | None = None, record_path: str | os.PathLike | None = None,
                  estimator_options: dict[str, Any] | None = None) -> None:
@@ -107,7 +111,20 @@ class ToA5GHoverEnv(gym.Env):
         self.action_type, self.observation_type = action, observation
         self.control_hz, self.episode_s = float(control_hz), float(episode_s)
         self.target = np.asarray(target, float)
-        self.start_offset_m, self.vibration = float(start_offset_m), vibration
+        self.start_offset_m = np.broadcast_to(np.asarray(start_offset_m, float), (3,)).copy()
+        if not np.all(self.start_offset_m >= 0):
+            raise ValueError(f"start_offset_m must be >= 0 m (one number or x, y, z), got {start_offset_m!r}")
+        self.vibration = vibration
+        if isinstance(imu, str | os.PathLike):
+            from ._datasets import load_sensor_yaml
+
+            imu = load_sensor_yaml(Path(imu))
+        if not isinstance(imu, ImuProfile | None):
+            raise TypeError(f"imu must be an ImuProfile, a sensor.yaml path or None, got {imu!r}")
+        vib = VibrationModel() if vibration is True else (vibration or None)
+        if not isinstance(vib, VibrationModel | None):
+            raise TypeError(f"vibration must be True, False or a VibrationModel, got {vibration!r}")
+        self._imu_model = ImuNoiseModel(profile=imu or ADIS16448, vibration=vib)
         self.setpoint_range_m, self.max_rate_radps = float(setpoint_range_m), float(max_rate_radps)
         self._controller = GeometricController(self._dyn.mass, self._dyn.inertia, gains)
         self.render_mode = render_mode
@@ -134,7 +151,7 @@ class ToA5GHoverEnv(gym.Env):
         self._dyn.reset_state(p0, q0, v_ref)
         n_imu = int(self.episode_s * IMU_RATE_HZ) + 2
         zeros = np.zeros((n_imu, 3))
-        self._noise, _ = ImuNoiseModel(vibration=VibrationModel() if self.vibration else None).apply(
+        self._noise, _ = self._imu_model.apply(
             ImuData(np.arange(n_imu) / IMU_RATE_HZ, zeros, zeros), imu_rng)
         self._ranges = RangeSampler(self.layout, self._scenario, self._range_model, radio_rng)
         self._estimator = self._factory(InitialState(t=0.0, p_WB=p0, q_WB=q0, v_WB=v_ref))
@@ -227,7 +244,8 @@ class ToA5GHoverEnv(gym.Env):
         return {"estimator": self.estimator_name, "scenario": self._scenario, "bs": self.layout.p_WA.tolist(),
                 "radio": self._range_model.kind, "action": self.action_type, "observation": self.observation_type,
                 "control_hz": self.control_hz, "episode_s": self.episode_s, "target": self.target.tolist(),
-                "start_offset_m": self.start_offset_m, "vibration": self.vibration}
+                "start_offset_m": self.start_offset_m.tolist(), "imu": self._imu_model.profile.name,
+                "vibration": self._imu_model.vibration is not None}
 
     def _finish_recording(self, reason: str) -> None:
         recorder, self._recorder = self._recorder, None

@@ -126,3 +126,22 @@ def test_track_env_follows_a_euroc_ground_truth(sequences):
     errs, terminated, info = _track_errors(env)
     assert not terminated, info["reason"]
     assert np.sqrt(np.mean(np.square(errs[500:]))) < 0.6  # the ESKF's own error dominates (see the note)
+
+
+def test_imu_profile_vibration_and_start_distribution_kwargs(euroc_dir):
+    from toa5g.env import ToA5GHoverEnv, VibrationModel, load_sensor_yaml
+
+    yaml = euroc_dir / "V1_03_difficult/mav0/imu0/sensor.yaml"
+    env = ToA5GHoverEnv(estimator="truth", imu=str(yaml), vibration=False, start_offset_m=(0.5, 0.0, 0.0))
+    _, info = env.reset(seed=4)
+    start = info["truth"]["p_WB"] - env.target
+    assert start[1] == 0.0 and start[2] == 0.0 and 0 < abs(start[0]) <= 0.5
+    assert env._imu_model.vibration is None and env._imu_model.profile == load_sensor_yaml(yaml)
+    quiet = ToA5GHoverEnv(estimator="truth", vibration=VibrationModel(gyro_hf_std=(1e-3,) * 3))
+    assert quiet._imu_model.vibration.gyro_hf_std == (1e-3,) * 3
+    with pytest.raises(ValueError, match="start_offset_m"):
+        ToA5GHoverEnv(start_offset_m=-1.0)
+    with pytest.raises(TypeError, match="ImuProfile"):
+        ToA5GHoverEnv(imu=42)
+    with pytest.raises(TypeError, match="estimator_options"):
+        ToA5GHoverEnv(estimator=lambda initial: None, estimator_options={"gate_chi2": 9})
