@@ -2,7 +2,7 @@
 replay, the geometric controller and the closed-loop hover runner."""
 
 from ._builtin import BUILTIN_MOTIONS, FlatMotion, builtin_motion
-from ._closed_loop import HoverConfig, TrackConfig, fly_hover, fly_track
+from ._closed_loop import HoverConfig, TrackConfig, fly_hover, fly_track, format_flights
 from ._control import GeometricController, GeometricGains
 from ._datasets import (
     DatasetError,
@@ -77,6 +77,7 @@ __all__ = [
     "fit_allan_noise",
     "fly_hover",
     "fly_track",
+    "format_flights",
     "hf_std",
     "load_asl_ground_truth",
     "load_asl_imu",

@@ -120,3 +120,16 @@ def _fly(env: ToA5GHoverEnv, config: HoverConfig, wall0: float) -> dict[str, Any
         "terminated": bool(reason), "reason": reason, "sim_s": len(err) / config.control_hz,
         "wall_s": time.perf_counter() - wall0,
     }
+
+
+def format_flights(rows: list[dict[str, Any]], title: str) -> str:
+    """A Markdown table of ``fly_hover``/``fly_track`` results (one row per flight) under ``# title``."""
+    lines = [f"# {title}",
+             "| scenario | estimator | seed | flown [s] | RMS error after settle [m] | max [m] | estimator ATE [m] | "
+             "terminated | sim s / wall s |", "|---|---|---|---|---|---|---|---|---|"]
+    for r in rows:
+        settled = "–" if r["rms_pos_err_settled_m"] is None else f"{r['rms_pos_err_settled_m']:.3f}"
+        ate = "–" if r["ate_m"] is None else f"{r['ate_m']:.3f}"
+        lines.append(f"| {r['scenario']} | {r['estimator']} | {r['seed']} | {r['sim_s']:.1f} | {settled} | "
+                     f"{r['max_pos_err_m']:.3f} | {ate} | {r['reason'] or 'no'} | {r['sim_s'] / r['wall_s']:.1f} |")
+    return "\n".join(lines)

@@ -14,7 +14,7 @@ import json
 from pathlib import Path
 
 from toa5g.cli import parse_options
-from toa5g.env import HoverConfig, fly_hover
+from toa5g.env import HoverConfig, fly_hover, format_flights
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -43,15 +43,8 @@ def main(argv: list[str] | None = None) -> list[dict]:
                     sink.flush()
                     rows.append(r)
     label = " ".join(args.option) or "default options"
-    print(f"# hover {args.seconds:g} s, 5 BS, {args.radio} ranges, {label}: geometric controller on the estimate")
-    print("| scenario | estimator | seed | RMS after 5 s [m] | max [m] | estimator ATE [m] | terminated | "
-          "sim s / wall s |")
-    print("|---|---|---|---|---|---|---|---|")
-    for r in rows:
-        settled = "–" if r["rms_pos_err_settled_m"] is None else f"{r['rms_pos_err_settled_m']:.3f}"
-        ate = "–" if r["ate_m"] is None else f"{r['ate_m']:.3f}"
-        print(f"| {r['scenario']} | {r['estimator']} | {r['seed']} | {settled} | {r['max_pos_err_m']:.3f} | {ate} | "
-              f"{r['reason'] or 'no'} | {r['sim_s'] / r['wall_s']:.1f} |")
+    print(format_flights(rows, f"hover {args.seconds:g} s, 5 BS, {args.radio} ranges, {label}: geometric controller "
+                               "on the estimate"))
     return rows
 
 

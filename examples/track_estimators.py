@@ -15,7 +15,7 @@ import argparse
 import json
 from pathlib import Path
 
-from toa5g.env import TrackConfig, fly_track
+from toa5g.env import TrackConfig, fly_track, format_flights
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -42,16 +42,8 @@ def main(argv: list[str] | None = None) -> list[dict]:
                 sink.write(json.dumps(r) + "\n")
                 sink.flush()
                 rows.append(r)
-    print(f"# track {Path(args.reference).name}, 5 BS, {args.radio} ranges, seed {args.seed}: "
-          "geometric controller on the estimate")
-    print("| scenario | estimator | flown [s] | RMS tracking error after 5 s [m] | max [m] | estimator ATE [m] | "
-          "terminated |")
-    print("|---|---|---|---|---|---|---|")
-    for r in rows:
-        settled = "–" if r["rms_pos_err_settled_m"] is None else f"{r['rms_pos_err_settled_m']:.3f}"
-        ate = "–" if r["ate_m"] is None else f"{r['ate_m']:.3f}"
-        print(f"| {r['scenario']} | {r['estimator']} | {r['sim_s']:.1f} | {settled} | {r['max_pos_err_m']:.3f} | "
-              f"{ate} | {r['reason'] or 'no'} |")
+    print(format_flights(rows, f"track {Path(args.reference).name}, 5 BS, {args.radio} ranges, seed {args.seed}: "
+                               "geometric controller on the estimate"))
     return rows
 
 

@@ -65,7 +65,7 @@ def test_track_estimators_example(tmp_path, sequences, capsys):
     by = {r["estimator"]: r for r in rows}
     assert by["truth"]["rms_pos_err_settled_m"] < 0.05 and by["truth"]["ate_m"] == 0.0
     assert not by["eskf"]["terminated"] and by["eskf"]["ate_m"] > 0.0
-    assert "| mmmagic | eskf | 10.0 |" in capsys.readouterr().out
+    assert "| mmmagic | eskf | 0 | 10.0 |" in capsys.readouterr().out
     assert len((tmp_path / "t.jsonl").read_text().splitlines()) == 2
 
 
