@@ -179,6 +179,8 @@ class ToA5GHoverEnv(gym.Env):
         start = time.perf_counter()
         s = self._estimator.estimate()
         thrusts = self._thrusts(a, s)
+        if not np.all(np.isfinite(thrusts)):  # a diverged estimate: motors off, the episode ends below
+            thrusts = np.zeros(4)
         measured = []
         dyn = self._dyn
         for _ in range(self._steps_per_control // self._steps_per_imu):  # IMU blocks, stepped inside MuJoCo
