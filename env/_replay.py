@@ -271,6 +271,7 @@ def run_replay(config: ReplayConfig = ReplayConfig(), estimator: Estimator | Non
         "bound_filter_m": None if bound is None else bound.filter_rms_m(),
         "bound_smooth_m": None if bound is None else bound.smooth_rms_m(),
         "nees_mean": nees_mean(est_t, est_cov, est_p, est_q, truth),
+        "nis_mean": float(np.mean(estimator.nis)) if getattr(estimator, "nis", None) else None,
         "gated_ranges": getattr(estimator, "n_rejected", None),
         "n_poses": len(i_est),
         "n_ranges": len(ranges),

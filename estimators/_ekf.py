@@ -96,6 +96,7 @@ class DirectEkf:
         self._t = float(initial.t)
         self._imu: tuple[np.ndarray, np.ndarray] | None = None
         self.n_rejected = 0
+        self.nis: list[float] = []  # normalized innovation squared of each range (≈ 1 when consistent)
 
     def process(self, message: Message) -> None:
         if isinstance(message, ImuSample):
@@ -156,4 +157,5 @@ class DirectEkf:
             return np.array([np.linalg.norm(x[PX] - p_wa)])
 
         self._kf.update(np.array([z.range]), h_jacobian, h, R=np.array([[z.sigma ** 2]]))
+        self.nis.append(float(self._kf.y @ np.linalg.solve(self._kf.S, self._kf.y)))
         self._kf.x[QX] /= np.linalg.norm(self._kf.x[QX])

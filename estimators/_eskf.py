@@ -172,6 +172,7 @@ class Eskf:
         self._imu: tuple[np.ndarray, np.ndarray] | None = None
         self.n_rejected = 0
         self.n_updates = 0
+        self.nis: list[float] = []  # normalized innovation squared of each range (≈ 1 when consistent)
         # smoother records: per epoch (t, x⁻, P⁻, x⁺, P⁺, Φ from the previous epoch) and per IMU tick (t, x)
         self._phi_acc = np.eye(15)
         self._epochs: list[list] = []
@@ -363,6 +364,7 @@ class Eskf:
             raise FloatingPointError(f"ESKF diverged before the range at t={z.t:.6f} s (innovation variance {S!r}, "
                                      f"position {self._p}); check the IMU data and the noise settings")
         r = z.range - d
+        self.nis.append(r * r / S)
         if self.config.gate_chi2 is not None and r * r / S > self.config.gate_chi2:
             self.n_rejected += 1
             return
@@ -457,7 +459,9 @@ class EskfPaper(Eskf):
         self._P = (np.eye(15) - K @ H) @ self._P
         self._P = 0.5 * (self._P + self._P.T)
         self.n_updates += len(zs)
-        self._inject(K @ (np.array([z.range for z in zs]) - d))
+        r = np.array([z.range for z in zs]) - d
+        self.nis.append(float(r @ np.linalg.solve(S, r)) / len(zs))  # per range: ≈ 1 when consistent
+        self._inject(K @ r)
 
 
 class DeadReckoning(Eskf):

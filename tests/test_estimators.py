@@ -113,6 +113,7 @@ def test_eskf_tracks_and_is_consistent():
     # σ_r = 0.176 m with all 5 BS above the flight volume (VDOP ≈ 2.5): ≈ 0.18 m is the filtering limit
     assert rmse < 0.25
     assert 1.5 < np.mean(nees) < 6.0  # 3 for a consistent filter (measured 3.1)
+    assert len(est.nis) == 750 and 0.7 < np.mean(est.nis) < 1.3  # one per range; 1 when consistent
 
 
 def test_truth_estimator_reports_truth():

@@ -116,9 +116,13 @@ def test_summary_reports_smoothing_bounds_nees_and_gating():
     s = run_replay(ReplayConfig(duration_s=30, radio="gaussian")).summary
     assert s["ate_smoothed_m"] < s["ate_m"]
     assert s["bound_smooth_m"] < s["bound_filter_m"] and s["ate_m"] < 2.0 * s["bound_filter_m"]
-    assert 1.0 < s["nees_mean"] < 20.0 and s["gated_ranges"] == 0
+    assert 1.0 < s["nees_mean"] < 20.0 and s["gated_ranges"] == 0 and 0.7 < s["nis_mean"] < 1.3
     paper = run_replay(ReplayConfig(duration_s=30, radio="gaussian", estimator="eskf-paper")).summary
-    assert paper["ate_smoothed_m"] is None and paper["estimator"] == "eskf-paper"
+    assert paper["ate_smoothed_m"] is None and paper["estimator"] == "eskf-paper" and 0.7 < paper["nis_mean"] < 1.3
+    ekf = run_replay(ReplayConfig(duration_s=30, radio="gaussian", estimator="ekf")).summary
+    assert 0.7 < ekf["nis_mean"] < 1.3
+    graph = run_replay(ReplayConfig(duration_s=10, radio="gaussian", estimator="graph")).summary
+    assert graph["nis_mean"] is None  # the graph has no innovation sequence
 
 
 def test_cli_estimator_options(capsys):
