@@ -508,3 +508,66 @@ def test_covariance_blocks_keep_the_filter_and_its_smoother():
     assert _rms(s_blocked, kin) == pytest.approx(_rms(s_exact, kin), rel=0.05)
     with pytest.raises(ValueError, match="cov_block_s"):
         EskfConfig(cov_block_s=-0.1)
+
+
+def _numeric_whitened_jacobian(factor, values, h=1e-6):
+    """Central differences of a GTSAM factor's whitened error through each key's retraction."""
+    import gtsam
+
+    zero = values.zeroVectors()
+    cols = []
+    for key in factor.keys():
+        for j in range(zero.at(key).size):
+            out = []
+            for sign in (1.0, -1.0):
+                delta = gtsam.VectorValues(zero)
+                step = np.zeros(zero.at(key).size)
+                step[j] = sign * h
+                delta.update(_one(key, step))
+                out.append(factor.whitenedError(values.retract(delta)))
+            cols.append((out[0] - out[1]) / (2.0 * h))
+    return np.column_stack(cols)
+
+
+def _one(key, vec):
+    import gtsam
+
+    v = gtsam.VectorValues()
+    v.insert(key, vec)
+    return v
+
+
+def test_graph_factor_jacobians_match_finite_differences():
+    import gtsam
+    from gtsam.symbol_shorthand import B, C, L, V, X
+
+    rng = np.random.default_rng(7)
+    values = gtsam.Values()
+    for i in range(2):
+        values.insert(X(i), gtsam.Pose3(gtsam.Rot3.RzRyRx(*rng.normal(0, 0.3, 3)), rng.normal(0, 1, 3)))
+        values.insert(V(i), rng.normal(0, 0.5, 3))
+        values.insert(B(i), gtsam.imuBias.ConstantBias(rng.normal(0, 0.05, 3), rng.normal(0, 0.01, 3)))
+    values.insert(C(0), 0.0)
+    values.insert(L(0), np.array([3.0, -2.0, 3.5]))
+    params = gtsam.PreintegrationCombinedParams.MakeSharedU(9.81)
+    for setter in ("setGyroscopeCovariance", "setAccelerometerCovariance", "setBiasOmegaCovariance",
+                   "setBiasAccCovariance", "setIntegrationCovariance"):
+        getattr(params, setter)(1e-4 * np.eye(3))
+    pim = gtsam.PreintegratedCombinedMeasurements(params, values.atConstantBias(B(0)))
+    for _ in range(40):
+        pim.integrateMeasurement(rng.normal([0, 0, 9.81], 0.5), rng.normal(0, 0.2, 3), 0.005)
+    noise = gtsam.noiseModel.Isotropic.Sigma(1, 0.17)
+    factors = {  # every factor the graph builds, at a random linearization point
+        "PseudorangeFactorArm": gtsam.PseudorangeFactorArm(X(0), C(0), 4.0, np.array([3.0, -2.0, 3.5]), np.zeros(3),
+                                                           0.0, noise),
+        "RangeFactor3D": gtsam.RangeFactor3D(X(1), L(0), 4.0, noise),
+        "CombinedImuFactor": gtsam.CombinedImuFactor(X(0), V(0), X(1), V(1), B(0), B(1), pim),
+        "PriorFactorPose3": gtsam.PriorFactorPose3(X(0), gtsam.Pose3(), gtsam.noiseModel.Isotropic.Sigma(6, 0.2)),
+        "PriorFactorConstantBias": gtsam.PriorFactorConstantBias(B(0), gtsam.imuBias.ConstantBias(),
+                                                                 gtsam.noiseModel.Isotropic.Sigma(6, 0.1)),
+    }
+    for name, factor in factors.items():
+        analytic, _ = factor.linearize(values).jacobian()
+        numeric = _numeric_whitened_jacobian(factor, values)
+        scale = max(1.0, np.abs(analytic).max())
+        assert np.allclose(analytic, numeric, atol=1e-5 * scale), name
