@@ -18,6 +18,7 @@ estimate, or an estimate more than 3 m from the room); truncation after ``episod
 
 from __future__ import annotations
 
+import math
 import os
 import time
 from collections.abc import Callable
@@ -167,6 +168,7 @@ class ToA5GHoverEnv(gym.Env):
             self._recorder = EpisodeRecorder(path, f"{type(self).__name__} episode {self._episode}",
                                              self.estimator_name, self.layout.p_WA, config)
         obs, s = self._observe()
+        self._estimate = s  # nothing reaches the estimator until the next step: its estimate stays valid
         return obs, self._info({}, [], "", s)  # fresh dicts and arrays every call
 
     def step(self, action):
@@ -177,7 +179,7 @@ class ToA5GHoverEnv(gym.Env):
             raise ValueError(f"action must be 4 finite numbers in [-1, 1], got {action!r}")
         a = np.clip(a, -1.0, 1.0)
         start = time.perf_counter()
-        s = self._estimator.estimate()
+        s = self._estimate  # the estimate the last observation was built from
         thrusts = self._thrusts(a, s)
         if not np.all(np.isfinite(thrusts)):  # a diverged estimate: motors off, the episode ends below
             thrusts = np.zeros(4)
@@ -207,6 +209,7 @@ class ToA5GHoverEnv(gym.Env):
             self._estimator.process(GroundTruth(dyn.t, p_t, q_t, v_t))
         self._last_action = a.astype(np.float32)
         obs, s = self._observe()
+        self._estimate = s
         p_ref, v_ref, _ = self.reference(dyn.t)
         terms = {"alive": 1.0, "position": -float(np.linalg.norm(p_t - p_ref)),
                  "velocity": -0.1 * float(np.linalg.norm(v_t - v_ref)), "action": -0.01 * float(a @ a)}
@@ -279,20 +282,27 @@ class ToA5GHoverEnv(gym.Env):
         R = quat_to_rot_single(q)
         p_ref, v_ref, _ = self.reference(self._dyn.t)
         obs = np.concatenate([p - p_ref, v - v_ref, R[:, 0], R[:, 1], w, self._last_action]).astype(np.float32)
-        obs = np.nan_to_num(obs, nan=0.0, posinf=0.0, neginf=0.0)  # a diverged estimate terminates the episode
-        return np.clip(obs, self.observation_space.low, self.observation_space.high), s
+        if not np.isfinite(obs).all():  # a diverged estimate: zeros here, and the episode terminates
+            obs = np.nan_to_num(obs, nan=0.0, posinf=0.0, neginf=0.0)
+        return obs.clip(self.observation_space.low, self.observation_space.high), s
 
     def _termination(self, p: np.ndarray, q: np.ndarray, s) -> str:
-        if not (np.all(np.isfinite(s.p_WB)) and np.all(np.isfinite(s.q_WB))):
+        # scalar float checks: numpy reductions on 3-vectors cost more than the checks themselves
+        ex, ey, ez = (float(c) for c in s.p_WB)
+        if not (math.isfinite(ex + ey + ez) and math.isfinite(float(np.sum(s.q_WB)))):
             return "estimator diverged (non-finite estimate)"
-        if np.any(np.abs(s.p_WB[:2]) > np.array(ROOM_HALF_M) + 3.0) or not -3.0 < s.p_WB[2] < ROOM_TOP_M + 3.0:
+        (hx, hy), top = ROOM_HALF_M, ROOM_TOP_M
+        if abs(ex) > hx + 3.0 or abs(ey) > hy + 3.0 or not -3.0 < ez < top + 3.0:
             return "estimator diverged (estimate far outside the room)"
-        if p[2] < 0.05 or self._dyn.in_contact():
+        x, y, z = (float(c) for c in p)
+        if z < 0.05 or self._dyn.in_contact():
             return "crashed"
-        tilt = np.degrees(np.arccos(np.clip(quat_to_rot_single(q)[2, 2], -1.0, 1.0)))
+        w, qx, qy, qz = (float(c) for c in q)
+        cos_tilt = 1.0 - 2.0 * (qx * qx + qy * qy) / (w * w + qx * qx + qy * qy + qz * qz)  # R[2, 2]
+        tilt = math.degrees(math.acos(min(max(cos_tilt, -1.0), 1.0)))
         if tilt > 60.0:
             return f"tilt {tilt:.0f} deg > 60"
-        if np.any(np.abs(p[:2]) > ROOM_HALF_M) or p[2] > ROOM_TOP_M:
+        if abs(x) > hx or abs(y) > hy or z > top:
             return "left the room"
         return ""
 
