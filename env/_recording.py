@@ -155,9 +155,10 @@ def write_recording(path: str | os.PathLike, log: RunLog) -> Path:
     rec.save(path, default_blueprint=blueprint(log.estimator))
     try:
         _scene(rec, rr, log)
-        _trajectories(rec, rr, log)
-        _ranges(rec, rr, log)
-        _series(rec, rr, log)
+        if len(log.t):  # a run that failed at its first estimate leaves only the scene and its events
+            _trajectories(rec, rr, log)
+            _ranges(rec, rr, log)
+            _series(rec, rr, log)
         _text(rec, rr, log)
     finally:
         rec.flush()

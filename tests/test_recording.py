@@ -110,11 +110,14 @@ def test_a_diverging_replay_still_leaves_its_recording(tmp_path):
     class DivergesAtOneSecond:
         t = 0.0
 
+        def __init__(self, threshold: float = 1.0):
+            self.threshold = threshold
+
         def process(self, message):
             self.t = message.t
 
         def estimate(self):
-            p = np.zeros(3) if self.t < 1.0 else np.full(3, np.nan)
+            p = np.zeros(3) if self.t < self.threshold else np.full(3, np.nan)
             return StateEstimate(self.t, p, np.array([1.0, 0, 0, 0]), np.zeros(3), np.zeros(3), np.zeros(3), None)
 
     path = tmp_path / "diverged.rrd"
@@ -124,6 +127,11 @@ def test_a_diverging_replay_still_leaves_its_recording(tmp_path):
     chunks = _chunks(path)
     assert 150 <= _rows(chunks, "/world/truth/body") <= 201  # the finite part, up to the first bad estimate
     assert "diverged" in _text_of(chunks, "/log", "TextLog:text")
+    early = tmp_path / "at_once.rrd"  # non-finite from the first estimate: the scene and the event remain
+    with pytest.raises(FloatingPointError):
+        run_replay(ReplayConfig(duration_s=3.0), estimator=DivergesAtOneSecond(threshold=-1.0), record_path=early)
+    _verify(early)
+    assert "/world/bs" in _chunks(early) and "/world/truth/body" not in _chunks(early)
 
 
 def test_runs_that_differ_only_in_the_estimator_share_one_recording(tmp_path):
