@@ -175,13 +175,13 @@ class ToA5GHoverEnv(gym.Env):
         if self._estimator is None:
             raise RuntimeError("call reset() before step()")
         a = np.asarray(action, dtype=np.float64)
-        if a.shape != (4,) or not np.all(np.isfinite(a)):
+        if a.shape != (4,) or not np.isfinite(a).all():
             raise ValueError(f"action must be 4 finite numbers in [-1, 1], got {action!r}")
         a = np.clip(a, -1.0, 1.0)
         start = time.perf_counter()
         s = self._estimate  # the estimate the last observation was built from
         thrusts = self._thrusts(a, s)
-        if not np.all(np.isfinite(thrusts)):  # a diverged estimate: motors off, the episode ends below
+        if not np.isfinite(thrusts).all():  # a diverged estimate: motors off, the episode ends below
             thrusts = np.zeros(4)
         measured = []
         dyn = self._dyn
@@ -314,7 +314,7 @@ class ToA5GHoverEnv(gym.Env):
         est = {name: np.array(getattr(s, name), dtype=float) for name in ("p_WB", "q_WB", "v_WB", "b_g", "b_a")}
         return {"t": self._dyn.t, "truth": {"p_WB": p, "q_WB": q, "v_WB": v, "w_WB_B": w}, "estimate": est,
                 "position_sigma_m": None if cov is None else float(np.sqrt(np.trace(cov[12:15, 12:15]))),
-                "position_error_m": float(np.linalg.norm(s.p_WB - p)) if np.all(np.isfinite(s.p_WB)) else None,
+                "position_error_m": float(np.linalg.norm(s.p_WB - p)) if np.isfinite(s.p_WB).all() else None,
                 "ranges": {"t": np.array([z.t for z in measured]), "bs_id": np.array([z.bs_id for z in measured], int),
                            "range_m": np.array([z.range for z in measured])},
                 "reward_terms": terms, "reason": reason}

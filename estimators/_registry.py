@@ -63,11 +63,11 @@ def check_time(current_t: float, t: float, what: str) -> None:
 def checked_imu(sample: ImuSample) -> tuple[np.ndarray, np.ndarray]:
     """(gyro, accelerometer) of an IMU sample as float arrays; ValueError if any value is NaN/inf."""
     w, a = np.asarray(sample.w_WB_B, float), np.asarray(sample.aproper_WB_B, float)
-    if not (np.all(np.isfinite(w)) and np.all(np.isfinite(a))):
+    if not (np.isfinite(w).all() and np.isfinite(a).all()):
         raise ValueError(f"IMU sample at t={sample.t:.6f} s is not finite (gyro {w}, accel {a})")
     return w, a
 
 
 def usable_range(z: RangeMeasurement) -> bool:
     """A finite range with a positive sigma from a finite BS position (others are counted and skipped)."""
-    return bool(np.isfinite(z.range) and z.sigma > 0 and np.all(np.isfinite(z.p_WA)))
+    return bool(np.isfinite(z.range) and z.sigma > 0 and np.isfinite(z.p_WA).all())
