@@ -77,3 +77,12 @@ def test_random_rollout_example(capsys):
     (zero,) = _load("random_rollout").main(["--policy", "zero", "--episodes", "1", "--seconds", "3"])
     assert zero["steps"] == 300 and not zero["terminated"]  # zero setpoints hover to the time limit
     assert "episode 1:" in capsys.readouterr().out
+
+
+def test_static_cell_limit_example(capsys):
+    rows = _load("static_cell_limit").main(["--scenarios", "mmmagic", "--bs", "3", "5", "--draws", "30",
+                                            "--points", "60000"])
+    three, five = rows
+    assert 0.1 < five["rms_horizontal_m"] < 0.35 < five["rms_vertical_m"]  # the shells are nearly vertical
+    assert five["rms_m"] < three["rms_m"]
+    assert "| mmmagic | 5 | 0.610 |" in capsys.readouterr().out
