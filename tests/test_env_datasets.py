@@ -106,3 +106,20 @@ def test_builtin_motions_stay_in_the_room_at_euroc_speeds(name):
     assert np.all(np.isfinite(kin.alpha_WB_B)) and np.abs(kin.alpha_WB_B).max() < 5.0
     with pytest.raises(KeyError, match="Did you mean 'circle'"):
         builtin_motion("circel")
+
+
+def test_vicon2gt_ground_truth_loads_and_its_attitude_matches_gravity(euroc_dir):
+    from toa5g.estimators import quat_to_rot_single
+
+    folder = euroc_dir / "V1_01_easy"
+    seq = {name: load_euroc(folder, ground_truth=folder / path) for name, path in (
+        ("vicon2gt", "openvins_vicon2gt/V1_01_easy.csv"), ("tum", "groundtruth_tum/V1_01_easy_original.txt"))}
+    gt = seq["vicon2gt"].ground_truth
+    assert np.median(np.diff(gt.t)) == pytest.approx(0.05, abs=1e-3) and gt.v_WB is not None  # 20 Hz, full state
+    angles = {}
+    for name, s in seq.items():  # the vehicle rests at the start: the accelerometer measures -g in B
+        first = np.searchsorted(s.imu.t, s.ground_truth.t[0])
+        f_B = s.imu.aproper_WB_B[first:first + 100].mean(axis=0)
+        g_B = quat_to_rot_single(s.ground_truth.q_WB[0]).T @ np.array([0.0, 0.0, 9.81])
+        angles[name] = np.degrees(np.arccos(f_B @ g_B / np.linalg.norm(f_B) / 9.81))
+    assert angles["vicon2gt"] < 1.0 < 2.0 < angles["tum"]  # measured 0.4-0.8 vs 2.7 deg
