@@ -26,7 +26,7 @@ class HoverConfig:
 
     Args:
         estimator: registered estimator name (``truth`` flies on the true state).
-        scenario, bs, radio: the ToA setting (as in the replay).
+        scenario, bs, radio: the ToA setting (as in the replay); detector: the ToA detector of ``radio="signal"``.
         duration_s: flight time [s]; control_hz: controller rate (divides the 1 kHz physics rate).
         target: (3,) hover point in W [m]; start_offset_m: half-width of the uniform start offset [m].
         settle_s: the first seconds are left out of ``rms_pos_err_settled_m`` (the start transient).
@@ -38,6 +38,7 @@ class HoverConfig:
     scenario: str = "mmmagic"
     bs: int = 5
     radio: str = "quantized"
+    detector: str = "paper"
     duration_s: float = 30.0
     control_hz: float = 100.0
     target: tuple[float, float, float] = (0.0, 0.0, 1.0)
@@ -65,6 +66,7 @@ class TrackConfig(HoverConfig):
 def _env_kwargs(config: HoverConfig, dynamics: DynamicsConfig | None, gains: GeometricGains | None,
                 record_path: str | os.PathLike | None) -> dict:
     return dict(estimator=config.estimator, scenario=config.scenario, bs=config.bs, radio=config.radio,
+                detector=config.detector,
                 control_hz=config.control_hz, start_offset_m=config.start_offset_m, vibration=config.vibration,
                 dynamics=dynamics, gains=gains, record_path=record_path, estimator_options=config.estimator_options)
 
@@ -112,6 +114,7 @@ def _fly(env: ToA5GHoverEnv, config: HoverConfig, wall0: float) -> dict[str, Any
     finite = np.all(np.isfinite(est_p), axis=1)
     return {
         "estimator": config.estimator, "scenario": config.scenario, "bs": config.bs, "radio": config.radio,
+        "detector": config.detector if config.radio == "signal" else None,
         "seed": config.seed, "estimator_options": config.estimator_options or {},
         "rms_pos_err_m": float(np.sqrt(np.mean(err ** 2))), "max_pos_err_m": float(err.max()),
         "rms_pos_err_settled_m": float(np.sqrt(np.mean(settled ** 2))) if settled.size else None,

@@ -30,7 +30,7 @@ import numpy as np
 from gymnasium import spaces
 
 from toa5g.estimators import Estimator, GroundTruth, ImuSample, InitialState, make_estimator, quat_to_rot_single
-from toa5g.radio import BsLayout, RangeModel, RangeSampler
+from toa5g.radio import BsLayout, ChannelModel, RangeModel, RangeSampler, SignalRadio, SignalSampler, Snr
 
 from ._control import GeometricController, GeometricGains, _cross
 from ._dynamics import DynamicsConfig, QuadrotorDynamics
@@ -51,7 +51,12 @@ class ToA5GHoverEnv(gym.Env):
         estimator: registered name, or a callable ``initial -> Estimator`` (your own class).
         estimator_options: keyword options for a registered estimator's factory (e.g. ``{"cov_block_s": 0.04}``).
         scenario, bs, radio: ToA scenario, number of the paper's BS (or a (K, 3) array of positions), and
-            ``gaussian``/``quantized`` range model. range_rate_hz: ToA epochs per second.
+            ``gaussian``/``quantized`` range model or ``signal`` (each BS's PRS through a spatially consistent
+            multipath channel drawn at reset, noise and a ToA detector, epoch by epoch along the true flight).
+            range_rate_hz: ToA epochs per second.
+        detector, snr_db, channel_model: ``signal`` only: the ToA detector (``paper``, ``refined``, ``tapered``,
+            ``robust``), the per-RE SNR [dB] (None: link budget) and the channel model (default: the
+            scenario's ``ChannelModel``; pass one with ``blockage=`` for LOS blockage episodes).
         action, observation: see the module docstring.
         control_hz: env step rate (must divide the 200 Hz IMU rate; physics runs at 1 kHz in 5 ms MuJoCo
             blocks, one IMU sample each, stamped at the block's last physics step). episode_s: time limit [s].
@@ -70,6 +75,7 @@ class ToA5GHoverEnv(gym.Env):
 
     def __init__(self, estimator: str | Callable[[InitialState], Estimator] = "eskf", scenario: str = "mmmagic",
                  bs: int | np.ndarray = 5, radio: str = "quantized", range_rate_hz: float = 5.0,
+                 detector: str = "paper", snr_db: float | None = 10.0, channel_model: ChannelModel | None = None,
                  action: str = "setpoint", observation: str = "estimate", control_hz: float = 100.0,
                  episode_s: float = 30.0, target: tuple[float, float, float] = (0.0, 0.0, 1.0),
                  start_offset_m: float | tuple[float, float, float] = 0.3, imu: ImuProfile | str | None = None,
@@ -95,7 +101,16 @@ class ToA5GHoverEnv(gym.Env):
         self._steps_per_imu = round(1.0 / (IMU_RATE_HZ * self._dyn.dt))
         self._steps_per_range = round(1.0 / (range_rate_hz * self._dyn.dt))
         self.layout = BsLayout.paper(bs) if np.isscalar(bs) else BsLayout(p_WA=np.asarray(bs, float))
-        self._range_model = RangeModel(kind=radio, rate_hz=range_rate_hz)
+        self.radio = radio
+        if radio == "signal":  # PRS waveform through a spatially consistent multipath channel, then a detector
+            self._signal_radio = SignalRadio(scenario=scenario, detector=detector,
+                                             snr=Snr(snr_db=snr_db) if snr_db is not None else Snr(mode="link_budget"))
+            self._channel_model = channel_model or ChannelModel(scenario=scenario)
+            self._range_model = RangeModel(rate_hz=range_rate_hz)  # checks the rate
+        elif channel_model is not None or detector != "paper":
+            raise ValueError(f"detector and channel_model apply to radio='signal', not radio={radio!r}")
+        else:
+            self._range_model = RangeModel(kind=radio, rate_hz=range_rate_hz)
         self._scenario = scenario
         options = dict(estimator_options or {})
         if isinstance(estimator, str):
@@ -154,7 +169,11 @@ class ToA5GHoverEnv(gym.Env):
         zeros = np.zeros((n_imu, 3))
         self._noise, _ = self._imu_model.apply(
             ImuData(np.arange(n_imu) / IMU_RATE_HZ, zeros, zeros), imu_rng)
-        self._ranges = RangeSampler(self.layout, self._scenario, self._range_model, radio_rng)
+        if self.radio == "signal":
+            epochs = np.arange(self.episode_s * self._range_model.rate_hz + 1) / self._range_model.rate_hz
+            self._ranges = SignalSampler(self.layout, self._signal_radio, self._channel_model, p0, radio_rng, epochs)
+        else:
+            self._ranges = RangeSampler(self.layout, self._scenario, self._range_model, radio_rng)
         self._estimator = self._factory(InitialState(t=0.0, p_WB=p0, q_WB=q0, v_WB=v_ref))
         self._gyro = np.zeros(3)
         self._last_action = np.zeros(4, dtype=np.float32)
@@ -247,7 +266,7 @@ class ToA5GHoverEnv(gym.Env):
     # -- internals ----------------------------------------------------------------------------
     def _record_config(self) -> dict[str, Any]:
         return {"estimator": self.estimator_name, "scenario": self._scenario, "bs": self.layout.p_WA.tolist(),
-                "radio": self._range_model.kind, "action": self.action_type, "observation": self.observation_type,
+                "radio": self.radio, "action": self.action_type, "observation": self.observation_type,
                 "control_hz": self.control_hz, "episode_s": self.episode_s, "target": self.target.tolist(),
                 "start_offset_m": self.start_offset_m.tolist(), "imu": self._imu_model.profile.name,
                 "vibration": self._imu_model.vibration is not None}

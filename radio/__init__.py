@@ -31,7 +31,7 @@ from ._receiver import (
     time_domain_cir,
 )
 from ._scenario import SCENARIOS, SPEED_OF_LIGHT, Scenario, get_scenario
-from ._signal import SignalRadio, Snr, ToaResult, simulate_toa
+from ._signal import SignalRadio, SignalSampler, Snr, ToaResult, simulate_toa
 
 __all__ = [
     "CHANNEL_PARAMETERS",
@@ -56,6 +56,7 @@ __all__ = [
     "Scenario",
     "SidelobeWarning",
     "SignalRadio",
+    "SignalSampler",
     "Snr",
     "ToaDiagnostics",
     "ToaResult",

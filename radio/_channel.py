@@ -319,32 +319,26 @@ class ChannelModel:
         """Channels from every BS to the receiver positions ``p_rx_W`` (N, 3) at times ``t`` (N,)."""
         t = np.asarray(t, dtype=float)
         p_rx_W = np.asarray(p_rx_W, dtype=float)
-        p_bs_W = np.asarray(p_bs_W, dtype=float).reshape(-1, 3)
         if p_rx_W.shape != (len(t), 3) or len(t) == 0:
             raise ValueError(f"p_rx_W must have shape ({len(t)}, 3) with N >= 1, got {p_rx_W.shape}")
-        links = [self._draw_link(p_bs, p_rx_W[0], rng) for p_bs in p_bs_W]
-        n_paths = 1 + max(len(link.groups) for link in links)
-        delays = np.zeros((len(p_bs_W), len(t), n_paths))
-        gains = np.zeros((len(p_bs_W), len(t), n_paths), dtype=complex)
-        blocked = None if self.blockage is None else self.blockage.sample(t, len(p_bs_W), rng)
-        k = 2j * np.pi * self.carrier_hz / SPEED_OF_LIGHT
-        for b, link in enumerate(links):
-            d_los = np.linalg.norm(p_rx_W - p_bs_W[b], axis=1)  # (N,)
-            ray_len = (np.linalg.norm(link.scatterers - p_bs_W[b], axis=1)[None, :]
-                       + np.linalg.norm(p_rx_W[:, None, :] - link.scatterers[None, :, :], axis=2))  # (N, R)
-            ray_g = link.ray_amp[None, :] * np.exp(-k * ray_len)
-            loss = 10.0 ** (-(self.params.pathloss_db(d_los, self.carrier_hz) - link.sf_db) / 20.0)  # (N,)
-            los_amp = np.full(len(t), link.los_amp)
-            if blocked is not None:
-                los_amp[blocked[b]] *= 10.0 ** (-self.blockage.attenuation_db / 20.0)
-            delays[b, :, :] = (d_los / SPEED_OF_LIGHT)[:, None]
-            gains[b, :, 0] = loss * los_amp * np.exp(-k * d_los)
-            for p, members in enumerate(link.groups, start=1):
-                w = np.abs(link.ray_amp[members]) ** 2
-                delays[b, :, p] = (ray_len[:, members] @ (w / w.sum())) / SPEED_OF_LIGHT
-                gains[b, :, p] = loss * ray_g[:, members].sum(axis=1)
-        return MultipathChannels(t, p_bs_W.copy(), p_rx_W.copy(), delays, gains, float(self.carrier_hz),
-                                 f"generated/{self.params.name}")
+        return self.realize(p_bs_W, p_rx_W[0], rng, t).channels(t, p_rx_W)
+
+    def realize(self, p_bs_W: np.ndarray, p0_W: np.ndarray, rng: np.random.Generator,
+                t_grid: np.ndarray | None = None) -> ChannelRealization:
+        """Draw one run's links (large-scale parameters, clusters, scatterers placed for a receiver at
+        ``p0_W``) and, with a blockage model, its episodes on the epochs ``t_grid``; evaluate them later at
+        any receiver position with ``ChannelRealization.channels`` (a closed loop learns its track as it flies).
+        """
+        p_bs_W = np.asarray(p_bs_W, dtype=float).reshape(-1, 3)
+        p0_W = np.asarray(p0_W, dtype=float)
+        links = [self._draw_link(p_bs, p0_W, rng) for p_bs in p_bs_W]
+        blocked = None
+        if self.blockage is not None:
+            if t_grid is None:
+                raise ValueError("a channel model with blockage needs the epochs (t_grid) to sample the episodes on")
+            t_grid = np.asarray(t_grid, dtype=float)
+            blocked = self.blockage.sample(t_grid, len(p_bs_W), rng)
+        return ChannelRealization(self, p_bs_W.copy(), links, None if blocked is None else t_grid, blocked)
 
     def _draw_link(self, p_bs: np.ndarray, p0: np.ndarray, rng: np.random.Generator) -> _Link:
         prm = self.params
@@ -394,6 +388,54 @@ class ChannelModel:
         scatterers = p0 + r[:, None] * u
         ray_amp = np.sqrt(ray_pow) * np.exp(2j * np.pi * rng.uniform(size=n_rays))
         return _Link(scatterers, ray_amp, groups, math.sqrt(los_pow), sf_db)
+
+
+@dataclass(frozen=True)
+class ChannelRealization:
+    """One run's drawn channels (see ``ChannelModel.realize``), evaluated at receiver positions on demand."""
+
+    model: ChannelModel
+    p_bs_W: np.ndarray
+    links: list
+    t_grid: np.ndarray | None
+    blocked: np.ndarray | None  # (n_links, len(t_grid)) LOS blocked, or None
+
+    def channels(self, t: np.ndarray, p_rx_W: np.ndarray) -> MultipathChannels:
+        """Channels from every BS to ``p_rx_W`` (N, 3) at times ``t`` (N,); with blockage, ``t`` must lie on
+        the realization's epochs."""
+        m, p_bs_W, links = self.model, self.p_bs_W, self.links
+        t = np.atleast_1d(np.asarray(t, dtype=float))
+        p_rx_W = np.asarray(p_rx_W, dtype=float).reshape(-1, 3)
+        if p_rx_W.shape != (len(t), 3) or len(t) == 0:
+            raise ValueError(f"p_rx_W must have shape ({len(t)}, 3) with N >= 1, got {p_rx_W.shape}")
+        blocked = None
+        if self.blocked is not None:
+            idx = np.abs(self.t_grid[None, :] - t[:, None]).argmin(axis=1)  # the nearest epoch
+            if not np.allclose(self.t_grid[idx], t, atol=1e-6):
+                raise ValueError(f"blockage was sampled on the realization's epochs ({self.t_grid[0]:.3f}.."
+                                 f"{self.t_grid[-1]:.3f} s): evaluate it there, got t={t}")
+            blocked = self.blocked[:, idx]
+        n_paths = 1 + max(len(link.groups) for link in links)
+        delays = np.zeros((len(p_bs_W), len(t), n_paths))
+        gains = np.zeros((len(p_bs_W), len(t), n_paths), dtype=complex)
+        k = 2j * np.pi * m.carrier_hz / SPEED_OF_LIGHT
+        for b, link in enumerate(links):
+            d_los = np.linalg.norm(p_rx_W - p_bs_W[b], axis=1)  # (N,)
+            ray_len = (np.linalg.norm(link.scatterers - p_bs_W[b], axis=1)[None, :]
+                       + np.linalg.norm(p_rx_W[:, None, :] - link.scatterers[None, :, :], axis=2))  # (N, R)
+            ray_g = link.ray_amp[None, :] * np.exp(-k * ray_len)
+            loss = 10.0 ** (-(m.params.pathloss_db(d_los, m.carrier_hz) - link.sf_db) / 20.0)  # (N,)
+            los_amp = np.full(len(t), link.los_amp)
+            if blocked is not None:
+                los_amp[blocked[b]] *= 10.0 ** (-m.blockage.attenuation_db / 20.0)
+            delays[b, :, :] = (d_los / SPEED_OF_LIGHT)[:, None]
+            gains[b, :, 0] = loss * los_amp * np.exp(-k * d_los)
+            for p, members in enumerate(link.groups, start=1):
+                w = np.abs(link.ray_amp[members]) ** 2
+                delays[b, :, p] = (ray_len[:, members] @ (w / w.sum())) / SPEED_OF_LIGHT
+                gains[b, :, p] = loss * ray_g[:, members].sum(axis=1)
+        return MultipathChannels(t, p_bs_W.copy(), p_rx_W.copy(), delays, gains, float(m.carrier_hz),
+                                 f"generated/{m.params.name}")
 
 
 @dataclass(frozen=True)

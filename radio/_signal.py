@@ -11,7 +11,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ._channel import MultipathChannels
+from ._channel import ChannelModel, MultipathChannels
 from ._layout import BsLayout
 from ._measurement import RangeMeasurement, ToaDiagnostics
 from ._numerology import Numerology
@@ -219,3 +219,22 @@ def simulate_toa(channels: MultipathChannels, radio: SignalRadio, rng: np.random
     return ToaResult(channels.t, channels.p_bs_W, SPEED_OF_LIGHT * delay_out.reshape(shape), channels.los_range_m,
                      peak.reshape(shape).astype(int), ratio.reshape(shape), snr_est.reshape(shape), snr_db,
                      det, radio.range_sigma_m)
+
+
+class SignalSampler:
+    """Signal-level ToA epoch by epoch for a closed loop (the signal counterpart of ``RangeSampler``).
+
+    The run's channels are drawn once, at construction, for a receiver at ``p0_W`` (scatterers, cluster
+    powers, phases; blockage episodes on ``t_grid``). ``measure(t, p_WU)`` evaluates them at the true antenna
+    position and runs the receiver: one RangeMeasurement per BS, with its diagnostics.
+    """
+
+    def __init__(self, layout: BsLayout, radio: SignalRadio, channel: ChannelModel, p0_W: np.ndarray,
+                 rng: np.random.Generator, t_grid: np.ndarray | None = None) -> None:
+        self.layout, self.radio, self._rng = layout, radio, rng
+        self._channels = channel.realize(layout.p_WA, p0_W, rng, t_grid)
+        self.sigma_m = radio.range_sigma_m
+
+    def measure(self, t: float, p_WU: np.ndarray) -> list[RangeMeasurement]:
+        channels = self._channels.channels(np.array([float(t)]), np.asarray(p_WU, float)[None, :])
+        return simulate_toa(channels, self.radio, self._rng).measurements(self.layout)

@@ -145,3 +145,29 @@ def test_imu_profile_vibration_and_start_distribution_kwargs(euroc_dir):
         ToA5GHoverEnv(imu=42)
     with pytest.raises(TypeError, match="estimator_options"):
         ToA5GHoverEnv(estimator=lambda initial: None, estimator_options={"gate_chi2": 9})
+
+
+def test_signal_radio_in_the_loop():
+    from toa5g.env import ToA5GHoverEnv
+    from toa5g.radio import Blockage, ChannelModel
+
+    def fly(**kwargs):
+        env = ToA5GHoverEnv(estimator="eskf", radio="signal", episode_s=3.0, **kwargs)
+        env.reset(seed=5)
+        errs, n_ranges = [], 0
+        while True:
+            _, _, terminated, truncated, info = env.step(np.zeros(4, np.float32))
+            errs.append(info["position_error_m"])
+            n_ranges += len(info["ranges"]["range_m"])
+            if terminated or truncated:
+                return np.array(errs), n_ranges, terminated
+
+    errs, n_ranges, terminated = fly(detector="refined")
+    assert not terminated and n_ranges == 5 * 15  # 5 BS at 5 Hz over 3 s
+    assert np.sqrt(np.mean(errs[100:] ** 2)) < 0.1  # refined ToA on mmMAGIC channels: cm-level ranges
+    assert np.array_equal(fly(detector="refined")[0], errs)  # same seed, same flight
+    blocked, _, _ = fly(detector="refined", channel_model=ChannelModel(scenario="mmmagic",
+                                                                       blockage=Blockage(rate_per_s=2.0)))
+    assert not np.array_equal(blocked, errs)
+    with pytest.raises(ValueError, match="radio='signal'"):
+        ToA5GHoverEnv(radio="quantized", detector="refined")

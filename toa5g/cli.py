@@ -119,7 +119,7 @@ def _num(value: float | None, digits: int = 3) -> str:
 
 def _closed_loop_parser(sub: argparse._SubParsersAction, name: str) -> None:
     from toa5g.estimators import estimator_names
-    from toa5g.radio import RANGE_MODELS, SCENARIOS
+    from toa5g.radio import DETECTORS, RANGE_MODELS, SCENARIOS
 
     if name == "hover":
         p = sub.add_parser("hover", help="closed-loop hover: MuJoCo flight, IMU + ToA, estimator in the loop",
@@ -139,7 +139,11 @@ def _closed_loop_parser(sub: argparse._SubParsersAction, name: str) -> None:
     p.add_argument("--estimator", default="eskf", help=f"one of {', '.join(estimator_names())} [default: %(default)s]")
     p.add_argument("--scenario", choices=sorted(SCENARIOS), default="mmmagic", help="[default: %(default)s]")
     p.add_argument("--bs", type=int, choices=(2, 3, 4, 5), default=5, help="[default: %(default)s]")
-    p.add_argument("--radio", choices=RANGE_MODELS, default="quantized", help="[default: %(default)s]")
+    p.add_argument("--radio", choices=(*RANGE_MODELS, "signal"), default="quantized",
+                   help="gaussian/quantized: statistical range models; signal: PRS waveform through a multipath "
+                        "channel drawn per episode, then a detector [default: %(default)s]")
+    p.add_argument("--detector", choices=sorted(DETECTORS), default="paper",
+                   help="ToA detector of --radio signal [default: %(default)s]")
     p.add_argument("--option", action="append", default=[], metavar="KEY=VALUE",
                    help="estimator option, repeatable (e.g. quantization_aware=true, cov_block_s=0.04)")
     p.add_argument("--seed", type=int, default=0, help="[default: %(default)s]")
@@ -154,7 +158,8 @@ def _run_closed_loop(args: argparse.Namespace) -> int:
     from toa5g.env import HoverConfig, TrackConfig, fly_hover, fly_track
 
     common = dict(estimator=args.estimator, scenario=args.scenario, bs=args.bs, radio=args.radio,
-                  duration_s=args.seconds, seed=args.seed, estimator_options=parse_options(args.option))
+                  detector=args.detector if args.radio == "signal" else "paper", duration_s=args.seconds,
+                  seed=args.seed, estimator_options=parse_options(args.option))
     if args.command == "hover":
         r = fly_hover(HoverConfig(**common), record_path=args.rrd)
         what = ""
@@ -165,8 +170,9 @@ def _run_closed_loop(args: argparse.Namespace) -> int:
     if args.json:
         Path(args.json).write_text(json.dumps(r, indent=2) + "\n")
     settled = _num(r["rms_pos_err_settled_m"])
+    radio = r["radio"] + (f"/{r['detector']}" if r["detector"] else "")
     print(f"toa5g {__version__} {args.command}:{what} {r['estimator']} | {r['scenario']} | {r['bs']} BS | "
-          f"radio={r['radio']} | seed={r['seed']}\n  {r['sim_s']:.1f} s flown in {r['wall_s']:.2f} s wall | "
+          f"radio={radio} | seed={r['seed']}\n  {r['sim_s']:.1f} s flown in {r['wall_s']:.2f} s wall | "
           f"RMS error {r['rms_pos_err_m']:.3f} m "
           f"(after 5 s: {settled} m), max {r['max_pos_err_m']:.3f} m | estimator ATE {_num(r['ate_m'])} m"
           + (f"\n  terminated: {r['reason']}" if r["terminated"] else "") + _recording_line(args.rrd))
