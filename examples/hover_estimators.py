@@ -23,7 +23,8 @@ def main(argv: list[str] | None = None) -> list[dict]:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--estimators", nargs="+", default=["truth", "imu", "eskf", "ekf", "graph"])
     parser.add_argument("--scenarios", nargs="+", default=["mmmagic", "3gpp", "industrial"])
-    parser.add_argument("--radio", default="quantized", choices=("gaussian", "quantized"))
+    parser.add_argument("--radio", default="quantized", choices=("gaussian", "quantized", "signal"))
+    parser.add_argument("--detector", default="paper", help="ToA detector of --radio signal")
     parser.add_argument("--seconds", type=float, default=30.0)
     parser.add_argument("--seeds", type=int, nargs="+", default=[0])
     parser.add_argument("--option", action="append", default=[], metavar="KEY=VALUE",
@@ -38,12 +39,14 @@ def main(argv: list[str] | None = None) -> list[dict]:
             for name in args.estimators:
                 for seed in args.seeds:
                     r = fly_hover(HoverConfig(estimator=name, scenario=scenario, radio=args.radio,
+                                              detector=args.detector if args.radio == "signal" else "paper",
                                               duration_s=args.seconds, seed=seed, estimator_options=options))
                     sink.write(json.dumps(r) + "\n")
                     sink.flush()
                     rows.append(r)
     label = " ".join(args.option) or "default options"
-    print(format_flights(rows, f"hover {args.seconds:g} s, 5 BS, {args.radio} ranges, {label}: geometric controller "
+    radio = args.radio + (f"/{args.detector}" if args.radio == "signal" else "")
+    print(format_flights(rows, f"hover {args.seconds:g} s, 5 BS, {radio} ranges, {label}: geometric controller "
                                "on the estimate"))
     return rows
 
