@@ -14,6 +14,10 @@ Reward = ``alive`` (1) − ``position`` (|e_p|) − 0.1·``velocity`` (|v − v_
 − 0.01·``action`` (|a|²), all from the TRUTH; the terms are in ``info["reward_terms"]`` and sum exactly to the reward.
 Termination: crash (contact or z < 5 cm), tilt > 60°, leaving the room, estimator divergence (non-finite
 estimate, or an estimate more than 3 m from the room); truncation after ``episode_s``.
+Info: ``t``, ``truth`` (p, q, v, ω), ``estimate`` (p, q, v, biases, ``position_cov``), ``estimator_health``
+(``rejected_ranges`` so far, ``nis_last``), ``position_sigma_m``, ``position_error_m``, this step's
+``ranges``, ``reward_terms`` and ``reason``. The step's wall time is ``env.unwrapped.last_step_s`` (kept
+out of ``info`` so that same-seed infos are identical).
 """
 
 from __future__ import annotations
@@ -331,7 +335,12 @@ class ToA5GHoverEnv(gym.Env):
         p, q, v, w = self._dyn.state() if truth is None else truth
         cov = s.cov
         est = {name: np.array(getattr(s, name), dtype=float) for name in ("p_WB", "q_WB", "v_WB", "b_g", "b_a")}
+        est["position_cov"] = None if cov is None else np.array(cov[12:15, 12:15], dtype=float)
+        nis = getattr(self._estimator, "nis", None)
+        health = {"rejected_ranges": getattr(self._estimator, "n_rejected", None),
+                  "nis_last": float(nis[-1]) if nis else None}
         return {"t": self._dyn.t, "truth": {"p_WB": p, "q_WB": q, "v_WB": v, "w_WB_B": w}, "estimate": est,
+                "estimator_health": health,
                 "position_sigma_m": None if cov is None else float(np.sqrt(np.trace(cov[12:15, 12:15]))),
                 "position_error_m": float(np.linalg.norm(s.p_WB - p)) if np.isfinite(s.p_WB).all() else None,
                 "ranges": {"t": np.array([z.t for z in measured]), "bs_id": np.array([z.bs_id for z in measured], int),

@@ -171,3 +171,21 @@ def test_signal_radio_in_the_loop():
     assert not np.array_equal(blocked, errs)
     with pytest.raises(ValueError, match="radio='signal'"):
         ToA5GHoverEnv(radio="quantized", detector="refined")
+
+
+def test_info_carries_the_estimator_covariance_and_health():
+    from toa5g.env import ToA5GHoverEnv
+
+    env = ToA5GHoverEnv(estimator="eskf", episode_s=1.0)
+    env.reset(seed=0)
+    for _ in range(30):
+        _, _, _, _, info = env.step(np.zeros(4, np.float32))
+    cov = info["estimate"]["position_cov"]
+    assert cov.shape == (3, 3) and np.allclose(cov, cov.T)
+    assert info["position_sigma_m"] == pytest.approx(float(np.sqrt(np.trace(cov))))
+    health = info["estimator_health"]
+    assert health["rejected_ranges"] == 0 and health["nis_last"] > 0  # two range epochs have been fused
+    truth = ToA5GHoverEnv(estimator="truth", episode_s=1.0)
+    truth.reset(seed=0)
+    info = truth.step(np.zeros(4, np.float32))[4]
+    assert info["estimate"]["position_cov"] is None and info["estimator_health"]["nis_last"] is None
