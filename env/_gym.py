@@ -34,12 +34,22 @@ import numpy as np
 from gymnasium import spaces
 
 from toa5g.estimators import Estimator, GroundTruth, ImuSample, InitialState, make_estimator, quat_to_rot_single
-from toa5g.radio import BsLayout, ChannelModel, RangeModel, RangeSampler, SignalRadio, SignalSampler, Snr
+from toa5g.radio import (
+    BsLayout,
+    ChannelModel,
+    RangeModel,
+    RangeSampler,
+    SignalRadio,
+    SignalSampler,
+    Snr,
+    unknown_name,
+)
 
 from ._control import GeometricController, GeometricGains, _cross
 from ._dynamics import DynamicsConfig, QuadrotorDynamics
 from ._imu import ADIS16448, ImuData, ImuNoiseModel, ImuProfile, VibrationModel
 from ._recording import EpisodeRecorder
+from ._replay import RADIOS
 
 ACTIONS = ("setpoint", "ctbr", "motors")
 OBSERVATIONS = ("estimate", "truth")
@@ -105,6 +115,8 @@ class ToA5GHoverEnv(gym.Env):
         self._steps_per_imu = round(1.0 / (IMU_RATE_HZ * self._dyn.dt))
         self._steps_per_range = round(1.0 / (range_rate_hz * self._dyn.dt))
         self.layout = BsLayout.paper(bs) if np.isscalar(bs) else BsLayout(p_WA=np.asarray(bs, float))
+        if radio not in RADIOS:
+            raise unknown_name("radio", radio, RADIOS)
         self.radio = radio
         if radio == "signal":  # PRS waveform through a spatially consistent multipath channel, then a detector
             self._signal_radio = SignalRadio(scenario=scenario, detector=detector,
