@@ -24,7 +24,7 @@ P ← (I − KH)P, no gating) for comparison.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -107,8 +107,9 @@ class EskfConfig:
         ep_passes: expectation-propagation passes of ``smoothed_trajectory()`` over the ranges that declare
             ``quantization_m`` (0: the plain RTS). Each pass replaces every such range by a Gaussian "site"
             chosen so that the smoothed marginal of that range matches its posterior under the cell
-            likelihood, given all other data; the filter and RTS are then rerun on the sites. Offline only:
-            the online estimate is not touched. Costs one filter run per pass.
+            likelihood, given all other data, and smooths again on the filter's recorded linearization
+            (about 0.05 s per pass for 145 s of flight). Offline only: the online estimate is not touched;
+            nothing to do with ``smoother=False``.
         ep_damping: fraction of the new site taken per pass (natural parameters), in (0, 1].
         cov_block_s: propagate the covariance in blocks of this length [s] (one Φ per block, from the block's
             first attitude and its mean ω̂ and â; flushed before every range update) instead of at every IMU
@@ -131,7 +132,7 @@ class EskfConfig:
     smoother: bool = True
     quantization_aware: bool = False
     quantization_noise_floor_m: float = 0.005
-    ep_passes: int = 0
+    ep_passes: int = 6
     ep_damping: float = 0.5
     cov_block_s: float = 0.0
 
@@ -140,8 +141,6 @@ class EskfConfig:
             raise ValueError(f"EskfConfig.cov_block_s must be a finite number >= 0 s, got {self.cov_block_s!r}")
         if not (isinstance(self.ep_passes, int) and self.ep_passes >= 0):
             raise ValueError(f"EskfConfig.ep_passes must be an int >= 0, got {self.ep_passes!r}")
-        if self.ep_passes and not self.smoother:
-            raise ValueError("ep_passes > 0 needs smoother=True (the passes run on the smoothed marginals)")
         if not 0.0 < self.ep_damping <= 1.0:
             raise ValueError(f"EskfConfig.ep_damping must be in (0, 1], got {self.ep_damping!r}")
         for name, value in vars(self).items():
@@ -181,9 +180,7 @@ class Eskf:
         self._ticks_epoch: list[int] = []
         self._epoch_t, self._epoch_p = float("nan"), self._p.copy()  # linearization point of the epoch
         self._range_epoch: list[int] = []  # per fused range: its smoother epoch
-        self._initial = initial
-        self._log: list[Message] = []  # the inputs, kept for the expectation-propagation passes
-        self._ep: tuple[int, Eskf] | None = None
+        self._ranges: list[RangeMeasurement] = []  # per fused range (smoother records)
         self._block: list | None = None  # covariance block being accumulated: [R at its start, Σω̂Δt, ΣâΔt, ΣΔt]
 
     # -- protocol -----------------------------------------------------------------------------
@@ -194,8 +191,6 @@ class Eskf:
             w, a = checked_imu(message)
             self._propagate_to(message.t)
             self._imu = (w, a)
-            if self.config.ep_passes:
-                self._log.append(message)
             if self.config.smoother:
                 self._ticks_t.append(self._t)
                 self._ticks_x.append(self._nominal())
@@ -216,8 +211,7 @@ class Eskf:
             if self.config.smoother:
                 self._epochs[-1][3:5] = [self._nominal(), self._P.copy()]
                 self._range_epoch.append(len(self._epochs) - 1)
-            if self.config.ep_passes:
-                self._log.append(message)
+                self._ranges.append(message)
 
     def estimate(self) -> StateEstimate:
         """The current state and its error covariance (copies)."""
@@ -233,13 +227,11 @@ class Eskf:
             raise RuntimeError("this ESKF was built with smoother=False: nothing recorded to smooth")
         if not self._ticks_t:
             raise RuntimeError("no IMU samples processed yet: nothing to smooth")
-        if self.config.ep_passes and any(isinstance(m, RangeMeasurement) and m.quantization_m > 0
-                                         for m in self._log):
-            if self._ep is None or self._ep[0] != len(self._log):
-                self._ep = (len(self._log), self._expectation_propagation())
-            return self._ep[1].smoothed_trajectory()
         n = len(self._epochs)
-        _, to_post, to_pred, _ = self._rts(covariance=False)
+        if self.config.ep_passes and any(z.quantization_m > 0 for z in self._ranges):
+            to_post, to_pred = self._expectation_propagation()
+        else:
+            to_post, to_pred = self._rts()
         t_epoch = np.array([e[0] for e in self._epochs])
         out_p, out_q = [], []
         for t, x, k in zip(self._ticks_t, self._ticks_x, self._ticks_epoch, strict=True):
@@ -255,55 +247,75 @@ class Eskf:
             out_q.append(y[15:19])
         return np.array(self._ticks_t), np.array(out_p), np.array(out_q)
 
-    def _rts(self, covariance: bool) -> tuple[list, list, list, list]:
-        """Per epoch: smoothed nominal, x_s ⊖ x⁺, x_s ⊖ x⁻ and (if ``covariance``) the smoothed covariance."""
+    def _rts(self) -> tuple[list, list]:
+        """Per epoch: x_s ⊖ x⁺ and x_s ⊖ x⁻ of the RTS-smoothed nominal state."""
         n = len(self._epochs)
-        x_s, p_s = [None] * n, [None] * n
         to_post = [np.zeros(15)] * n
         to_pred = [np.zeros(15)] * n
         if n:
-            x_s[-1], p_s[-1] = self._epochs[-1][3], self._epochs[-1][4]
-            to_pred[-1] = _boxminus(x_s[-1], self._epochs[-1][1])
+            to_pred[-1] = _boxminus(self._epochs[-1][3], self._epochs[-1][1])
         for k in range(n - 2, -1, -1):
             _, _, _, x_post, p_post, _ = self._epochs[k]
             _, _, p_pred1, _, _, phi1 = self._epochs[k + 1]
             gain = np.linalg.solve(p_pred1, phi1 @ p_post).T  # C = P⁺ Φᵀ (P⁻)⁻¹ (P⁻ symmetric)
             to_post[k] = gain @ to_pred[k + 1]
-            x_s[k] = _boxplus(x_post, to_post[k])
-            to_pred[k] = _boxminus(x_s[k], self._epochs[k][1])
-            if covariance:
-                p_s[k] = p_post + gain @ (p_s[k + 1] - p_pred1) @ gain.T
-        return x_s, to_post, to_pred, p_s
+            to_pred[k] = _boxminus(_boxplus(x_post, to_post[k]), self._epochs[k][1])
+        return to_post, to_pred
 
-    def _range_marginals(self, p_wa: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Smoothed mean and variance of each fused range (BS positions ``p_wa``), linearized at the smoothed pose."""
-        x_s, _, _, p_s = self._rts(covariance=True)
-        k = np.asarray(self._range_epoch)
-        p = np.array([x_s[i][12:15] for i in k])
-        cov = np.array([p_s[i][P, P] for i in k])
-        diff = p - p_wa
-        d = np.linalg.norm(diff, axis=1)
-        u = diff / np.maximum(d, 1e-9)[:, None]
-        return d, np.einsum("ni,nij,nj->n", u, cov, u)
+    def _expectation_propagation(self) -> tuple[list, list]:
+        """EP over the quantized ranges (``EskfConfig.ep_passes``) on the filter's own linearization.
 
-    def _expectation_propagation(self) -> Eskf:
-        """Run the EP passes (see ``EskfConfig.ep_passes``) and return the filter run on the final sites."""
-        cfg = replace(self.config, ep_passes=0, quantization_aware=False, gate_chi2=None, smoother=True)
-        idx = [i for i, m in enumerate(self._log) if isinstance(m, RangeMeasurement)]
-        zs = [self._log[i] for i in idx]
-        sites = QuantizedSites(zs, self.config.quantization_noise_floor_m, self.config.ep_damping)
-        p_wa = np.array([m.p_WA for m in zs])
-
-        def rerun() -> Eskf:
-            run = Eskf(self._initial, cfg)
-            new = dict(zip(idx, zip(*sites.measurements(), strict=True), strict=True))
-            for i, m in enumerate(self._log):
-                run.process(replace(m, range=float(new[i][0]), sigma=float(new[i][1])) if i in new else m)
-            return run
-
-        for _ in range(self.config.ep_passes):
-            sites.update(*rerun()._range_marginals(p_wa))
-        return rerun()
+        The recorded epochs give the error-state model between them: δ⁻ₖ = Φₖ(δ⁺ₖ₋₁ − dₖ₋₁) + wₖ, with δ
+        relative to the filter's predicted state x⁻ₖ, dₖ = x⁺ₖ ⊖ x⁻ₖ its own update and Qₖ = P⁻ₖ − ΦₖP⁺ₖ₋₁Φₖᵀ.
+        Each pass runs a linear Kalman filter (ranges relinearized at the last pass's smoothed positions)
+        and the RTS on it with the current sites, then moves the sites; the IMU is not integrated again.
+        Returns (x_s ⊖ x⁺, x_s ⊖ x⁻) per epoch, as ``_rts``.
+        """
+        epochs, n = self._epochs, len(self._epochs)
+        sites = QuantizedSites(self._ranges, self.config.quantization_noise_floor_m, self.config.ep_damping)
+        p_wa = np.array([z.p_WA for z in self._ranges])
+        of_range = np.asarray(self._range_epoch)
+        bounds = np.searchsorted(of_range, np.arange(n + 1))  # the ranges of epoch k: bounds[k]:bounds[k + 1]
+        p_pred = np.array([e[1][12:15] for e in epochs])
+        update = [_boxminus(e[3], e[1]) for e in epochs]
+        phi = [e[5] for e in epochs]
+        q = [None] + [epochs[k][2] - phi[k] @ epochs[k - 1][4] @ phi[k].T for k in range(1, n)]
+        p_lin = np.array([e[3][12:15] for e in epochs])
+        for it in range(self.config.ep_passes + 1):
+            z_site, s_site = sites.measurements()
+            prior, prior_cov, post, post_cov = [], [], [], []
+            for k in range(n):
+                if k == 0:
+                    dm, pm = np.zeros(15), epochs[0][2]
+                else:
+                    dm = phi[k] @ (post[-1] - update[k - 1])
+                    pm = phi[k] @ post_cov[-1] @ phi[k].T + q[k]
+                sel = slice(bounds[k], bounds[k + 1])
+                diff = p_lin[k] - p_wa[sel]
+                dist = np.linalg.norm(diff, axis=1)
+                u = diff / dist[:, None]
+                H = np.zeros((len(dist), 15))
+                H[:, P] = u
+                r_cov = np.diag(s_site[sel] ** 2)
+                gain = np.linalg.solve(H @ pm @ H.T + r_cov, H @ pm).T
+                dp = dm + gain @ (z_site[sel] - dist - u @ (p_pred[k] + dm[P] - p_lin[k]))
+                a = np.eye(15) - gain @ H
+                prior.append(dm), prior_cov.append(pm), post.append(dp)
+                post_cov.append(a @ pm @ a.T + gain @ r_cov @ gain.T)
+            smooth, smooth_cov = [None] * n, [None] * n
+            smooth[-1], smooth_cov[-1] = post[-1], post_cov[-1]
+            for k in range(n - 2, -1, -1):
+                c = np.linalg.solve(prior_cov[k + 1], phi[k + 1] @ post_cov[k]).T
+                smooth[k] = post[k] + c @ (smooth[k + 1] - prior[k + 1])
+                smooth_cov[k] = post_cov[k] + c @ (smooth_cov[k + 1] - prior_cov[k + 1]) @ c.T
+            p_lin = p_pred + np.array(smooth)[:, P]
+            if it < self.config.ep_passes:
+                diff = p_lin[of_range] - p_wa
+                dist = np.linalg.norm(diff, axis=1)
+                u = diff / dist[:, None]
+                cov = np.array(smooth_cov)[of_range][:, P, P]
+                sites.update(dist, np.einsum("ni,nij,nj->n", u, cov, u))
+        return [smooth[k] - update[k] for k in range(n)], smooth
 
     # -- internals ----------------------------------------------------------------------------
     def _nominal(self) -> np.ndarray:

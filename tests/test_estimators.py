@@ -475,7 +475,7 @@ def test_expectation_propagation_sites_match_the_cell_posterior_in_one_undamped_
 def test_expectation_propagation_smoothers_beat_the_rts_on_quantized_ranges():
     msgs, initial, kin = _quantized_stream(40.0)
     imu = EskfConfig(**_DATASHEET)
-    runs = {"eskf": (Eskf(initial, EskfConfig(ep_passes=6, **_DATASHEET)), Eskf(initial, imu)),
+    runs = {"eskf": (Eskf(initial, imu), Eskf(initial, EskfConfig(ep_passes=0, **_DATASHEET))),
             "graph": (make_estimator("graph", initial, imu=imu), make_estimator("graph", initial, imu=imu,
                                                                                  ep_passes=0))}
     err = {}
@@ -571,3 +571,22 @@ def test_graph_factor_jacobians_match_finite_differences():
         numeric = _numeric_whitened_jacobian(factor, values)
         scale = max(1.0, np.abs(analytic).max())
         assert np.allclose(analytic, numeric, atol=1e-5 * scale), name
+
+
+def test_linear_smoothing_of_the_expectation_propagation_reproduces_the_rts_without_passes():
+    msgs, initial, kin = _quantized_stream(20.0)
+    est = Eskf(initial, EskfConfig(ep_passes=0, **_DATASHEET))
+    _run(est, msgs)
+    # zero passes: the linear re-smoothing on the filter's own records is the RTS (both relative to x⁻); the
+    # filter relinearizes range by range from the predicted state, the re-smoothing at the updated one, so
+    # they differ where the corrections are largest (the first epochs: 6 cm; median 1 cm)
+    _, to_pred_linear = est._expectation_propagation()
+    _, to_pred_rts = est._rts()
+    gap = np.linalg.norm(np.array(to_pred_linear)[:, 12:15] - np.array(to_pred_rts)[:, 12:15], axis=1)
+    assert np.median(gap) < 0.015 and gap.max() < 0.08, gap
+    t_epoch = np.array([e[0] for e in est._epochs])
+    truth = kin.p_WB[np.searchsorted(kin.t, t_epoch - 1e-9)]
+    p_pred = np.array([e[1][12:15] for e in est._epochs])
+    rms = [np.sqrt(np.mean(np.sum((p_pred + np.array(c)[:, 12:15] - truth) ** 2, axis=1)))
+           for c in (to_pred_linear, to_pred_rts)]
+    assert rms[0] == pytest.approx(rms[1], rel=0.1), rms
