@@ -31,7 +31,7 @@ import numpy as np
 from toa5g.radio import RangeMeasurement
 
 from ._messages import GroundTruth, ImuSample, InitialState, Message, StateEstimate
-from ._quantized import QuantizedSites, cell_blur_m, cell_posterior
+from ._quantized import QuantizedSites, cell_blur_m, cell_posterior, range_marginals
 from ._registry import check_time, checked_imu, usable_range
 from ._so3 import quat_conj, quat_log, quat_mul, quat_mul_exp_single, quat_to_rot_single, skew
 
@@ -310,11 +310,7 @@ class Eskf:
                 smooth_cov[k] = post_cov[k] + c @ (smooth_cov[k + 1] - prior_cov[k + 1]) @ c.T
             p_lin = p_pred + np.array(smooth)[:, P]
             if it < self.config.ep_passes:
-                diff = p_lin[of_range] - p_wa
-                dist = np.linalg.norm(diff, axis=1)
-                u = diff / dist[:, None]
-                cov = np.array(smooth_cov)[of_range][:, P, P]
-                sites.update(dist, np.einsum("ni,nij,nj->n", u, cov, u))
+                sites.update(*range_marginals(p_lin[of_range], np.array(smooth_cov)[of_range][:, P, P], p_wa))
         return [smooth[k] - update[k] for k in range(n)], smooth
 
     # -- internals ----------------------------------------------------------------------------

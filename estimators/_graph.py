@@ -28,7 +28,7 @@ from toa5g.radio import RangeMeasurement
 
 from ._eskf import G_W, EskfConfig
 from ._messages import ImuSample, InitialState, Message, StateEstimate
-from ._quantized import QuantizedSites
+from ._quantized import QuantizedSites, range_marginals
 from ._registry import check_time, checked_imu, usable_range
 from ._so3 import quat_mul_exp_single, quat_to_rot_single, rot_to_quat
 
@@ -355,14 +355,14 @@ class FactorGraph:
         graph, values = solve(self._solver.calculateEstimate())
         for _ in range(self.config.ep_passes):
             marginals = g.Marginals(graph, values)
-            cov_p = {}
+            position, cov_p = {}, {}
             for i in set(nodes):
-                rot = values.atPose3(X(i)).rotation().matrix()
+                pose = values.atPose3(X(i))
+                rot = pose.rotation().matrix()
+                position[i] = np.array(pose.translation())
                 cov_p[i] = rot @ marginals.marginalCovariance(X(i))[3:, 3:] @ rot.T  # δp_W = R δt_B
-            diff = np.array([values.atPose3(X(i)).translation() for i in nodes]) - p_wa
-            d = np.linalg.norm(diff, axis=1)
-            u = diff / np.maximum(d, 1e-9)[:, None]
-            sites.update(d, np.array([uk @ cov_p[i] @ uk for uk, i in zip(u, nodes, strict=True)]))
+            sites.update(*range_marginals(np.array([position[i] for i in nodes]), np.array([cov_p[i] for i in nodes]),
+                                          p_wa))
             graph, values = solve(values)
         return [(values.atPose3(X(i)), np.array(values.atVector(V(i))), values.atConstantBias(B(i)))
                 for i in range(len(self._node_t))]

@@ -46,6 +46,15 @@ def cell_blur_m(z: RangeMeasurement, floor_m: float) -> float:
     return max(math.sqrt(max(z.sigma ** 2 - z.quantization_m ** 2 / 12.0, 0.0)), floor_m)
 
 
+def range_marginals(p_W: np.ndarray, cov_p: np.ndarray, p_wa: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Mean and variance of ranges ‖p − p_WA‖ for positions ``p_W`` (N, 3) with covariances ``cov_p``
+    (N, 3, 3), linearized at the positions: (distance, uᵀ Σ u) with u the unit direction from the BS."""
+    diff = np.asarray(p_W, float) - np.asarray(p_wa, float)
+    dist = np.linalg.norm(diff, axis=1)
+    u = diff / np.maximum(dist, 1e-9)[:, None]
+    return dist, np.einsum("ni,nij,nj->n", u, cov_p, u)
+
+
 class QuantizedSites:
     """Gaussian EP sites for a run's ranges; non-quantized ranges keep their own Gaussian.
 
