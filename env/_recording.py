@@ -33,7 +33,7 @@ from typing import Any
 
 import numpy as np
 
-from toa5g.estimators import quat_conj, quat_log, quat_mul
+from toa5g.estimators import quat_conj, quat_log, quat_mul, rot_to_quat
 
 TIMELINE = "time"
 ROOM_HALF_SIZE_M = (4.0, 4.2, 2.0)  # the scene's Vicon-room volume, centred at (0, 0, 2)
@@ -230,7 +230,7 @@ def _ranges(rec, rr, log: RunLog) -> None:
         rec.send_columns(f"world/{log.estimator}/covariance", indexes=_time(rr, epochs[keep]),
                          columns=rr.Ellipsoids3D.columns(centers=p_hat[first][keep],
                                                          half_sizes=3.0 * np.sqrt(np.maximum(vals, 0.0)),
-                                                         quaternions=_rot_to_xyzw(vecs),
+                                                         quaternions=_xyzw(rot_to_quat(vecs)),
                                                          colors=[estimator_color(log.estimator)] * int(keep.sum())))
     for k in np.unique(log.range_bs):
         sel = log.range_bs == k
@@ -288,9 +288,3 @@ def _residual_colors(normalized: np.ndarray) -> np.ndarray:
     a = np.clip(np.abs(normalized) / 3.0, 0.0, 1.0)[:, None]
     far = np.where(normalized[:, None] < 0, np.array([[40, 80, 255]]), np.array([[230, 40, 230]]))
     return ((1.0 - a) * np.array([[60, 210, 90]]) + a * far).astype(np.uint8)
-
-
-def _rot_to_xyzw(R: np.ndarray) -> np.ndarray:
-    from scipy.spatial.transform import Rotation
-
-    return Rotation.from_matrix(R).as_quat()  # scipy returns xyzw
