@@ -15,6 +15,8 @@ from typing import Any
 
 import numpy as np
 
+from toa5g.estimators import ate
+
 from ._control import GeometricGains
 from ._dynamics import DynamicsConfig
 from ._gym import ToA5GHoverEnv, ToA5GTrackEnv
@@ -118,8 +120,7 @@ def _fly(env: ToA5GHoverEnv, config: HoverConfig, wall0: float) -> dict[str, Any
         "seed": config.seed, "estimator_options": config.estimator_options or {},
         "rms_pos_err_m": float(np.sqrt(np.mean(err ** 2))), "max_pos_err_m": float(err.max()),
         "rms_pos_err_settled_m": float(np.sqrt(np.mean(settled ** 2))) if settled.size else None,
-        "ate_m": float(np.sqrt(np.mean(np.sum((est_p[finite] - true_p[finite]) ** 2, axis=1)))) if finite.any()
-        else None,
+        "ate_m": ate(est_p[finite], true_p[finite]) if finite.any() else None,
         "terminated": bool(reason), "reason": reason, "sim_s": len(err) / config.control_hz,
         "wall_s": time.perf_counter() - wall0,
     }
