@@ -10,29 +10,44 @@ from collections.abc import Sequence
 from toa5g import __version__
 
 
-def _replay_parser(sub: argparse._SubParsersAction) -> None:
+def _run_arguments(p: argparse.ArgumentParser, what: str) -> None:
+    """The flags replay, hover and track share (``what`` names the run in the help texts)."""
     from toa5g.estimators import estimator_names
     from toa5g.radio import DETECTORS, RANGE_MODELS, SCENARIOS
 
+    p.add_argument("--estimator", default="eskf", help=f"one of {', '.join(estimator_names())} [default: %(default)s]")
+    p.add_argument("--scenario", choices=sorted(SCENARIOS), default="mmmagic", help="[default: %(default)s]")
+    p.add_argument("--bs", type=int, choices=(2, 3, 4, 5), default=5,
+                   help="number of the paper's base stations [default: %(default)s]")
+    p.add_argument("--radio", choices=(*RANGE_MODELS, "signal"), default="quantized",
+                   help="gaussian/quantized: statistical range models; signal: PRS waveform through a multipath "
+                        "channel, noise and a ToA detector [default: %(default)s]")
+    p.add_argument("--detector", choices=sorted(DETECTORS), default="paper",
+                   help="ToA detector of --radio signal [default: %(default)s]")
+    p.add_argument("--option", action="append", default=[], metavar="KEY=VALUE",
+                   help="estimator option, repeatable (e.g. lag_s=2.0, robust=huber, policy=paper, gate_chi2=9, "
+                        "quantization_aware=true)")
+    p.add_argument("--seed", type=int, default=0, help="[default: %(default)s]")
+    p.add_argument("--json", default=None, metavar="PATH", help=f"write the {what}'s result as JSON")
+    p.add_argument("--rrd", default=None, metavar="PATH", help=f"write the {what} as a Rerun recording (.rrd)")
+
+
+def _ground_truth_argument(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--ground-truth", default=None, metavar="FILE",
+                   help="ground-truth file to use instead of the folder's (ASL csv or TUM txt)")
+
+
+def _replay_parser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("replay", help="replay a trajectory through IMU + ToA + an estimator and score it",
                        description="Replay a EuRoC sequence or a built-in trajectory: simulated or real IMU, "
                                    "simulated 5G ToA ranges, an estimator, ATE/RPE against ground truth.")
     p.add_argument("--sequence", default="builtin:lissajous",
                    help="EuRoC ASL folder (holding mav0/) or builtin:NAME "
                         "(hover, circle, figure8, lissajous) [default: %(default)s]")
-    p.add_argument("--ground-truth", default=None, metavar="FILE",
-                   help="ground-truth file to use instead of the folder's (ASL csv or TUM txt)")
+    _ground_truth_argument(p)
     p.add_argument("--imu", choices=("sim", "real"), default="sim",
                    help="sim: MuJoCo replay + IMU model; real: the dataset's IMU [default: %(default)s]")
     p.add_argument("--no-vibration", action="store_true", help="simulated IMU without rotor vibration")
-    p.add_argument("--scenario", choices=sorted(SCENARIOS), default="mmmagic", help="[default: %(default)s]")
-    p.add_argument("--bs", type=int, choices=(2, 3, 4, 5), default=5,
-                   help="number of the paper's base stations [default: %(default)s]")
-    p.add_argument("--radio", choices=(*RANGE_MODELS, "signal"), default="quantized",
-                   help="gaussian/quantized: statistical range models; signal: PRS waveform, multipath channel and "
-                        "receiver [default: %(default)s]")
-    p.add_argument("--detector", choices=sorted(DETECTORS), default="paper",
-                   help="ToA detector of --radio signal [default: %(default)s]")
     p.add_argument("--channel", default="model", metavar="model|FILE",
                    help="--radio signal channels: 'model' (generated, spatially consistent) or a stored-channel "
                         ".npz for this sequence and scenario [default: %(default)s]")
@@ -41,16 +56,10 @@ def _replay_parser(sub: argparse._SubParsersAction) -> None:
     snr.add_argument("--link-budget", action="store_true",
                      help="--radio signal SNR from the channel's path loss, 0 dBm, 7 dB noise figure")
     p.add_argument("--rate-hz", type=float, default=5.0, help="ToA rate [Hz] [default: %(default)s]")
-    p.add_argument("--estimator", default="eskf",
-                   help=f"one of {', '.join(estimator_names())} [default: %(default)s]")
-    p.add_argument("--option", action="append", default=[], metavar="KEY=VALUE",
-                   help="estimator option, repeatable (e.g. lag_s=2.0, robust=huber, policy=paper, gate_chi2=9)")
-    p.add_argument("--seed", type=int, default=0, help="[default: %(default)s]")
     p.add_argument("--duration-s", type=float, default=None, help="use only the first seconds of the run")
     p.add_argument("--rpe-delta", type=int, default=1, help="RPE delta [frames at 200 Hz] [default: %(default)s]")
-    p.add_argument("--json", default=None, metavar="PATH", help="write the summary as JSON")
     p.add_argument("--traj-out", default=None, metavar="PATH", help="write the estimate as a TUM file")
-    p.add_argument("--rrd", default=None, metavar="PATH", help="write the run as a Rerun recording (.rrd)")
+    _run_arguments(p, "run")
 
 
 def _run_replay(args: argparse.Namespace) -> int:
@@ -118,9 +127,6 @@ def _num(value: float | None, digits: int = 3) -> str:
 
 
 def _closed_loop_parser(sub: argparse._SubParsersAction, name: str) -> None:
-    from toa5g.estimators import estimator_names
-    from toa5g.radio import DETECTORS, RANGE_MODELS, SCENARIOS
-
     if name == "hover":
         p = sub.add_parser("hover", help="closed-loop hover: MuJoCo flight, IMU + ToA, estimator in the loop",
                            description="Hover at a target from a seeded random start; the geometric controller "
@@ -133,22 +139,9 @@ def _closed_loop_parser(sub: argparse._SubParsersAction, name: str) -> None:
         p.add_argument("--reference", default="builtin:lissajous",
                        help="builtin:NAME (hover, circle, figure8, lissajous) or a EuRoC ASL folder "
                             "[default: %(default)s]")
-        p.add_argument("--ground-truth", default=None, metavar="FILE",
-                       help="ground-truth file to use instead of the folder's (ASL csv or TUM txt)")
+        _ground_truth_argument(p)
         p.add_argument("--seconds", type=float, default=None, help="flight time [s] [default: the whole reference]")
-    p.add_argument("--estimator", default="eskf", help=f"one of {', '.join(estimator_names())} [default: %(default)s]")
-    p.add_argument("--scenario", choices=sorted(SCENARIOS), default="mmmagic", help="[default: %(default)s]")
-    p.add_argument("--bs", type=int, choices=(2, 3, 4, 5), default=5, help="[default: %(default)s]")
-    p.add_argument("--radio", choices=(*RANGE_MODELS, "signal"), default="quantized",
-                   help="gaussian/quantized: statistical range models; signal: PRS waveform through a multipath "
-                        "channel drawn per episode, then a detector [default: %(default)s]")
-    p.add_argument("--detector", choices=sorted(DETECTORS), default="paper",
-                   help="ToA detector of --radio signal [default: %(default)s]")
-    p.add_argument("--option", action="append", default=[], metavar="KEY=VALUE",
-                   help="estimator option, repeatable (e.g. quantization_aware=true, cov_block_s=0.04)")
-    p.add_argument("--seed", type=int, default=0, help="[default: %(default)s]")
-    p.add_argument("--json", default=None, metavar="PATH", help="write the result as JSON")
-    p.add_argument("--rrd", default=None, metavar="PATH", help="write the flight as a Rerun recording (.rrd)")
+    _run_arguments(p, "flight")
 
 
 def _run_closed_loop(args: argparse.Namespace) -> int:
