@@ -303,13 +303,10 @@ def _run_log(name: str, estimator_name: str, layout: BsLayout, truth: Kinematics
     for i, c in enumerate(cov[:n]):
         if c is not None:
             cov_p[i] = c[12:15, 12:15]
-    r_t = np.array([z.t for z in ranges])
-    r_p = np.array([z.p_WA for z in ranges]).reshape(-1, 3)
-    true_m = np.linalg.norm(motion.evaluate(r_t).p_WB - r_p, axis=1) if len(r_t) else np.zeros(0)
     return RunLog(name=name, estimator=estimator_name, bs_p=layout.p_WA, t=t, truth_p=truth.p_WB[:n],
-                  truth_q=truth.q_WB[:n], est_p=p, est_q=q, est_cov_p=cov_p, range_t=r_t,
+                  truth_q=truth.q_WB[:n], est_p=p, est_q=q, est_cov_p=cov_p, range_t=np.array([z.t for z in ranges]),
                   range_bs=np.array([z.bs_id for z in ranges], int), range_m=np.array([z.range for z in ranges]),
-                  range_sigma=np.array([z.sigma for z in ranges]), range_true_m=true_m,
+                  range_sigma=np.array([z.sigma for z in ranges]), range_true_m=true_ranges_m(ranges, motion),
                   range_gated=np.array(gated, bool), imu_t=imu.t, gyro=imu.w_WB_B, accel=imu.aproper_WB_B,
                   config=dataclasses.asdict(config),
                   recording_id="/".join(f"{k}={v}" for k, v in dataclasses.asdict(config).items() if k != "estimator"))
@@ -385,14 +382,20 @@ def nees_mean(t: np.ndarray, cov: list[np.ndarray | None], p_WB: np.ndarray, q_W
     return float(np.mean(np.einsum("ni,ni->n", err, np.linalg.solve(block, err[:, :, None])[:, :, 0])))
 
 
+def true_ranges_m(ranges: list[RangeMeasurement], motion: Motion) -> np.ndarray:
+    """(N,) the true distance from each range's BS to the trajectory at its time [m]."""
+    if not ranges:
+        return np.zeros(0)
+    t = np.array([z.t for z in ranges])
+    return np.linalg.norm(motion.evaluate(t).p_WB - np.array([z.p_WA for z in ranges]), axis=1)
+
+
 def range_error_stats(ranges: list[RangeMeasurement], motion: Motion) -> dict[str, Any]:
     """Range error (measured - true distance) per BS: mean, std, RMS [m] and the count beyond 3 sigma."""
     if not ranges:
         return {}
-    t = np.array([z.t for z in ranges])
     bs = np.array([z.bs_id for z in ranges])
-    p_wa = np.array([z.p_WA for z in ranges])
-    err = np.array([z.range for z in ranges]) - np.linalg.norm(motion.evaluate(t).p_WB - p_wa, axis=1)
+    err = np.array([z.range for z in ranges]) - true_ranges_m(ranges, motion)
     sigma = np.array([z.sigma for z in ranges])
     ids = np.unique(bs)
     return {
