@@ -133,7 +133,7 @@ def format_flights(rows: list[dict[str, Any]], title: str) -> str:
              "terminated | sim s / wall s |", "|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         settled = "–" if r["rms_pos_err_settled_m"] is None else f"{r['rms_pos_err_settled_m']:.3f}"
-        ate = "–" if r["ate_m"] is None else f"{r['ate_m']:.3f}"
+        ate_m = "–" if r["ate_m"] is None else f"{r['ate_m']:.3f}"
         lines.append(f"| {r['scenario']} | {r['estimator']} | {r['seed']} | {r['sim_s']:.1f} | {settled} | "
-                     f"{r['max_pos_err_m']:.3f} | {ate} | {r['reason'] or 'no'} | {r['sim_s'] / r['wall_s']:.1f} |")
+                     f"{r['max_pos_err_m']:.3f} | {ate_m} | {r['reason'] or 'no'} | {r['sim_s'] / r['wall_s']:.1f} |")
     return "\n".join(lines)
