@@ -146,7 +146,6 @@ class ToA5GHoverEnv(gym.Env):
         self.start_offset_m = np.broadcast_to(np.asarray(start_offset_m, float), (3,)).copy()
         if not np.all(self.start_offset_m >= 0):
             raise ValueError(f"start_offset_m must be >= 0 m (one number or x, y, z), got {start_offset_m!r}")
-        self.vibration = vibration
         if isinstance(imu, str | os.PathLike):
             from ._datasets import load_sensor_yaml
 
