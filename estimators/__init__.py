@@ -34,6 +34,7 @@ from ._so3 import (
     quat_to_rot_single,
     rot_to_quat,
 )
+from ._stationary import RestDetector
 
 
 def _eskf(initial: InitialState, config: EskfConfig | None = None, **fields: float) -> Eskf:
@@ -45,7 +46,8 @@ def _imu(initial: InitialState, config: EskfConfig | None = None, **fields: floa
 
 
 def _eskf_paper(initial: InitialState, config: EskfConfig | None = None, **fields: float) -> EskfPaper:
-    return EskfPaper(initial, config or EskfConfig(**{"joseph": False, "smoother": False, "gate_chi2": None, **fields}))
+    paper = {"joseph": False, "smoother": False, "gate_chi2": None, "zupt": False}
+    return EskfPaper(initial, config or EskfConfig(**{**paper, **fields}))
 
 
 register_estimator("eskf", _eskf)
@@ -96,6 +98,7 @@ __all__ = [
     "PositionBound",
     "QuantizedSites",
     "RelativePoseError",
+    "RestDetector",
     "StateEstimate",
     "TruthEstimator",
     "associate",

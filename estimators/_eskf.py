@@ -34,9 +34,12 @@ from ._messages import GroundTruth, ImuSample, InitialState, Message, StateEstim
 from ._quantized import QuantizedSites, cell_blur_m, cell_posterior, range_marginals
 from ._registry import check_time, checked_imu, usable_range
 from ._so3 import quat_conj, quat_log, quat_mul, quat_mul_exp_single, quat_to_rot_single, skew
+from ._stationary import RestDetector
 
 G_W = np.array([0.0, 0.0, -9.81])
 """Gravity in W [m/s²]."""
+
+_CHI2_3DOF_99 = 11.34  # 99 % point of χ² with 3 degrees of freedom
 
 TH, BG, V, BA, P = slice(0, 3), slice(3, 6), slice(6, 9), slice(9, 12), slice(12, 15)
 
@@ -111,6 +114,17 @@ class EskfConfig:
             (about 0.05 s per pass for 145 s of flight). Offline only: the online estimate is not touched;
             nothing to do with ``smoother=False``.
         ep_damping: fraction of the new site taken per pass (natural parameters), in (0, 1].
+        zupt: zero-velocity updates on the pad: at a range epoch where the IMU has been quiet for
+            ``zupt_window_s`` (accelerometer spread below ``zupt_accel_std_mps2`` and gyro spread below
+            ``zupt_gyro_std_radps``, see ``RestDetector``: rotors idle or off) and the estimated speed is below
+            ``zupt_max_speed_mps``, the velocity is updated with 0 ± ``zupt_sigma_mps`` per axis before the ranges
+            (the ESKF also skips it when its velocity is more than 3.4σ from 0: a χ² test at 99 %). Used by
+            ``eskf`` and by ``graph`` with its ``epochs`` policy (a velocity prior on the node, speed test only);
+            not by the paper's formulations. Off by default because a vibration-free synthetic IMU looks quiet
+            in smooth flight too (the datasheet-noise Lissajous flights of the tests get false updates at their
+            slow turning points); on real EuRoC data it helps (5 seeds, mmMAGIC 5 BS, smoothed ATE: V1_01
+            0.092 → 0.090, V1_03 0.087 → 0.077, V2_02 0.072 → 0.067 m), as in VIO tools that enable
+            zero-velocity updates for EuRoC.
         cov_block_s: propagate the covariance in blocks of this length [s] (one Φ per block, from the block's
             first attitude and its mean ω̂ and â; flushed before every range update) instead of at every IMU
             sample (0). The nominal state is still integrated per sample. ``estimate().cov`` is then the
@@ -135,6 +149,12 @@ class EskfConfig:
     ep_passes: int = 6
     ep_damping: float = 0.5
     cov_block_s: float = 0.0
+    zupt: bool = False
+    zupt_window_s: float = 0.5
+    zupt_accel_std_mps2: float = 0.6
+    zupt_gyro_std_radps: float = 0.04
+    zupt_sigma_mps: float = 0.01
+    zupt_max_speed_mps: float = 0.3
 
     def __post_init__(self) -> None:
         if not (np.isfinite(self.cov_block_s) and self.cov_block_s >= 0):
@@ -145,7 +165,7 @@ class EskfConfig:
             raise ValueError(f"EskfConfig.ep_damping must be in (0, 1], got {self.ep_damping!r}")
         for name, value in vars(self).items():
             if name in ("joseph", "relinearize", "smoother", "quantization_aware", "ep_passes", "ep_damping",
-                        "cov_block_s"):
+                        "cov_block_s", "zupt"):
                 continue
             if name == "gate_chi2":
                 if value is not None and not value > 0:
@@ -182,6 +202,9 @@ class Eskf:
         self._range_epoch: list[int] = []  # per fused range: its smoother epoch
         self._ranges: list[RangeMeasurement] = []  # per fused range (smoother records)
         self._block: list | None = None  # covariance block being accumulated: [R at its start, Σω̂Δt, ΣâΔt, ΣΔt]
+        self._rest = rest_detector(config)
+        self.n_zupt = 0  # zero-velocity updates applied
+        self._epoch_zupt: list[bool] = []  # per smoother epoch: whether it began with a zero-velocity update
 
     # -- protocol -----------------------------------------------------------------------------
     def process(self, message: Message) -> None:
@@ -191,6 +214,8 @@ class Eskf:
             w, a = checked_imu(message)
             self._propagate_to(message.t)
             self._imu = (w, a)
+            if self._rest is not None:
+                self._rest.add(message.t, w, a)
             if self.config.smoother:
                 self._ticks_t.append(self._t)
                 self._ticks_x.append(self._nominal())
@@ -202,11 +227,16 @@ class Eskf:
                 return
             self._propagate_to(message.t)
             self._flush_covariance()
-            if self._epoch_t != self._t:  # the first range of a new epoch
+            new_epoch = self._epoch_t != self._t  # the first range of a new epoch
+            if new_epoch:
                 self._epoch_t, self._epoch_p = self._t, self._p.copy()
             if self.config.smoother and (not self._epochs or self._epochs[-1][0] != self._t):
                 self._epochs.append([self._t, self._nominal(), self._P.copy(), None, None, self._phi_acc])
+                self._epoch_zupt.append(False)
                 self._phi_acc = np.eye(15)
+            if new_epoch and zupt_applies(self._rest, self._v, self.config) and self._update_zero_velocity():
+                if self.config.smoother:
+                    self._epoch_zupt[-1] = True
             self._update_range(message)
             if self.config.smoother:
                 self._epochs[-1][3:5] = [self._nominal(), self._P.copy()]
@@ -277,6 +307,7 @@ class Eskf:
         of_range = np.asarray(self._range_epoch)
         bounds = np.searchsorted(of_range, np.arange(n + 1))  # the ranges of epoch k: bounds[k]:bounds[k + 1]
         p_pred = np.array([e[1][12:15] for e in epochs])
+        v_pred = np.array([e[1][V] for e in epochs])
         update = [_boxminus(e[3], e[1]) for e in epochs]
         phi = [e[5] for e in epochs]
         q = [None] + [epochs[k][2] - phi[k] @ epochs[k - 1][4] @ phi[k].T for k in range(1, n)]
@@ -296,9 +327,15 @@ class Eskf:
                 u = diff / dist[:, None]
                 H = np.zeros((len(dist), 15))
                 H[:, P] = u
-                r_cov = np.diag(s_site[sel] ** 2)
+                innovation = z_site[sel] - dist - u @ (p_pred[k] + dm[P] - p_lin[k])
+                r_var = s_site[sel] ** 2
+                if self._epoch_zupt[k]:  # the zero-velocity rows: 0 − (v⁻ + δv)
+                    H = np.vstack([H, np.eye(15)[V]])
+                    innovation = np.r_[innovation, -(v_pred[k] + dm[V])]
+                    r_var = np.r_[r_var, np.full(3, self.config.zupt_sigma_mps ** 2)]
+                r_cov = np.diag(r_var)
                 gain = np.linalg.solve(H @ pm @ H.T + r_cov, H @ pm).T
-                dp = dm + gain @ (z_site[sel] - dist - u @ (p_pred[k] + dm[P] - p_lin[k]))
+                dp = dm + gain @ innovation
                 a = np.eye(15) - gain @ H
                 prior.append(dm), prior_cov.append(pm), post.append(dp)
                 post_cov.append(a @ pm @ a.T + gain @ r_cov @ gain.T)
@@ -393,6 +430,21 @@ class Eskf:
         self.n_updates += 1
         self._inject(K * r)
 
+    def _update_zero_velocity(self) -> bool:
+        """Update with v = 0 ± ``zupt_sigma_mps`` per axis (Joseph form), unless the filter's own velocity
+        rules rest out (χ² of v̂ above its 99 % point: moving, with a quiet IMU). Returns whether it updated."""
+        var = self.config.zupt_sigma_mps ** 2
+        S = self._P[V, V] + var * np.eye(3)
+        if float(self._v @ np.linalg.solve(S, self._v)) > _CHI2_3DOF_99:
+            return False
+        K = np.linalg.solve(S, self._P[V, :]).T  # P Hᵀ S⁻¹ with H = [0 0 I 0 0]
+        A = self._P - K @ self._P[V, :]  # (I − KH)P
+        self._P = A - A[:, V] @ K.T + var * (K @ K.T)
+        self._P = 0.5 * (self._P + self._P.T)
+        self.n_zupt += 1
+        self._inject(K @ -self._v)
+        return True
+
     def _apply_range_posterior(self, PH: np.ndarray, prior_var: float, prior_mean: float, mean: float,
                                var: float) -> None:
         """Update so the range's marginal becomes N(mean, var), the rest following linearly (x | r Gaussian)."""
@@ -409,6 +461,19 @@ class Eskf:
         self._v = self._v + dx[V]
         self._b_a = self._b_a + dx[BA]
         self._p = self._p + dx[P]
+
+
+def rest_detector(config: EskfConfig) -> RestDetector | None:
+    """The quiet-IMU detector of ``config`` (None when ``zupt`` is off)."""
+    if not config.zupt:
+        return None
+    return RestDetector(config.zupt_window_s, config.zupt_accel_std_mps2, config.zupt_gyro_std_radps)
+
+
+def zupt_applies(detector: RestDetector | None, v_W: np.ndarray, config: EskfConfig) -> bool:
+    """Whether a zero-velocity update is due now: a quiet IMU and an estimated speed below the limit."""
+    return (detector is not None and float(np.linalg.norm(v_W)) < config.zupt_max_speed_mps
+            and detector.at_rest())
 
 
 def _boxminus(x: np.ndarray, y: np.ndarray) -> np.ndarray:
@@ -436,7 +501,7 @@ class EskfPaper(Eskf):
     smoothed_trajectory = None  # the paper's filter has no smoother
 
     def __init__(self, initial: InitialState, config: EskfConfig | None = None) -> None:
-        super().__init__(initial, config or EskfConfig(joseph=False, gate_chi2=None, smoother=False))
+        super().__init__(initial, config or EskfConfig(joseph=False, gate_chi2=None, smoother=False, zupt=False))
         if self.config.gate_chi2 is not None:
             raise ValueError("the paper's ESKF has no gating; use gate_chi2=None (or the 'eskf' estimator)")
         self._pending: list[RangeMeasurement] = []

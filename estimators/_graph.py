@@ -26,7 +26,7 @@ import numpy as np
 
 from toa5g.radio import RangeMeasurement
 
-from ._eskf import G_W, EskfConfig
+from ._eskf import G_W, EskfConfig, rest_detector, zupt_applies
 from ._messages import ImuSample, InitialState, Message, StateEstimate
 from ._quantized import QuantizedSites, range_marginals
 from ._registry import check_time, checked_imu, usable_range
@@ -57,7 +57,8 @@ class GraphConfig:
             then the delayed one) or ``estimate_bs``.
         ep_damping: fraction of each new site taken per pass, in (0, 1].
         imu: noise densities and prior spread, shared with the ESKF (its ``quantization_noise_floor_m``
-            is the blur inside a cell).
+            is the blur inside a cell; its ``zupt`` settings put a zero-velocity prior on an ``epochs`` node
+            where the IMU shows the vehicle at rest).
     """
 
     policy: str = "epochs"
@@ -138,6 +139,8 @@ class FactorGraph:
         self._ranges: list[tuple[int, RangeMeasurement]] = []
         self._ep_nodes: tuple[int, list[tuple]] | None = None
         self.n_rejected = 0
+        self._rest = rest_detector(imu) if config.policy == "epochs" else None
+        self.n_zupt = 0  # nodes given a zero-velocity prior
         self.update_s: list[float] = []
         self._add_first_node(initial, bias)
 
@@ -152,6 +155,8 @@ class FactorGraph:
             self._advance(message.t)
             self._imu = (w, a)
             self._samples.append((float(message.t), w, a))
+            if self._rest is not None:
+                self._rest.add(message.t, w, a)
         elif isinstance(message, RangeMeasurement):
             if not usable_range(message):
                 self.n_rejected += 1
@@ -272,6 +277,10 @@ class FactorGraph:
         self._node_sample.append(len(self._samples))
         self._node_est.append((nav.pose(), np.array(nav.velocity()), bias))
         self._pim.resetIntegrationAndSetBias(bias)
+        if zupt_applies(self._rest, np.asarray(nav.velocity()), self.config.imu):
+            rest = g.noiseModel.Isotropic.Sigma(3, self.config.imu.zupt_sigma_mps)
+            self._add(g.PriorFactorVector(V(i), np.zeros(3), rest))
+            self.n_zupt += 1
 
     def _noise(self, sigma: float):
         g = self._gtsam

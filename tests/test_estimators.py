@@ -590,3 +590,75 @@ def test_linear_smoothing_of_the_expectation_propagation_reproduces_the_rts_with
     rms = [np.sqrt(np.mean(np.sum((p_pred + np.array(c)[:, 12:15] - truth) ** 2, axis=1)))
            for c in (to_pred_linear, to_pred_rts)]
     assert rms[0] == pytest.approx(rms[1], rel=0.1), rms
+
+
+def test_rest_detector_needs_a_full_quiet_window():
+    from toa5g.estimators import RestDetector
+
+    rng = np.random.default_rng(0)
+    det = RestDetector(0.5, 0.6, 0.04)
+    g = np.array([0.0, 0.0, 9.81])
+    for k in range(140):  # 0.7 s at 200 Hz on the pad: quiet once a full 0.5 s window is in
+        det.add(k * 0.005, rng.normal(0.08, 2e-3, 3), g + rng.normal(0, 0.05, 3))
+        assert det.at_rest() == (k * 0.005 >= 0.5)
+    for k in range(140, 160):  # 0.1 s of rotor vibration (1 m/s², 0.05 rad/s) is enough to leave rest
+        det.add(k * 0.005, rng.normal(0.08, 0.05, 3), g + rng.normal(0, 1.0, 3))
+    assert not det.at_rest()
+    with pytest.raises(ValueError, match="window_s"):
+        RestDetector(0.0, 0.6, 0.04)
+
+
+def test_rest_detector_flags_only_the_pad_phases_of_real_flights(sequences):
+    """On the real EuRoC IMU, quiet windows are on the pad (rotors idle or off), never in flight."""
+    from toa5g.env import load_euroc
+    from toa5g.estimators import RestDetector
+
+    for name, (folder, gt) in sequences.items():
+        seq = load_euroc(folder, gt)
+        imu, truth = seq.imu, seq.ground_truth
+        det = RestDetector(0.5, 0.6, 0.04)
+        flags = []
+        for t, w, a in zip(imu.t, imu.w_WB_B, imu.aproper_WB_B, strict=True):
+            det.add(t, w, a)
+            flags.append(det.at_rest())
+        flags = np.array(flags)
+        inside = (imu.t >= truth.t[0] + 0.5) & (imu.t <= truth.t[-1])
+        t = imu.t[inside & flags]
+        # the truth's displacement over each flagged window
+        moved = np.linalg.norm(np.array([np.interp(t, truth.t, truth.p_WB[:, i]) -
+                                         np.interp(t - 0.5, truth.t, truth.p_WB[:, i]) for i in range(3)]).T, axis=1)
+        assert moved.max() < 0.01, (name, moved.max())
+        duration = imu.t[-1] - imu.t[0]
+        assert flags[imu.t < imu.t[0] + 5].any() and flags[imu.t > imu.t[0] + duration - 5].any(), name
+        assert flags.mean() < 0.1, name
+
+
+def _static_stream(seconds: float = 10.0):
+    """A vehicle sitting still on the pad: quiet datasheet-noise IMU, quantized mmMAGIC ranges of 5 BS."""
+    rng = np.random.default_rng(3)
+    t = np.arange(0.0, seconds, 0.005)
+    p = np.array([0.5, 1.0, 1.0])
+    w = rng.normal(0, 2e-3, (len(t), 3))
+    a = np.array([0.0, 0.0, 9.81]) + rng.normal(0, 0.03, (len(t), 3))
+    t_toa = np.arange(0.0, seconds, 0.2)
+    ranges = simulate_ranges(t_toa, np.tile(p, (len(t_toa), 1)), BsLayout.paper(5), "mmmagic", RangeModel(), rng)
+    msgs = sorted([(s, 0, ImuSample(s, wi, ai)) for s, wi, ai in zip(t, w, a, strict=True)]
+                  + [(z.t, 2, z) for z in ranges], key=lambda x: x[:2])
+    # the prior believes the vehicle drifts at 0.14 m/s
+    return [m for _, _, m in msgs], InitialState(t=0.0, p_WB=p, q_WB=[1, 0, 0, 0], v_WB=[0.1, -0.1, 0.0]), p
+
+
+@pytest.mark.parametrize("name", ["eskf", "graph"])
+def test_zero_velocity_updates_hold_a_vehicle_at_rest(name):
+    msgs, initial, p_true = _static_stream()
+    out = {}
+    for zupt in (True, False):
+        est = make_estimator(name, initial, zupt=zupt, **_DATASHEET)
+        for m in msgs:
+            est.process(m)
+        s = est.estimate()
+        _, p_s, _ = est.smoothed_trajectory()
+        out[zupt] = (np.linalg.norm(s.v_WB), np.sqrt(np.mean(np.sum((p_s - p_true) ** 2, axis=1))), est.n_zupt)
+    assert out[True][2] >= 45 and out[False][2] == 0, out  # an update at each of the 50 epochs after the window
+    assert out[True][0] < 0.01 and out[True][0] < 0.3 * out[False][0], out  # online velocity pinned at 0
+    assert out[True][1] < out[False][1], out  # and the smoothed track stays closer to the pad
