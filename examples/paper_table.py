@@ -16,9 +16,12 @@ from __future__ import annotations
 
 import argparse
 import csv
+import itertools
 import json
 import os
 from pathlib import Path
+
+import numpy as np
 
 from toa5g.cli import parse_options
 from toa5g.env import ReplayConfig, run_replay
@@ -69,7 +72,8 @@ def main(argv: list[str] | None = None) -> list[dict]:
     parser.add_argument("--estimators", nargs="+", default=["eskf"], help="registered estimator names")
     parser.add_argument("--option", action="append", default=[], metavar="KEY=VALUE",
                         help="estimator option for every run (as toa5g replay --option)")
-    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--seeds", "--seed", nargs="+", type=int, default=[0],
+                        help="seeds to run; with several, a mean ± std table over them follows")
     parser.add_argument("--out", type=Path, default=REPO / "results" / "table.jsonl")
     parser.add_argument("--rrd-dir", type=Path, default=None,
                         help="also write each run as a Rerun recording there (one .rrd per run)")
@@ -97,16 +101,16 @@ def main(argv: list[str] | None = None) -> list[dict]:
                             args.quadriga / name / f"{get_scenario(scenario).channel_model}.npz")
                     for bs in args.bs:
                         for detector in detectors:
-                            for estimator in args.estimators:
+                            for estimator, seed in itertools.product(args.estimators, args.seeds):
                                 key = (name, imu, scenario, bs, args.radio, detector, channel, estimator, label,
-                                       args.seed)
+                                       seed)
                                 if key not in done:
                                     config = ReplayConfig(
                                         sequence=str(folder), ground_truth=_ground_truth(folder), imu=imu,
                                         scenario=scenario, bs=bs, radio=args.radio, detector=detector or "paper",
-                                        channel=channel or "model", estimator=estimator, seed=args.seed)
+                                        channel=channel or "model", estimator=estimator, seed=seed)
                                     parts = [name, imu, scenario, f"{bs}bs", args.radio, detector,
-                                             channel and args.channel, estimator, label, f"seed{args.seed}"]
+                                             channel and args.channel, estimator, label, f"seed{seed}"]
                                     rrd = None if args.rrd_dir is None else args.rrd_dir / (
                                         "_".join(str(k) for k in parts if k).replace(" ", "_") + ".rrd")
                                     done[key] = {**run_replay(config, estimator_options=options,
@@ -130,7 +134,26 @@ def main(argv: list[str] | None = None) -> list[dict]:
               f"{_f(p_eskf)} | {_f(p_graph)} | "
               f"{r['rmse_xyz_m'][2]:.3f} | {r['rpe_t_m']:.4f} | {_f(r.get('nees_mean'), 1)} | "
               f"{r.get('gated_ranges', '–')} |")
+    if len(args.seeds) > 1:
+        _seed_summary(rows)
     return rows
+
+
+def _seed_summary(rows: list[dict]) -> None:
+    """Mean ± standard deviation of the ATEs over the seeds of each configuration."""
+    groups: dict[tuple, list[dict]] = {}
+    for r in rows:
+        groups.setdefault((r["imu"], r["sequence"], r["scenario"], r["bs"], r["radio"], r.get("detector"),
+                           r["estimator"], r.get("options", "")), []).append(r)
+    print("\n| imu | sequence | scenario | BS | radio | estimator | seeds | ATE online | ATE smoothed |")
+    print("|---|---|---|---|---|---|---|---|---|")
+    for (imu, seq, scenario, bs, radio, detector, est, opts), group in groups.items():
+        cells = []
+        for field in ("ate_m", "ate_smoothed_m"):
+            values = np.array([g[field] for g in group if g.get(field) is not None], float)
+            cells.append(f"{values.mean():.3f} ± {values.std():.3f}" if values.size else "–")
+        print(f"| {imu} | {seq} | {scenario} | {bs} | {radio}{'/' + detector if detector else ''} | "
+              f"{est}{f' ({opts})' if opts else ''} | {len(group)} | {cells[0]} | {cells[1]} |")
 
 
 if __name__ == "__main__":

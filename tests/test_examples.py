@@ -5,6 +5,7 @@ from __future__ import annotations
 import importlib.util
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
@@ -47,6 +48,17 @@ def test_paper_table_example_with_the_signal_radio(tmp_path, euroc_dir, quadriga
     assert "signal/refined/quadriga" in capsys.readouterr().out
     (again,) = _load("paper_table").main(argv)  # a rerun reads the finished row back
     assert again == row and len((tmp_path / "e.jsonl").read_text().splitlines()) == 1
+
+
+def test_paper_table_example_over_seeds_with_options(tmp_path, euroc_dir, capsys):
+    argv = ["--euroc", str(euroc_dir), "--sequences", "V2_02_medium", "--imu", "real", "--scenarios", "mmmagic",
+            "--bs", "5", "--seeds", "0", "1", "--option", "zupt=true", "--out", str(tmp_path / "s.jsonl")]
+    rows = _load("paper_table").main(argv)
+    assert [r["seed"] for r in rows] == [0, 1] and all(r["options"] == "zupt=true" for r in rows)
+    assert rows[0]["ate_m"] != rows[1]["ate_m"]  # the seed reaches the radio
+    summary = capsys.readouterr().out.split("| seeds |")[1]
+    mean = np.mean([r["ate_smoothed_m"] for r in rows])
+    assert "| eskf (zupt=true) | 2 |" in summary and f"{mean:.3f} ± " in summary
 
 
 def test_hover_estimators_example(tmp_path, capsys):
