@@ -83,6 +83,7 @@ class EskfConfig:
     accelerometer residual below 10 Hz is 0.002-0.045 m/s²/√Hz on V1_03/V2_02, and
     ``accel_noise_density=0.03`` smooths 19 of the 24 real-IMU rows of the paper's grid (graph, quantized,
     seed 0) better, but loses V1_01 with 2-3 BS badly (2 BS: 4.4 vs 1.4 m), so it is not the default.
+    Together with ``zupt=True`` it gives the best 5-BS results on real EuRoC data (see the README).
 
     Args:
         gyro_noise_density: [rad/s/√Hz]. gyro_random_walk: [rad/s²/√Hz].
