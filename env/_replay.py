@@ -273,6 +273,7 @@ def run_replay(config: ReplayConfig = ReplayConfig(), estimator: Estimator | Non
         "nees_mean": nees_mean(est_t, est_cov, est_p, est_q, truth),
         "nis_mean": float(np.mean(estimator.nis)) if getattr(estimator, "nis", None) else None,
         "gated_ranges": getattr(estimator, "n_rejected", None),
+        "zero_velocity_updates": getattr(estimator, "n_zupt", None),
         "n_poses": len(i_est),
         "n_ranges": len(ranges),
         "range_sigma_m": range_sigma,

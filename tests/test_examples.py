@@ -56,6 +56,7 @@ def test_paper_table_example_over_seeds_with_options(tmp_path, euroc_dir, capsys
     rows = _load("paper_table").main(argv)
     assert [r["seed"] for r in rows] == [0, 1] and all(r["options"] == "zupt=true" for r in rows)
     assert rows[0]["ate_m"] != rows[1]["ate_m"]  # the seed reaches the radio
+    assert all(r["zero_velocity_updates"] > 0 for r in rows)  # the pad phases of the real flight are found
     summary = capsys.readouterr().out.split("| seeds |")[1]
     mean = np.mean([r["ate_smoothed_m"] for r in rows])
     assert "| eskf (zupt=true) | 2 |" in summary and f"{mean:.3f} ± " in summary

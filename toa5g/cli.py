@@ -118,7 +118,8 @@ def format_summary(s: dict) -> str:
         f"  smoothed ATE {_num(s['ate_smoothed_m'])} m | bound: filter {_num(s['bound_filter_m'])} m, smoother "
         f"{_num(s['bound_smooth_m'])} m | NEES {_num(s['nees_mean'], 1)} (6 if consistent), NIS "
         f"{_num(s['nis_mean'], 2)} (1) | gated ranges "
-        f"{s['gated_ranges'] if s['gated_ranges'] is not None else '–'}",
+        f"{s['gated_ranges'] if s['gated_ranges'] is not None else '–'}"
+        + (f" | zero-velocity updates {s['zero_velocity_updates']}" if s.get("zero_velocity_updates") else ""),
     ])
 
 
