@@ -1,6 +1,7 @@
 """The paper's results table on EuRoC: every scenario × 2..5 BS, our estimators next to the paper's rows.
 
     python examples/paper_table.py --euroc DIR [--imu real sim] [--estimators eskf graph] [--out results/table.jsonl]
+    python examples/paper_table.py --imu real --scenarios mmmagic --bs 5 --seeds 0 1 2 3 4 --option zupt=true
     python examples/paper_table.py --radio signal --detectors paper refined --channel quadriga \
         --scenarios mmmagic --bs 5 --out results/signal.jsonl
 
