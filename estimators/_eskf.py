@@ -228,16 +228,14 @@ class Eskf:
                 return
             self._propagate_to(message.t)
             self._flush_covariance()
-            new_epoch = self._epoch_t != self._t  # the first range of a new epoch
-            if new_epoch:
+            if self._epoch_t != self._t:  # the first range of a new epoch
                 self._epoch_t, self._epoch_p = self._t, self._p.copy()
-            if self.config.smoother and (not self._epochs or self._epochs[-1][0] != self._t):
-                self._epochs.append([self._t, self._nominal(), self._P.copy(), None, None, self._phi_acc])
-                self._epoch_zupt.append(False)
-                self._phi_acc = np.eye(15)
-            if new_epoch and zupt_applies(self._rest, self._v, self.config) and self._update_zero_velocity():
+                if self.config.smoother:  # the predicted state, before any update of the epoch
+                    self._epochs.append([self._t, self._nominal(), self._P.copy(), None, None, self._phi_acc])
+                    self._phi_acc = np.eye(15)
+                zupt = zupt_applies(self._rest, self._v, self.config) and self._update_zero_velocity()
                 if self.config.smoother:
-                    self._epoch_zupt[-1] = True
+                    self._epoch_zupt.append(zupt)
             self._update_range(message)
             if self.config.smoother:
                 self._epochs[-1][3:5] = [self._nominal(), self._P.copy()]
