@@ -18,12 +18,15 @@ Earth rotation is neglected (as in the paper).
 Offline, ``smoothed_trajectory()`` runs an error-state Rauch–Tung–Striebel pass over the range epochs
 (the filter records, per epoch, the predicted and updated state and covariance and the transition
 Φ since the previous epoch); the smoothed corrections between two epochs are blended linearly over
-the IMU ticks. ``EskfPaper`` keeps the paper's form (all ranges of an epoch in one vector update,
+the IMU ticks. Quantized ranges can instead be smoothed by expectation propagation (EP) on the same
+records, over the whole run (``ep_passes``) or, for the online estimate, over a causal window
+(``ep_window_s``). ``EskfPaper`` keeps the paper's form (all ranges of an epoch in one vector update,
 P ← (I − KH)P, no gating) for comparison.
 """
 
 from __future__ import annotations
 
+import bisect
 from dataclasses import dataclass
 
 import numpy as np
@@ -115,6 +118,16 @@ class EskfConfig:
             (about 0.05 s per pass for 145 s of flight). Offline only: the online estimate is not touched;
             nothing to do with ``smoother=False``.
         ep_damping: fraction of the new site taken per pass (natural parameters), in (0, 1].
+        ep_window_s: causal EP for the ONLINE estimate (0: off). When a range epoch is complete (at the next
+            message of a later time), ``ep_window_passes`` EP passes run over the epochs of the last
+            ``ep_window_s`` seconds, starting from the sites the filter's own updates implied (kept from one
+            window to the next), and the newest epoch takes the window's state and covariance. A range fused
+            when the prior was wide gets its cell re-read under the later, sharper data, and that reaches the
+            newest state through the IMU. Uses only past data. With ``quantization_aware`` on real EuRoC
+            (mmMAGIC, 5 BS, 5 seeds) 2 s lowers the online ATE from 0.219 / 0.174 / 0.168 to 0.195 / 0.158 /
+            0.157 m (V1_01 / V1_03 / V2_02), for about 3 ms per epoch; longer windows gave no more. Needs
+            ``smoother=True`` (it solves on the smoother's records).
+        ep_window_passes: EP passes per window (0: only re-solve the filter's updates), an int >= 0.
         zupt: zero-velocity updates on the pad: at a range epoch where the IMU has been quiet for
             ``zupt_window_s`` (accelerometer spread below ``zupt_accel_std_mps2`` and gyro spread below
             ``zupt_gyro_std_radps``, see ``RestDetector``: rotors idle or off) and the estimated speed is below
@@ -149,6 +162,8 @@ class EskfConfig:
     quantization_noise_floor_m: float = 0.005
     ep_passes: int = 6
     ep_damping: float = 0.5
+    ep_window_s: float = 0.0
+    ep_window_passes: int = 2
     cov_block_s: float = 0.0
     zupt: bool = False
     zupt_window_s: float = 0.5
@@ -164,9 +179,16 @@ class EskfConfig:
             raise ValueError(f"EskfConfig.ep_passes must be an int >= 0, got {self.ep_passes!r}")
         if not 0.0 < self.ep_damping <= 1.0:
             raise ValueError(f"EskfConfig.ep_damping must be in (0, 1], got {self.ep_damping!r}")
+        if not (np.isfinite(self.ep_window_s) and self.ep_window_s >= 0):
+            raise ValueError(f"EskfConfig.ep_window_s must be a finite number >= 0 s, got {self.ep_window_s!r}")
+        if not (isinstance(self.ep_window_passes, int) and self.ep_window_passes >= 0):
+            raise ValueError(f"EskfConfig.ep_window_passes must be an int >= 0, got {self.ep_window_passes!r}")
+        if self.ep_window_s > 0 and not self.smoother:
+            raise ValueError("EskfConfig.ep_window_s > 0 needs smoother=True: the window is solved on the "
+                             "smoother's records")
         for name, value in vars(self).items():
             if name in ("joseph", "relinearize", "smoother", "quantization_aware", "ep_passes", "ep_damping",
-                        "cov_block_s", "zupt"):
+                        "ep_window_s", "ep_window_passes", "cov_block_s", "zupt"):
                 continue
             if name == "gate_chi2":
                 if value is not None and not value > 0:
@@ -202,6 +224,9 @@ class Eskf:
         self._epoch_t, self._epoch_p = float("nan"), self._p.copy()  # linearization point of the epoch
         self._range_epoch: list[int] = []  # per fused range: its smoother epoch
         self._ranges: list[RangeMeasurement] = []  # per fused range (smoother records)
+        self._site_lam: list[float] = []  # per fused range: its EP site (precision, precision·range), ...
+        self._site_nu: list[float] = []  # ... first the one its own filter update implied
+        self._window_due = False  # an epoch was updated and its window (``ep_window_s``) not solved yet
         self._block: list | None = None  # covariance block being accumulated: [R at its start, Σω̂Δt, ΣâΔt, ΣΔt]
         self._rest = rest_detector(config)
         self.n_zupt = 0  # zero-velocity updates applied
@@ -210,6 +235,9 @@ class Eskf:
     # -- protocol -----------------------------------------------------------------------------
     def process(self, message: Message) -> None:
         """Propagate with an IMU sample or update with a range; other messages are ignored."""
+        if self._window_due and message.t > self._epoch_t:
+            self._window_due = False
+            self._solve_window()
         if isinstance(message, ImuSample):
             check_time(self._t, message.t, "IMU sample")
             w, a = checked_imu(message)
@@ -236,11 +264,15 @@ class Eskf:
                 zupt = zupt_applies(self._rest, self._v, self.config) and self._update_zero_velocity()
                 if self.config.smoother:
                     self._epoch_zupt.append(zupt)
-            self._update_range(message)
+            site = self._update_range(message)
             if self.config.smoother:
                 self._epochs[-1][3:5] = [self._nominal(), self._P.copy()]
+            if self.config.smoother and site is not None:  # a fused range (not gated)
                 self._range_epoch.append(len(self._epochs) - 1)
                 self._ranges.append(message)
+                self._site_lam.append(site[0])
+                self._site_nu.append(site[1])
+                self._window_due = self.config.ep_window_s > 0
 
     def estimate(self) -> StateEstimate:
         """The current state and its error covariance (copies)."""
@@ -292,26 +324,52 @@ class Eskf:
         return to_post, to_pred
 
     def _expectation_propagation(self) -> tuple[list, list]:
-        """EP over the quantized ranges (``EskfConfig.ep_passes``) on the filter's own linearization.
+        """EP over the quantized ranges (``EskfConfig.ep_passes``) of the whole run; returns
+        (x_s ⊖ x⁺, x_s ⊖ x⁻) per epoch, as ``_rts``. The sites start from those of the filter's updates."""
+        smooth, _, update = self._ep_solve(0, self.config.ep_passes, keep_sites=False)
+        return [s - d for s, d in zip(smooth, update, strict=True)], smooth
+
+    def _solve_window(self) -> None:
+        """The causal window of ``EskfConfig.ep_window_s``: EP over the epochs of the last ``ep_window_s``
+        (their sites kept from window to window), then the newest epoch takes the window's state and
+        covariance, so the online estimate is the filtered marginal of the refined window."""
+        k0 = len(self._epochs) - 1
+        t_from = self._epochs[-1][0] - self.config.ep_window_s
+        while k0 > 0 and self._epochs[k0 - 1][0] >= t_from:
+            k0 -= 1
+        smooth, cov, _ = self._ep_solve(k0, self.config.ep_window_passes, keep_sites=True)
+        x = _boxplus(self._epochs[-1][1], smooth[-1])
+        self._b_g, self._v, self._b_a, self._p, self._q = x[BG], x[V], x[BA], x[P], x[15:19]
+        self._R = quat_to_rot_single(self._q)
+        self._P = 0.5 * (cov[-1] + cov[-1].T)
+        self._epochs[-1][3:5] = [self._nominal(), self._P.copy()]
+
+    def _ep_solve(self, k0: int, passes: int, keep_sites: bool) -> tuple[list, list, list]:
+        """EP over the quantized ranges of epochs k0… on the filter's own linearization, from the predicted
+        state and covariance of epoch k0 (the recorded filter: nothing after it is used before it).
 
         The recorded epochs give the error-state model between them: δ⁻ₖ = Φₖ(δ⁺ₖ₋₁ − dₖ₋₁) + wₖ, with δ
         relative to the filter's predicted state x⁻ₖ, dₖ = x⁺ₖ ⊖ x⁻ₖ its own update and Qₖ = P⁻ₖ − ΦₖP⁺ₖ₋₁Φₖᵀ.
         Each pass runs a linear Kalman filter (ranges relinearized at the last pass's smoothed positions)
-        and the RTS on it with the current sites, then moves the sites; the IMU is not integrated again.
-        Returns (x_s ⊖ x⁺, x_s ⊖ x⁻) per epoch, as ``_rts``.
+        and the RTS on it with the current sites, then moves the sites (stored with ``keep_sites``); the IMU is not
+        integrated again. Returns per epoch from k0: the smoothed δ, its covariance and dₖ.
         """
-        epochs, n = self._epochs, len(self._epochs)
-        sites = QuantizedSites(self._ranges, self.config.quantization_noise_floor_m, self.config.ep_damping)
-        p_wa = np.array([z.p_WA for z in self._ranges])
-        of_range = np.asarray(self._range_epoch)
+        epochs, n = self._epochs[k0:], len(self._epochs) - k0
+        b0 = bisect.bisect_left(self._range_epoch, k0)
+        ranges = self._ranges[b0:]
+        sites = QuantizedSites(ranges, self.config.quantization_noise_floor_m, self.config.ep_damping,
+                               start=(self._site_lam[b0:], self._site_nu[b0:]))
+        p_wa = np.array([z.p_WA for z in ranges]).reshape(-1, 3)
+        of_range = np.asarray(self._range_epoch[b0:], int) - k0
         bounds = np.searchsorted(of_range, np.arange(n + 1))  # the ranges of epoch k: bounds[k]:bounds[k + 1]
+        zupt = self._epoch_zupt[k0:]
         p_pred = np.array([e[1][12:15] for e in epochs])
         v_pred = np.array([e[1][V] for e in epochs])
         update = [_boxminus(e[3], e[1]) for e in epochs]
         phi = [e[5] for e in epochs]
         q = [None] + [epochs[k][2] - phi[k] @ epochs[k - 1][4] @ phi[k].T for k in range(1, n)]
         p_lin = np.array([e[3][12:15] for e in epochs])
-        for it in range(self.config.ep_passes + 1):
+        for it in range(passes + 1):
             z_site, s_site = sites.measurements()
             prior, prior_cov, post, post_cov = [], [], [], []
             for k in range(n):
@@ -328,16 +386,18 @@ class Eskf:
                 H[:, P] = u
                 innovation = z_site[sel] - dist - u @ (p_pred[k] + dm[P] - p_lin[k])
                 r_var = s_site[sel] ** 2
-                if self._epoch_zupt[k]:  # the zero-velocity rows: 0 − (v⁻ + δv)
+                if zupt[k]:  # the zero-velocity rows: 0 − (v⁻ + δv)
                     H = np.vstack([H, np.eye(15)[V]])
                     innovation = np.r_[innovation, -(v_pred[k] + dm[V])]
                     r_var = np.r_[r_var, np.full(3, self.config.zupt_sigma_mps ** 2)]
-                r_cov = np.diag(r_var)
-                gain = np.linalg.solve(H @ pm @ H.T + r_cov, H @ pm).T
-                dp = dm + gain @ innovation
-                a = np.eye(15) - gain @ H
-                prior.append(dm), prior_cov.append(pm), post.append(dp)
-                post_cov.append(a @ pm @ a.T + gain @ r_cov @ gain.T)
+                if len(r_var):
+                    r_cov = np.diag(r_var)
+                    gain = np.linalg.solve(H @ pm @ H.T + r_cov, H @ pm).T
+                    a = np.eye(15) - gain @ H
+                    dp, pp = dm + gain @ innovation, a @ pm @ a.T + gain @ r_cov @ gain.T
+                else:  # every range of the epoch was gated
+                    dp, pp = dm, pm
+                prior.append(dm), prior_cov.append(pm), post.append(dp), post_cov.append(pp)
             smooth, smooth_cov = [None] * n, [None] * n
             smooth[-1], smooth_cov[-1] = post[-1], post_cov[-1]
             for k in range(n - 2, -1, -1):
@@ -345,9 +405,11 @@ class Eskf:
                 smooth[k] = post[k] + c @ (smooth[k + 1] - prior[k + 1])
                 smooth_cov[k] = post_cov[k] + c @ (smooth_cov[k + 1] - prior_cov[k + 1]) @ c.T
             p_lin = p_pred + np.array(smooth)[:, P]
-            if it < self.config.ep_passes:
+            if it < passes:
                 sites.update(*range_marginals(p_lin[of_range], np.array(smooth_cov)[of_range][:, P, P], p_wa))
-        return [smooth[k] - update[k] for k in range(n)], smooth
+        if keep_sites:
+            self._site_lam[b0:], self._site_nu[b0:] = sites.lam.tolist(), sites.nu.tolist()
+        return smooth, smooth_cov, update
 
     # -- internals ----------------------------------------------------------------------------
     def _nominal(self) -> np.ndarray:
@@ -393,12 +455,14 @@ class Eskf:
         if block is not None and block[3] > 0:
             self._propagate_covariance(block[0], block[1] / block[3], block[2] / block[3], block[3])
 
-    def _update_range(self, z: RangeMeasurement) -> None:
+    def _update_range(self, z: RangeMeasurement) -> tuple[float, float] | None:
+        """Fuse one range; returns the EP site its update amounts to, (precision, precision·range) in range
+        space, or None when it was not fused (gated, or the UE on the antenna)."""
         p_lin = self._p if self.config.relinearize else self._epoch_p
         diff = p_lin - z.p_WA
         d = float(np.linalg.norm(diff))
         if d < 1e-6:
-            return  # the UE sits on the antenna: no direction, no information
+            return None  # the UE sits on the antenna: no direction, no information
         u = diff / d  # H[P] = uᵀ
         if not self.config.relinearize:
             d += float(u @ (self._p - p_lin))  # h(x⁻) + H (x − x⁻): the linearization of the epoch
@@ -411,13 +475,18 @@ class Eskf:
         self.nis.append(r * r / S)
         if self.config.gate_chi2 is not None and r * r / S > self.config.gate_chi2:
             self.n_rejected += 1
-            return
+            return None
         if self.config.quantization_aware and z.quantization_m > 0:
-            moments = cell_posterior(d, S - z.sigma ** 2, z.range, z.quantization_m,
+            prior_var = S - z.sigma ** 2
+            moments = cell_posterior(d, prior_var, z.range, z.quantization_m,
                                      cell_blur_m(z, self.config.quantization_noise_floor_m))
             if moments is not None:
-                self._apply_range_posterior(PH, S - z.sigma ** 2, d, *moments)
-                return
+                self._apply_range_posterior(PH, prior_var, d, *moments)
+                mean, var = moments
+                lam = 1.0 / var - 1.0 / prior_var
+                if lam < 1e-6:  # the cell told (almost) nothing: a site of 1 km sigma at the cell centre
+                    return 1e-6, 1e-6 * z.range
+                return lam, mean / var - d / prior_var
         K = PH / S
         if self.config.joseph:  # (I − KH)P(I − KH)ᵀ + K R Kᵀ, with H = [0 … uᵀ]
             A = self._P - np.outer(K, PH)  # (I − KH)P
@@ -428,6 +497,7 @@ class Eskf:
         self._P = 0.5 * (self._P + self._P.T)
         self.n_updates += 1
         self._inject(K * r)
+        return 1.0 / z.sigma ** 2, z.range / z.sigma ** 2
 
     def _update_zero_velocity(self) -> bool:
         """Update with v = 0 ± ``zupt_sigma_mps`` per axis (Joseph form), unless the filter's own velocity

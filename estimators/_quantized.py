@@ -58,17 +58,22 @@ def range_marginals(p_W: np.ndarray, cov_p: np.ndarray, p_wa: np.ndarray) -> tup
 class QuantizedSites:
     """Gaussian EP sites for a run's ranges; non-quantized ranges keep their own Gaussian.
 
-    Start: every site is the range itself with its sigma (the plain Gaussian smoother). ``update`` takes
+    Start: every site is the range itself with its sigma (the plain Gaussian smoother), or the natural
+    parameters (precision, precision·range) given as ``start``. ``update`` takes
     the smoothed marginal N(mean, var) of every range under the current sites and moves each quantized
     site towards cavity-times-cell moment matching, damped by ``damping`` in natural parameters.
     """
 
-    def __init__(self, ranges: Sequence[RangeMeasurement], floor_m: float, damping: float) -> None:
+    def __init__(self, ranges: Sequence[RangeMeasurement], floor_m: float, damping: float,
+                 start: tuple[np.ndarray, np.ndarray] | None = None) -> None:
         self.z = np.array([m.range for m in ranges], float)
         self.cell = np.array([m.quantization_m for m in ranges], float)
         self.blur = np.array([cell_blur_m(m, floor_m) for m in ranges])
-        sig2 = np.array([m.sigma ** 2 for m in ranges], float)
-        self.lam, self.nu = 1.0 / sig2, self.z / sig2  # natural parameters (precision, precision·mean)
+        if start is None:
+            sig2 = np.array([m.sigma ** 2 for m in ranges], float)
+            start = 1.0 / sig2, self.z / sig2
+        # natural parameters (precision, precision·mean)
+        self.lam, self.nu = np.array(start[0], float), np.array(start[1], float)
         self.damping = damping
 
     def measurements(self) -> tuple[np.ndarray, np.ndarray]:

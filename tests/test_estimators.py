@@ -452,6 +452,24 @@ def test_quantization_aware_update_beats_the_gaussian_one_on_quantized_ranges():
     assert not EskfConfig().quantization_aware  # opt-in: it can diverge with weak geometry (see its docstring)
 
 
+def test_causal_ep_window_sharpens_the_online_estimate_on_quantized_ranges():
+    msgs, initial, kin = _quantized_stream(40.0)
+
+    def online(**options):
+        return _run(Eskf(initial, EskfConfig(quantization_aware=True, **_DATASHEET, **options)), msgs)
+
+    plain, window = online(), online(ep_window_s=2.0)
+    assert _rms(window, kin) < 0.97 * _rms(plain, kin), (_rms(window, kin), _rms(plain, kin))
+    # causal: the track up to the middle of the stream is the same when the stream ends there
+    half = len(msgs) // 2
+    head = _run(Eskf(initial, EskfConfig(quantization_aware=True, ep_window_s=2.0, **_DATASHEET)), msgs[:half])
+    assert np.array_equal(head, window[:len(head)])
+    # no EP pass: the window re-solves the filter's own updates (their sites), up to the relinearization
+    assert np.abs(online(ep_window_s=2.0, ep_window_passes=0) - plain).max() < 0.02
+    with pytest.raises(ValueError, match="smoother=True"):
+        EskfConfig(ep_window_s=2.0, smoother=False)
+
+
 def test_expectation_propagation_sites_match_the_cell_posterior_in_one_undamped_pass():
     from toa5g.estimators import QuantizedSites
     from toa5g.estimators._quantized import cell_posterior
