@@ -70,14 +70,16 @@ def main() -> None:
     print(f"\n{'estimator':30s} {'predict µs':>11s} {'(mean)':>7s} {'update µs (5 ranges)':>21s} "
           f"{'predict + update µs':>20s} {'paper cycle µs':>15s}")
     for label, name, options in (("eskf", "eskf", {}), ("eskf-paper", "eskf-paper", {}),
-                                 ("eskf, 40 ms covariance blocks", "eskf", {"cov_block_s": 0.04})):
+                                 ("eskf, 40 ms covariance blocks", "eskf", {"cov_block_s": 0.04}),
+                                 ("eskf, cells + 2 s EP window", "eskf",
+                                  {"quantization_aware": True, "ep_window_s": 2.0})):
         t = timed_run(name, msgs, initial, **options)
         pred, upd = np.median(t["predict"]) * 1e6, np.median(t["epoch"]) * 1e6
         print(f"{label:30s} {pred:11.1f} {np.mean(t['predict']) * 1e6:7.1f} {upd:21.1f} {pred + upd:20.1f} "
               f"{PAPER_ESKF_MS * 1e3:15.0f}")
     print(f"\n{'graph':24s} {'solve ms median':>16s} {'p95 ms':>8s} {'solves':>7s} {'paper ms':>9s}")
     for label, options in (("iSAM2, nodes at epochs", {}), ("iSAM2, paper policy", {"policy": "paper"}),
-                           ("fixed-lag 2 s", {"lag_s": 2.0})):
+                           ("fixed-lag 2 s", {"lag_s": 2.0}), ("iSAM2, cell likelihood", {"quantization_aware": True})):
         s = timed_run("graph", msgs, initial, **options)["solve"]
         print(f"{label:24s} {np.median(s) * 1e3:16.3f} {np.percentile(s, 95) * 1e3:8.3f} {len(s):7d} "
               f"{PAPER_GRAPH_MS:9.2f}")

@@ -105,10 +105,13 @@ class EskfConfig:
         quantization_aware: for a range with ``quantization_m`` > 0, use its real likelihood (the true
             range lies in the cell range ± quantization_m/2, blurred by the remaining noise) instead of a
             Gaussian of ``sigma``: the posterior moments of the range are matched exactly and applied as a
-            linear-Gaussian update. Off by default: it sharpens good runs (mmMAGIC, 4-5 BS: online ATE
-            −20 to −35 %) but each cell-edge crossing becomes a mm-level measurement, so with 2-3 BS or
-            the 2.44 m industrial cells an imperfect IMU model makes it worse than the Gaussian update
-            (V1_01 industrial, 5 BS: 4.0 vs 1.8 m), and together with a gate it can diverge.
+            linear-Gaussian update (the ``graph`` uses it too, see ``GraphConfig.imu``). Off by default:
+            each cell-edge crossing becomes a mm-level measurement, which an imperfect IMU model cannot
+            always carry. On the real-IMU grid of the paper (seed 0), with ``zupt`` and ``ep_window_s=2``,
+            its online ATE is lower than the Gaussian update's on 17 of the 18 rows with 3-5 BS (mmMAGIC
+            5 BS: 0.19 / 0.17 / 0.16 vs 0.33 / 0.27 / 0.26 m; industrial 5 BS: 0.96 / 0.84 / 0.75 vs
+            1.83 / 1.75 / 1.87 m) but higher on all 6 rows with 2 BS (V1_01 mmMAGIC: 6.5 vs 4.2 m);
+            together with a gate it can diverge.
         quantization_noise_floor_m: lower bound on that remaining noise (the receiver's thermal/multipath
             jitter inside the cell) [m].
         ep_passes: expectation-propagation passes of ``smoothed_trajectory()`` over the ranges that declare

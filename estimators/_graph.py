@@ -28,7 +28,7 @@ from toa5g.radio import RangeMeasurement
 
 from ._eskf import G_W, EskfConfig, rest_detector, zupt_applies
 from ._messages import ImuSample, InitialState, Message, StateEstimate
-from ._quantized import QuantizedSites, range_marginals
+from ._quantized import QuantizedSites, cell_blur_m, cell_posterior, range_marginals
 from ._registry import check_time, checked_imu, usable_range
 from ._so3 import quat_mul_exp_single, quat_to_rot_single, rot_to_quat
 
@@ -58,7 +58,11 @@ class GraphConfig:
         ep_damping: fraction of each new site taken per pass, in (0, 1].
         imu: noise densities and prior spread, shared with the ESKF (its ``quantization_noise_floor_m``
             is the blur inside a cell; its ``zupt`` settings put a zero-velocity prior on an ``epochs`` node
-            where the IMU shows the vehicle at rest).
+            where the IMU shows the vehicle at rest). Its ``quantization_aware`` fuses each quantized range
+            online with its cell likelihood, as the ESKF does: the node is first solved without its quantized
+            ranges, then each of them, in turn, becomes the Gaussian site that moves the node's position
+            marginal to its posterior under the cell (moment matching), and the sites are added as range
+            factors (two iSAM2 updates and one marginal covariance per epoch).
     """
 
     policy: str = "epochs"
@@ -91,6 +95,9 @@ class GraphConfig:
             raise ValueError(f"GraphConfig.ep_damping must be in (0, 1], got {self.ep_damping!r}")
         if self.lag_s is not None and not self.lag_s > 0:
             raise ValueError(f"lag_s must be > 0 s or None, got {self.lag_s!r}")
+        if self.imu.quantization_aware and (self.policy != "epochs" or self.estimate_bs):
+            raise ValueError("imu.quantization_aware needs the unary range factors of policy='epochs' with "
+                             f"estimate_bs=False, got policy={self.policy!r}, estimate_bs={self.estimate_bs!r}")
 
 
 class FactorGraph:
@@ -137,6 +144,7 @@ class FactorGraph:
         self._ep = bool(config.ep_passes) and config.lag_s is None and not config.estimate_bs
         self._static = gtsam.NonlinearFactorGraph()
         self._ranges: list[tuple[int, RangeMeasurement]] = []
+        self._cells: list[tuple[int, RangeMeasurement]] = []  # quantized ranges of the open epoch (online sites)
         self._ep_nodes: tuple[int, list[tuple]] | None = None
         self.n_rejected = 0
         self._rest = rest_detector(imu) if config.policy == "epochs" else None
@@ -324,9 +332,12 @@ class FactorGraph:
             self._values.insert(C(i), 0.0)
             self._stamps[C(i)] = self._node_t[i]
             self._clocks.add(i)
-        self._graph.add(self._range_factor(i, z, z.range, self._noise(z.sigma)))
         if self._ep:
             self._ranges.append((i, z))
+        if self.config.imu.quantization_aware and z.quantization_m > 0:
+            self._cells.append((i, z))  # fused at the solve, as a site
+            return
+        self._graph.add(self._range_factor(i, z, z.range, self._noise(z.sigma)))
 
     def _range_factor(self, i: int, z: RangeMeasurement, value: float, noise):
         """The factor of range ``value`` from node ``i`` to the BS of ``z`` (a landmark or a fixed point)."""
@@ -377,20 +388,14 @@ class FactorGraph:
                 for i in range(len(self._node_t))]
 
     def _solve(self) -> None:
-        g = self._gtsam
         from gtsam.symbol_shorthand import X
 
         start = time.perf_counter()
-        if self.config.lag_s is None:
-            self._solver.update(self._graph, self._values)
-        else:
-            stamps = g.FixedLagSmootherKeyTimestampMap()
-            for key, t in self._stamps.items():
-                stamps.insert((key, t))
-            self._solver.update(self._graph, self._values, stamps)
+        self._update_solver()
+        if self._cells:
+            self._graph = self._cell_sites()
+            self._update_solver()
         self.update_s.append(time.perf_counter() - start)
-        self._graph = g.NonlinearFactorGraph()
-        self._values = g.Values()
         t_newest = self._node_t[-1]
         lag = self.config.lag_s
         if lag is None:
@@ -414,6 +419,50 @@ class FactorGraph:
             idx = np.r_[0:3, 12:15]
             cov[np.ix_(idx, idx)] = block
             self._newest_cov = cov
+
+    def _update_solver(self) -> None:
+        """Hand the pending factors and values to iSAM2 (or the fixed-lag smoother) and clear them."""
+        g = self._gtsam
+        if self.config.lag_s is None:
+            self._solver.update(self._graph, self._values)
+        else:
+            stamps = g.FixedLagSmootherKeyTimestampMap()
+            for key, t in self._stamps.items():
+                stamps.insert((key, t))
+            self._solver.update(self._graph, self._values, stamps)
+        self._graph = g.NonlinearFactorGraph()
+        self._values = g.Values()
+
+    def _cell_sites(self):
+        """Range factors for the open epoch's quantized ranges: sequential moment matching on the position
+        marginal of their node as solved without them (``imu.quantization_aware``)."""
+        from gtsam.symbol_shorthand import X
+
+        cells, self._cells = self._cells, []
+        i = cells[0][0]
+        pose = self._solver.calculateEstimatePose3(X(i))
+        rot = pose.rotation().matrix()
+        p = np.array(pose.translation())
+        cov = rot @ self._solver.marginalCovariance(X(i))[3:, 3:] @ rot.T  # δp_W = R δt_B
+        floor = self.config.imu.quantization_noise_floor_m
+        graph = self._gtsam.NonlinearFactorGraph()
+        for _, z in cells:
+            diff = p - z.p_WA
+            d = float(np.linalg.norm(diff))
+            u = diff / max(d, 1e-9)
+            prior_var = float(u @ cov @ u)
+            moments = cell_posterior(d, prior_var, z.range, z.quantization_m, cell_blur_m(z, floor))
+            if moments is None:  # the cell is implausible under the prior: the plain Gaussian range
+                lam, value = 1.0 / z.sigma ** 2, z.range
+            else:
+                mean, var = moments
+                lam = max(1.0 / var - 1.0 / prior_var, 1e-6)
+                value = (mean / var - d / prior_var) / lam if lam > 1e-6 else z.range
+            graph.add(self._range_factor(i, z, value, self._noise(1.0 / math.sqrt(lam))))
+            gain = cov @ u / (prior_var + 1.0 / lam)  # the position marginal after this site
+            p = p + gain * (value - d)
+            cov = cov - np.outer(gain, u @ cov)
+        return graph
 
     def _landmark_keys(self):
         from gtsam.symbol_shorthand import L

@@ -443,13 +443,17 @@ def _quantized_stream(seconds: float):
 _DATASHEET = dict(accel_noise_density=2e-3, gyro_noise_density=1.7e-4)
 
 
-def test_quantization_aware_update_beats_the_gaussian_one_on_quantized_ranges():
+@pytest.mark.parametrize("name", ["eskf", "graph"])
+def test_quantization_aware_update_beats_the_gaussian_one_on_quantized_ranges(name):
     msgs, initial, kin = _quantized_stream(40.0)
     out = {}
     for aware in (True, False):
-        out[aware] = _rms(_run(Eskf(initial, EskfConfig(quantization_aware=aware, **_DATASHEET)), msgs), kin)
+        out[aware] = _rms(_run(make_estimator(name, initial, quantization_aware=aware, **_DATASHEET), msgs), kin)
     assert out[True] < 0.8 * out[False], out
     assert not EskfConfig().quantization_aware  # opt-in: it can diverge with weak geometry (see its docstring)
+    if name == "graph":  # the online sites need the unary range factors
+        with pytest.raises(ValueError, match="policy='epochs'"):
+            make_estimator("graph", initial, quantization_aware=True, policy="paper")
 
 
 def test_causal_ep_window_sharpens_the_online_estimate_on_quantized_ranges():
