@@ -391,10 +391,10 @@ class FactorGraph:
         from gtsam.symbol_shorthand import X
 
         start = time.perf_counter()
-        self._update_solver()
-        if self._cells:
+        self._update_solver(self._stamps)
+        if self._cells:  # the sites: new factors on existing keys, no new stamps
             self._graph = self._cell_sites()
-            self._update_solver()
+            self._update_solver({})
         self.update_s.append(time.perf_counter() - start)
         t_newest = self._node_t[-1]
         lag = self.config.lag_s
@@ -420,14 +420,15 @@ class FactorGraph:
             cov[np.ix_(idx, idx)] = block
             self._newest_cov = cov
 
-    def _update_solver(self) -> None:
-        """Hand the pending factors and values to iSAM2 (or the fixed-lag smoother) and clear them."""
+    def _update_solver(self, key_times: dict[int, float]) -> None:
+        """Hand the pending factors and values to iSAM2 (or the fixed-lag smoother, with ``key_times``)
+        and clear them."""
         g = self._gtsam
         if self.config.lag_s is None:
             self._solver.update(self._graph, self._values)
         else:
             stamps = g.FixedLagSmootherKeyTimestampMap()
-            for key, t in self._stamps.items():
+            for key, t in key_times.items():
                 stamps.insert((key, t))
             self._solver.update(self._graph, self._values, stamps)
         self._graph = g.NonlinearFactorGraph()

@@ -443,12 +443,13 @@ def _quantized_stream(seconds: float):
 _DATASHEET = dict(accel_noise_density=2e-3, gyro_noise_density=1.7e-4)
 
 
-@pytest.mark.parametrize("name", ["eskf", "graph"])
-def test_quantization_aware_update_beats_the_gaussian_one_on_quantized_ranges(name):
+@pytest.mark.parametrize(("name", "options"), [("eskf", {}), ("graph", {}), ("graph", {"lag_s": 2.0})])
+def test_quantization_aware_update_beats_the_gaussian_one_on_quantized_ranges(name, options):
     msgs, initial, kin = _quantized_stream(40.0)
     out = {}
     for aware in (True, False):
-        out[aware] = _rms(_run(make_estimator(name, initial, quantization_aware=aware, **_DATASHEET), msgs), kin)
+        est = make_estimator(name, initial, quantization_aware=aware, **options, **_DATASHEET)
+        out[aware] = _rms(_run(est, msgs), kin)
     assert out[True] < 0.8 * out[False], out
     assert not EskfConfig().quantization_aware  # opt-in: it can diverge with weak geometry (see its docstring)
     if name == "graph":  # the online sites need the unary range factors
