@@ -34,7 +34,7 @@ import numpy as np
 from toa5g.radio import RangeMeasurement
 
 from ._messages import GroundTruth, ImuSample, InitialState, Message, StateEstimate
-from ._quantized import QuantizedSites, cell_blur_m, cell_posterior, range_marginals
+from ._quantized import QuantizedSites, cell_blur_m, cell_posterior, implied_site, range_marginals
 from ._registry import check_time, checked_imu, usable_range
 from ._so3 import quat_conj, quat_log, quat_mul, quat_mul_exp_single, quat_to_rot_single, skew
 from ._stationary import RestDetector
@@ -485,11 +485,7 @@ class Eskf:
                                      cell_blur_m(z, self.config.quantization_noise_floor_m))
             if moments is not None:
                 self._apply_range_posterior(PH, prior_var, d, *moments)
-                mean, var = moments
-                lam = 1.0 / var - 1.0 / prior_var
-                if lam < 1e-6:  # the cell told (almost) nothing: a site of 1 km sigma at the cell centre
-                    return 1e-6, 1e-6 * z.range
-                return lam, mean / var - d / prior_var
+                return implied_site(d, prior_var, *moments, z.range)
         K = PH / S
         if self.config.joseph:  # (I − KH)P(I − KH)ᵀ + K R Kᵀ, with H = [0 … uᵀ]
             A = self._P - np.outer(K, PH)  # (I − KH)P

@@ -28,7 +28,7 @@ from toa5g.radio import RangeMeasurement
 
 from ._eskf import G_W, EskfConfig, rest_detector, zupt_applies
 from ._messages import ImuSample, InitialState, Message, StateEstimate
-from ._quantized import QuantizedSites, cell_blur_m, cell_posterior, range_marginals
+from ._quantized import QuantizedSites, cell_blur_m, cell_posterior, implied_site, range_marginals
 from ._registry import check_time, checked_imu, usable_range
 from ._so3 import quat_mul_exp_single, quat_to_rot_single, rot_to_quat
 
@@ -456,9 +456,8 @@ class FactorGraph:
             if moments is None:  # the cell is implausible under the prior: the plain Gaussian range
                 lam, value = 1.0 / z.sigma ** 2, z.range
             else:
-                mean, var = moments
-                lam = max(1.0 / var - 1.0 / prior_var, 1e-6)
-                value = (mean / var - d / prior_var) / lam if lam > 1e-6 else z.range
+                lam, nu = implied_site(d, prior_var, *moments, z.range)
+                value = nu / lam
             graph.add(self._range_factor(i, z, value, self._noise(1.0 / math.sqrt(lam))))
             gain = cov @ u / (prior_var + 1.0 / lam)  # the position marginal after this site
             p = p + gain * (value - d)

@@ -41,6 +41,18 @@ def cell_posterior(m: float, P: float, z: float, cell: float, sigma_t: float) ->
     return mean, min(max(var, P * sigma_t ** 2 / (P + sigma_t ** 2)), P)
 
 
+def implied_site(prior_mean: float, prior_var: float, mean: float, var: float,
+                 centre: float) -> tuple[float, float]:
+    """The Gaussian site (precision, precision·value) that turns N(prior_mean, prior_var) into N(mean, var).
+
+    When the update told (almost) nothing, a site of 1 km sigma at ``centre`` (the cell centre).
+    """
+    lam = 1.0 / var - 1.0 / prior_var
+    if lam < 1e-6:
+        return 1e-6, 1e-6 * centre
+    return lam, mean / var - prior_mean / prior_var
+
+
 def cell_blur_m(z: RangeMeasurement, floor_m: float) -> float:
     """The noise left inside the cell: sqrt(σ² − cell²/12), at least ``floor_m``."""
     return max(math.sqrt(max(z.sigma ** 2 - z.quantization_m ** 2 / 12.0, 0.0)), floor_m)
