@@ -176,22 +176,23 @@ class EskfConfig:
     zupt_max_speed_mps: float = 0.3
 
     def __post_init__(self) -> None:
-        if not (np.isfinite(self.cov_block_s) and self.cov_block_s >= 0):
-            raise ValueError(f"EskfConfig.cov_block_s must be a finite number >= 0 s, got {self.cov_block_s!r}")
-        if not (isinstance(self.ep_passes, int) and self.ep_passes >= 0):
-            raise ValueError(f"EskfConfig.ep_passes must be an int >= 0, got {self.ep_passes!r}")
+        durations, counts = ("cov_block_s", "ep_window_s"), ("ep_passes", "ep_window_passes")
+        for name in durations:
+            value = getattr(self, name)
+            if not (np.isfinite(value) and value >= 0):
+                raise ValueError(f"EskfConfig.{name} must be a finite number >= 0 s, got {value!r}")
+        for name in counts:
+            value = getattr(self, name)
+            if not (isinstance(value, int) and value >= 0):
+                raise ValueError(f"EskfConfig.{name} must be an int >= 0, got {value!r}")
         if not 0.0 < self.ep_damping <= 1.0:
             raise ValueError(f"EskfConfig.ep_damping must be in (0, 1], got {self.ep_damping!r}")
-        if not (np.isfinite(self.ep_window_s) and self.ep_window_s >= 0):
-            raise ValueError(f"EskfConfig.ep_window_s must be a finite number >= 0 s, got {self.ep_window_s!r}")
-        if not (isinstance(self.ep_window_passes, int) and self.ep_window_passes >= 0):
-            raise ValueError(f"EskfConfig.ep_window_passes must be an int >= 0, got {self.ep_window_passes!r}")
         if self.ep_window_s > 0 and not self.smoother:
             raise ValueError("EskfConfig.ep_window_s > 0 needs smoother=True: the window is solved on the "
                              "smoother's records")
         for name, value in vars(self).items():
-            if name in ("joseph", "relinearize", "smoother", "quantization_aware", "ep_passes", "ep_damping",
-                        "ep_window_s", "ep_window_passes", "cov_block_s", "zupt"):
+            if name in ("joseph", "relinearize", "smoother", "quantization_aware", "ep_damping", "zupt",
+                        *durations, *counts):
                 continue
             if name == "gate_chi2":
                 if value is not None and not value > 0:
