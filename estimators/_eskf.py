@@ -341,14 +341,15 @@ class Eskf:
         t_from = self._epochs[-1][0] - self.config.ep_window_s
         while k0 > 0 and self._epochs[k0 - 1][0] >= t_from:
             k0 -= 1
-        smooth, cov, _ = self._ep_solve(k0, self.config.ep_window_passes, keep_sites=True)
+        smooth, cov, _ = self._ep_solve(k0, self.config.ep_window_passes, keep_sites=True, newest_only=True)
         x = _boxplus(self._epochs[-1][1], smooth[-1])
         self._b_g, self._v, self._b_a, self._p, self._q = x[BG], x[V], x[BA], x[P], x[15:19]
         self._R = quat_to_rot_single(self._q)
         self._P = 0.5 * (cov[-1] + cov[-1].T)
         self._epochs[-1][3:5] = [self._nominal(), self._P.copy()]
 
-    def _ep_solve(self, k0: int, passes: int, keep_sites: bool) -> tuple[list, list, list]:
+    def _ep_solve(self, k0: int, passes: int, keep_sites: bool,
+                  newest_only: bool = False) -> tuple[list, list, list]:
         """EP over the quantized ranges of epochs k0… on the filter's own linearization, from the predicted
         state and covariance of epoch k0 (the recorded filter: nothing after it is used before it).
 
@@ -356,7 +357,8 @@ class Eskf:
         relative to the filter's predicted state x⁻ₖ, dₖ = x⁺ₖ ⊖ x⁻ₖ its own update and Qₖ = P⁻ₖ − ΦₖP⁺ₖ₋₁Φₖᵀ.
         Each pass runs a linear Kalman filter (ranges relinearized at the last pass's smoothed positions)
         and the RTS on it with the current sites, then moves the sites (stored with ``keep_sites``); the IMU is not
-        integrated again. Returns per epoch from k0: the smoothed δ, its covariance and dₖ.
+        integrated again. Returns per epoch from k0: the smoothed δ, its covariance and dₖ. ``newest_only``
+        skips the last pass's RTS: then only the newest entry (filtered = smoothed) is the smoothed one.
         """
         epochs, n = self._epochs[k0:], len(self._epochs) - k0
         b0 = bisect.bisect_left(self._range_epoch, k0)
@@ -402,6 +404,9 @@ class Eskf:
                 else:  # every range of the epoch was gated
                     dp, pp = dm, pm
                 prior.append(dm), prior_cov.append(pm), post.append(dp), post_cov.append(pp)
+            if newest_only and it == passes:
+                smooth, smooth_cov = post, post_cov
+                break
             smooth, smooth_cov = [None] * n, [None] * n
             smooth[-1], smooth_cov[-1] = post[-1], post_cov[-1]
             for k in range(n - 2, -1, -1):
