@@ -131,6 +131,8 @@ class ReplayResult:
     q_WB: np.ndarray
     reference: Trajectory
     measurements: list[RangeMeasurement] = field(repr=False)
+    smoothed: tuple[np.ndarray, np.ndarray, np.ndarray] | None = field(default=None, repr=False)
+    """(t, p_WB, q_WB) of the estimator's smoothed trajectory, when it has one."""
 
 
 def _crop(traj: Trajectory, duration_s: float | None) -> Trajectory:
@@ -234,11 +236,14 @@ def run_replay(config: ReplayConfig = ReplayConfig(), estimator: Estimator | Non
     p_e, q_e = est_p[i_est], est_q[i_est]
     p_r, q_r = reference.p_WB[i_ref], reference.q_WB[i_ref]
     rel = rpe(p_e, q_e, p_r, q_r, delta=config.rpe_delta)
-    ate_smoothed, smoothed = None, None
+    ate_smoothed, smoothed, scored_smoothed = None, None, None
     if callable(getattr(estimator, "smoothed_trajectory", None)):
-        s_t, s_p, _ = smoothed = estimator.smoothed_trajectory()
+        s_t, s_p, s_q = smoothed = estimator.smoothed_trajectory()
         i_s, i_r = associate(s_t, reference.t, max_diff=0.01)
         ate_smoothed = ate(s_p[i_s], reference.p_WB[i_r])
+        rel_s = rpe(s_p[i_s], s_q[i_s], reference.p_WB[i_r], reference.q_WB[i_r], delta=config.rpe_delta)
+        scored_smoothed = {"ate_m": ate_smoothed, "rmse_xyz_m": rmse_xyz(s_p[i_s], reference.p_WB[i_r]).tolist(),
+                           "rpe_t_m": rel_s.translation_rmse_m, "rpe_r_deg": rel_s.rotation_rmse_deg}
     bound = None
     if ranges and config.estimator not in ("truth", "imu"):
         ideal_f = np.einsum("nji,nj->ni", truth.R_WB, truth.a_WB - G_W)  # R_WBᵀ(a − g)
@@ -268,6 +273,7 @@ def run_replay(config: ReplayConfig = ReplayConfig(), estimator: Estimator | Non
         "rpe_r_deg": rel.rotation_rmse_deg,
         "rpe_delta": {"value": rel.delta, "unit": rel.delta_unit, "pairs": rel.n_pairs},
         "ate_smoothed_m": ate_smoothed,
+        "smoothed": scored_smoothed,  # ATE, E_x/E_y/E_z, RPE of the smoothed track (None without one)
         "bound_filter_m": None if bound is None else bound.filter_rms_m(),
         "bound_smooth_m": None if bound is None else bound.smooth_rms_m(),
         "nees_mean": nees_mean(est_t, est_cov, est_p, est_q, truth),
@@ -292,7 +298,7 @@ def run_replay(config: ReplayConfig = ReplayConfig(), estimator: Estimator | Non
                            + ("" if ate_smoothed is None else f", smoothed {ate_smoothed:.3f} m")
                            + f", {sum(gated)} ranges gated"))
         write_recording(record_path, log)
-    return ReplayResult(summary, est_t, est_p, est_q, reference, ranges)
+    return ReplayResult(summary, est_t, est_p, est_q, reference, ranges, smoothed)
 
 
 def _run_log(name: str, estimator_name: str, layout: BsLayout, truth: Kinematics, t: np.ndarray, p: np.ndarray,
