@@ -16,7 +16,6 @@ file ``groundtruth_tum/V1_01_easy_original.txt`` next to it is used when present
 from __future__ import annotations
 
 import argparse
-import csv
 import itertools
 import json
 import os
@@ -27,28 +26,14 @@ import numpy as np
 from toa5g.cli import parse_options
 from toa5g.env import ReplayConfig, run_replay
 from toa5g.radio import get_scenario
+from toa5g.report import PAPER_SCENARIO_NAMES, paper_results
+from toa5g.sweep import PAPER_NAMES, ground_truth_override
 
-PAPER_NAMES = {"V1_01_easy": "V101", "V1_03_difficult": "V103", "V2_02_medium": "V202"}
-PAPER_SCENARIOS = {"industrial": "QuaDRiGa-Industrial-LOS", "3gpp": "3GPP-38.901-Indoor-LOS",
-                   "mmmagic": "mmMAGIC-Indoor-LOS"}
 REPO = Path(__file__).resolve().parents[1]
-
-
-def _ground_truth(folder: Path) -> str | None:
-    asl = folder / "mav0" / "state_groundtruth_estimate0"
-    if (asl / "data.csv").is_file() or (asl / "data.csv.gz").is_file():
-        return None
-    tum = folder / "groundtruth_tum" / f"{folder.name}_original.txt"
-    return str(tum) if tum.is_file() else None
 
 
 def _channel_label(channel: str | None) -> str:
     return "model" if channel in (None, "model") else "quadriga"
-
-
-def _paper_rows(path: Path) -> dict[tuple[str, str, str, int], dict]:
-    with open(path) as f:
-        return {(r["approach"], r["dataset"], r["scenario"], int(r["bs_num"])): r for r in csv.DictReader(f)}
 
 
 def _f(value: float | None, digits: int = 3) -> str:
@@ -59,10 +44,10 @@ def main(argv: list[str] | None = None) -> list[dict]:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     default_euroc = Path(os.environ.get("TOA5G_EUROC_DIR", REPO.parent / "shared" / "euroc"))
     parser.add_argument("--euroc", type=Path, default=default_euroc)
-    parser.add_argument("--paper", type=Path, default=REPO.parent / "shared" / "reference" / "paper_results.csv")
-    parser.add_argument("--sequences", nargs="+", default=list(PAPER_NAMES))
+    parser.add_argument("--paper", type=Path, default=None, help="the paper's results CSV [default: packaged copy]")
+    parser.add_argument("--sequences", nargs="+", default=["V1_01_easy", "V1_03_difficult", "V2_02_medium"])
     parser.add_argument("--imu", nargs="+", default=["real", "sim"], choices=("real", "sim"))
-    parser.add_argument("--scenarios", nargs="+", default=list(PAPER_SCENARIOS))
+    parser.add_argument("--scenarios", nargs="+", default=list(PAPER_SCENARIO_NAMES))
     parser.add_argument("--bs", nargs="+", type=int, default=[2, 3, 4, 5])
     parser.add_argument("--radio", default="quantized", choices=("gaussian", "quantized", "signal"))
     parser.add_argument("--detectors", nargs="+", default=["paper"], help="ToA detectors of --radio signal")
@@ -107,7 +92,7 @@ def main(argv: list[str] | None = None) -> list[dict]:
                                        seed)
                                 if key not in done:
                                     config = ReplayConfig(
-                                        sequence=str(folder), ground_truth=_ground_truth(folder), imu=imu,
+                                        sequence=str(folder), ground_truth=ground_truth_override(folder), imu=imu,
                                         scenario=scenario, bs=bs, radio=args.radio, detector=detector or "paper",
                                         channel=channel or "model", estimator=estimator, seed=seed)
                                     parts = [name, imu, scenario, f"{bs}bs", args.radio, detector,
@@ -120,13 +105,13 @@ def main(argv: list[str] | None = None) -> list[dict]:
                                     sink.flush()
                                 rows.append(done[key])
 
-    paper = _paper_rows(args.paper) if args.paper.is_file() else {}
+    paper = paper_results(args.paper)
     print("| imu | sequence | scenario | BS | radio | estimator | range RMS | ATE online | ATE smoothed | "
           "bound filter | bound smooth | paper ESKF | paper graph | E_z | RPE_T | NEES | gated |")
     print("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
     for r in rows:
-        key = (PAPER_NAMES.get(r["sequence"], r["sequence"]), PAPER_SCENARIOS[r["scenario"]], r["bs"])
-        p_eskf, p_graph = (float(paper[(a, *key)]["ate_m"]) if (a, *key) in paper else None for a in ("eskf", "graph"))
+        key = (PAPER_NAMES.get(r["sequence"], r["sequence"]), PAPER_SCENARIO_NAMES[r["scenario"]])
+        p_eskf, p_graph = (paper.get((*key, a, r["bs"]), {}).get("ate") for a in ("eskf", "graph"))
         radio = r["radio"] + (f"/{r['detector']}/{_channel_label(r['channel'])}" if r["radio"] == "signal" else "")
         est = r["estimator"] + (f" ({r['options']})" if r.get("options") else "")
         print(f"| {r['imu']} | {r['sequence']} | {r['scenario']} | {r['bs']} | {radio} | {est} | "

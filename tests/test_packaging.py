@@ -41,6 +41,7 @@ def test_wheel_contains_only_the_toa5g_namespace(tmp_path):
     assert tops == {"toa5g", next(t for t in tops if t.endswith(".dist-info"))}
     for required in ("toa5g/env/_replay.py", "toa5g/estimators/_eskf.py", "toa5g/radio/_range_model.py",
                      "toa5g/assets/quadrotor/scene.xml", "toa5g/assets/quadrotor/quadrotor.xml",
-                     "toa5g/assets/quadrotor/README.md", "toa5g/cli.py"):
+                     "toa5g/assets/quadrotor/README.md", "toa5g/cli.py", "toa5g/sweep.py", "toa5g/paper/results.csv",
+                     "toa5g/paper/timing.csv"):
         assert required in names
     assert not any("tests/" in n or "euroc" in n.lower() for n in names)

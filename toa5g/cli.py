@@ -1,5 +1,5 @@
 """The ``toa5g`` command line: ``toa5g replay ...`` (open loop), ``toa5g hover ...`` and ``toa5g track ...``
-(closed loop)."""
+(closed loop), ``toa5g sweep ...`` and ``toa5g report ...`` (experiments)."""
 
 from __future__ import annotations
 
@@ -8,6 +8,7 @@ import sys
 from collections.abc import Sequence
 
 from toa5g import __version__
+from toa5g import _sweep_cli as sweep_cli
 
 
 def _run_arguments(p: argparse.ArgumentParser, what: str) -> None:
@@ -188,13 +189,20 @@ def main(argv: Sequence[str] | None = None) -> int:
     _replay_parser(sub)
     _closed_loop_parser(sub, "hover")
     _closed_loop_parser(sub, "track")
+    sweep_cli.add_parsers(sub)
     args = parser.parse_args(["replay"] if argv is None and len(sys.argv) == 1 else argv)
     if args.command is None:
         parser.print_help()
         return 2
+    from toa5g._backends import BackendError
+    from toa5g._store import ResultsStoreError
+
+    commands = {"replay": _run_replay, "hover": _run_closed_loop, "track": _run_closed_loop,
+                "sweep": sweep_cli.run_sweep_command, "report": sweep_cli.run_report_command}
     try:
-        return _run_replay(args) if args.command == "replay" else _run_closed_loop(args)
-    except (ValueError, FileNotFoundError, KeyError, TypeError, FloatingPointError) as exc:
+        return commands[args.command](args)
+    except (ValueError, FileNotFoundError, KeyError, TypeError, FloatingPointError, BackendError,
+            ResultsStoreError) as exc:
         parser.exit(2, f"toa5g: error: {exc}\n")
 
 

@@ -1,0 +1,375 @@
+"""Sweeps: a grid of replay runs (sequences × scenarios × BS counts × estimators × radio models × seeds),
+one task function that any backend runs, and its record format.
+
+    from toa5g.sweep import SweepGrid, run_sweep
+    grid = SweepGrid.paper(euroc="~/data/euroc")          # the paper's 6 × 3 × 4 × 2 grid, real IMU
+    run_sweep(grid, "results/paper", backend="process")   # resumable: finished runs are skipped
+
+Every run is a :class:`RunSpec`; its ``run_id`` is a hash of what the run computes (sequence name, not its
+path, so a moved dataset keeps its results). :func:`run_task` turns a spec into one record (``status`` ok
+or error, never an exception) plus a few decimated arrays for the plots.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import math
+import os
+import socket
+import time
+import traceback
+from collections.abc import Iterable, Mapping
+from dataclasses import dataclass, field
+from datetime import UTC, datetime
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from toa5g import __version__
+
+PAPER_SEQUENCES = ("V1_01_easy", "V1_02_medium", "V1_03_difficult", "V2_01_easy", "V2_02_medium", "V2_03_difficult")
+PAPER_SCENARIOS = ("industrial", "3gpp", "mmmagic")
+PAPER_BS = (2, 3, 4, 5)
+PAPER_ESTIMATORS = ("graph", "eskf")
+PAPER_NAMES = {name: name[:2] + name[3:5] for name in PAPER_SEQUENCES}  # V1_01_easy → V101
+TRAJECTORY_HZ = 10.0  # decimation of the stored trajectories (plots)
+ERROR_HZ = 20.0  # decimation of the stored position-error samples (CDFs)
+
+
+class SweepError(ValueError):
+    """A sweep that cannot run as asked (unknown names, missing data, bad options)."""
+
+
+def ground_truth_override(folder: Path) -> str | None:
+    """The ground-truth file to use for a EuRoC folder without the ASL one (None: the folder's own).
+
+    Some copies of V1_01_easy ship only ``groundtruth_tum/V1_01_easy_original.txt``.
+    """
+    asl = folder / "mav0" / "state_groundtruth_estimate0"
+    if (asl / "data.csv").is_file() or (asl / "data.csv.gz").is_file():
+        return None
+    tum = folder / "groundtruth_tum" / f"{folder.name}_original.txt"
+    return str(tum) if tum.is_file() else None
+
+
+def sequence_name(sequence: str) -> str:
+    """``builtin:NAME`` as it is, a folder by its name (``V1_01_easy``)."""
+    return sequence if sequence.startswith("builtin:") else Path(sequence).name
+
+
+@dataclass(frozen=True, kw_only=True)
+class RunSpec:
+    """One replay run of a sweep (the fields of :class:`toa5g.env.ReplayConfig` it sets, plus options)."""
+
+    sequence: str
+    ground_truth: str | None = None
+    imu: str = "real"
+    scenario: str = "mmmagic"
+    bs: int = 5
+    radio: str = "quantized"
+    detector: str = "paper"
+    channel: str = "model"
+    estimator: str = "eskf"
+    options: dict[str, Any] = field(default_factory=dict)
+    seed: int = 0
+    duration_s: float | None = None
+
+    @property
+    def run_id(self) -> str:
+        """16 hex digits naming what the run computes (paths reduced to file names)."""
+        identity = {**dataclasses.asdict(self), "sequence": sequence_name(self.sequence),
+                    "ground_truth": self.ground_truth and Path(self.ground_truth).name,
+                    "channel": Path(self.channel).name}
+        text = json.dumps(identity, sort_keys=True, separators=(",", ":"))
+        return hashlib.sha256(text.encode()).hexdigest()[:16]
+
+    @property
+    def label(self) -> str:
+        radio = self.radio + (f"/{self.detector}" if self.radio == "signal" else "")
+        opts = " ".join(f"{k}={v}" for k, v in sorted(self.options.items()))
+        return (f"{sequence_name(self.sequence)} {self.imu} {self.scenario} {self.bs}BS {radio} {self.estimator}"
+                + (f" [{opts}]" if opts else "") + f" seed{self.seed}")
+
+    def replay_config(self):  # -> toa5g.env.ReplayConfig (imported lazily: workers pay MuJoCo once)
+        from toa5g.env import ReplayConfig
+
+        return ReplayConfig(sequence=self.sequence, ground_truth=self.ground_truth, imu=self.imu,
+                            scenario=self.scenario, bs=self.bs, radio=self.radio, detector=self.detector,
+                            channel=self.channel, estimator=self.estimator, seed=self.seed,
+                            duration_s=self.duration_s)
+
+    @classmethod
+    def from_dict(cls, data: Mapping[str, Any]) -> RunSpec:
+        return cls(**data)
+
+
+def split_options(items: Iterable[str]) -> dict[str, dict[str, Any]]:
+    """``KEY=VALUE`` (every estimator) or ``NAME:KEY=VALUE`` (one estimator) → {"*" or NAME: options}."""
+    from toa5g.cli import parse_options
+
+    out: dict[str, dict[str, Any]] = {}
+    for item in items:
+        scope, sep, rest = item.partition(":")
+        if not sep or "=" in scope:
+            scope, rest = "*", item
+        out.setdefault(scope, {}).update(parse_options([rest]))
+    return out
+
+
+@dataclass(frozen=True, kw_only=True)
+class SweepGrid:
+    """The axes of a sweep; :meth:`runs` expands them into run specs, checked before anything runs.
+
+    Args:
+        sequences: EuRoC ASL folders, or names inside ``euroc``, or ``builtin:NAME`` (with ``imu=("sim",)``).
+        euroc: folder holding the sequences given by name.
+        imu: ``real`` (the dataset's IMU, the paper's setting) and/or ``sim``.
+        scenarios, bs, estimators, radios, seeds: the grid's other axes.
+        detectors: ToA detectors of the ``signal`` radio (ignored by the statistical ones).
+        channel: ``signal`` radio channels: ``model`` (generated) or ``quadriga`` (stored files in
+            ``quadriga/<SEQUENCE>/<MODEL>.npz``).
+        options: estimator options, ``{"*": every estimator, NAME: that one}``.
+        duration_s: crop every run to its first seconds (None: whole sequences).
+        missing_ok: skip sequences that are not found (the ``--paper`` preset runs on what is there).
+    """
+
+    sequences: tuple[str, ...]
+    euroc: str | None = None
+    imu: tuple[str, ...] = ("real",)
+    scenarios: tuple[str, ...] = PAPER_SCENARIOS
+    bs: tuple[int, ...] = PAPER_BS
+    estimators: tuple[str, ...] = PAPER_ESTIMATORS
+    radios: tuple[str, ...] = ("quantized",)
+    detectors: tuple[str, ...] = ("paper",)
+    channel: str = "model"
+    quadriga: str | None = None
+    seeds: tuple[int, ...] = (0,)
+    options: dict[str, dict[str, Any]] = field(default_factory=dict)
+    duration_s: float | None = None
+    missing_ok: bool = False
+
+    @classmethod
+    def paper(cls, **overrides: Any) -> SweepGrid:
+        """The paper's evaluation: 6 EuRoC sequences × 3 scenarios × 2..5 BS × graph/ESKF, real IMU,
+        quantized ToA, on whichever of the sequences are found."""
+        return cls(**{"sequences": PAPER_SEQUENCES, "missing_ok": True, **overrides})
+
+    def resolved_sequences(self) -> tuple[list[str], list[str]]:
+        """(sequences found, as paths or builtin names; sequences missing)."""
+        found, missing = [], []
+        for item in self.sequences:
+            if item.startswith("builtin:"):
+                found.append(item)
+                continue
+            path = Path(item).expanduser()
+            if not path.is_dir() and self.euroc is not None:
+                path = Path(self.euroc).expanduser() / item
+            (found if (path / "mav0").is_dir() else missing).append(str(path) if path.is_dir() else item)
+        return found, missing
+
+    def runs(self) -> list[RunSpec]:
+        """Every run of the grid, in a stable order; raises :class:`SweepError` on anything it cannot run."""
+        from toa5g.estimators import estimator_names
+        from toa5g.radio import SCENARIOS, get_scenario
+        from toa5g.radio._errors import unknown_name
+
+        found, missing = self.resolved_sequences()
+        if missing and not self.missing_ok:
+            raise SweepError(f"sequences not found: {', '.join(missing)}; pass EuRoC ASL folders (holding mav0/) "
+                             f"or names inside --euroc (now {self.euroc})")
+        if not found:
+            raise SweepError(f"none of the sequences {', '.join(self.sequences)} found under --euroc {self.euroc}; "
+                             "download EuRoC MAV (ASL format) and pass its folder")
+        for names, valid, kind in ((self.estimators, estimator_names(), "estimator"),
+                                   (self.scenarios, SCENARIOS, "scenario")):
+            for name in names:
+                if name not in valid:
+                    raise unknown_name(kind, name, valid)
+        for scope in self.options:
+            if scope != "*" and scope not in self.estimators:
+                raise SweepError(f"--option {scope}:...: {scope!r} is not among the sweep's estimators "
+                                 f"({', '.join(self.estimators)})")
+        for axis in ("imu", "scenarios", "bs", "estimators", "radios", "seeds"):
+            if not getattr(self, axis):
+                raise SweepError(f"the sweep's {axis} list is empty; give at least one value")
+        specs = []
+        for sequence in found:
+            ground_truth = None if sequence.startswith("builtin:") else ground_truth_override(Path(sequence))
+            for imu, scenario, radio in ((i, s, r) for i in self.imu for s in self.scenarios for r in self.radios):
+                channel = "model"
+                if radio == "signal" and self.channel == "quadriga":
+                    channel = str(Path(self.quadriga or ".") / sequence_name(sequence)
+                                  / f"{get_scenario(scenario).channel_model}.npz")
+                for bs in self.bs:
+                    for detector in self.detectors if radio == "signal" else ("paper",):
+                        for estimator in self.estimators:
+                            options = {**self.options.get("*", {}), **self.options.get(estimator, {})}
+                            specs += [RunSpec(sequence=sequence, ground_truth=ground_truth, imu=imu,
+                                              scenario=scenario, bs=bs, radio=radio, detector=detector,
+                                              channel=channel, estimator=estimator, options=options, seed=seed,
+                                              duration_s=self.duration_s) for seed in self.seeds]
+        self._check(specs)
+        return specs
+
+    @staticmethod
+    def _check(specs: list[RunSpec]) -> None:
+        """Build every distinct config and estimator once, so a typo fails now and not in run 57."""
+        from toa5g.estimators import InitialState, make_estimator
+
+        seen_configs, seen_estimators = set(), set()
+        prior = InitialState(t=0.0, p_WB=np.zeros(3), q_WB=np.array([1.0, 0.0, 0.0, 0.0]))
+        for spec in specs:
+            key = (spec.sequence, spec.imu, spec.scenario, spec.bs, spec.radio, spec.detector, spec.channel)
+            if key not in seen_configs:
+                seen_configs.add(key)
+                try:
+                    spec.replay_config()
+                except (ValueError, FileNotFoundError) as exc:
+                    raise SweepError(f"{spec.label}: {exc}") from None
+            key = (spec.estimator, json.dumps(spec.options, sort_keys=True))
+            if key not in seen_estimators:
+                seen_estimators.add(key)
+                try:
+                    make_estimator(spec.estimator, prior, **spec.options)
+                except (TypeError, ValueError) as exc:
+                    raise SweepError(f"estimator {spec.estimator!r} with options {spec.options}: {exc}") from None
+
+
+def _json_safe(value: Any) -> Any:
+    """NaN/inf → None and numpy scalars → Python, so every record is strict JSON."""
+    if isinstance(value, dict):
+        return {k: _json_safe(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [_json_safe(v) for v in value]
+    if isinstance(value, np.generic):
+        value = value.item()
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    return value
+
+
+def _decimate(t: np.ndarray, rate_hz: float) -> np.ndarray:
+    """Indices of ``t`` at about ``rate_hz`` (the first sample of each 1/rate_hz bin)."""
+    bins = np.floor((t - t[0]) * rate_hz).astype(np.int64)
+    return np.flatnonzero(np.r_[True, np.diff(bins) > 0])
+
+
+def _run_arrays(result) -> dict[str, np.ndarray]:
+    """Decimated trajectories (online, smoothed, reference) and position errors of a replay result."""
+    from toa5g.estimators import associate
+
+    ref = result.reference
+    out: dict[str, np.ndarray] = {}
+    tracks = {"online": (result.t, result.p_WB)}
+    if result.smoothed is not None:
+        tracks["smoothed"] = result.smoothed[:2]
+    for name, (t, p) in tracks.items():
+        i_est, i_ref = associate(t, ref.t, max_diff=0.01)
+        t_m = t[i_est]
+        err = np.linalg.norm(p[i_est] - ref.p_WB[i_ref], axis=1)
+        keep = _decimate(t_m, TRAJECTORY_HZ)
+        out[f"t_{name}"] = t_m[keep]
+        out[f"p_{name}"] = p[i_est][keep].astype(np.float32)
+        out[f"p_ref_{name}"] = ref.p_WB[i_ref][keep].astype(np.float32)
+        out[f"err_{name}"] = err[_decimate(t_m, ERROR_HZ)].astype(np.float32)
+    return out
+
+
+def run_task(spec: Mapping[str, Any]) -> tuple[dict[str, Any], dict[str, np.ndarray] | None]:
+    """Run one spec (a ``RunSpec`` as a dict); never raises for a failing run.
+
+    Returns:
+        (record, arrays): ``record`` has ``run_id``, ``status`` (``ok`` or ``error``), ``spec``, the replay
+        ``summary`` or the ``error`` (type, message, traceback), ``wall_s`` and where it ran; ``arrays`` are
+        the decimated tracks and errors for the plots (None for a failed run).
+    """
+    from toa5g.env import run_replay
+
+    run = RunSpec.from_dict(spec)
+    start = time.perf_counter()
+    record: dict[str, Any] = {"run_id": run.run_id, "status": "ok", "spec": dataclasses.asdict(run),
+                              "summary": None, "error": None}
+    arrays = None
+    try:
+        result = run_replay(run.replay_config(), estimator_options=dict(run.options))
+        record["summary"] = _json_safe(result.summary)
+        arrays = _run_arrays(result)
+    except Exception as exc:  # a failing run is a record, not the end of the sweep
+        record["status"] = "error"
+        record["error"] = {"type": type(exc).__name__, "message": str(exc), "traceback": traceback.format_exc()}
+    record.update(wall_s=time.perf_counter() - start, host=socket.gethostname(), pid=os.getpid(),
+                  finished_utc=datetime.now(UTC).isoformat(timespec="seconds"), version=__version__)
+    return record, arrays
+
+
+VOLATILE = ("wall_s", "host", "pid", "finished_utc")
+"""Record fields that say where and when a run ran, not what it computed."""
+
+
+def comparable(record: Mapping[str, Any]) -> dict[str, Any]:
+    """A record without its volatile fields (wall times, host, timings): equal for equal computations."""
+    out = {k: v for k, v in record.items() if k not in VOLATILE}
+    if out.get("summary"):
+        out["summary"] = {k: v for k, v in out["summary"].items() if k not in ("wall_s", "timing")}
+    if out.get("error"):
+        out["error"] = {k: v for k, v in out["error"].items() if k != "traceback"}
+    return out
+
+
+@dataclass
+class SweepOutcome:
+    """What a :func:`run_sweep` call did: the grid's records (newest per run) and the counts."""
+
+    records: list[dict[str, Any]]
+    total: int
+    skipped: int
+    ran: int
+    failed: int
+    wall_s: float
+
+
+def run_sweep(grid: SweepGrid | Iterable[RunSpec], out: str | os.PathLike, backend: str = "process",
+              workers: int | None = None, address: str | None = None, retry_failed: bool = False,
+              progress: bool = True) -> SweepOutcome:
+    """Run every spec of ``grid`` not yet recorded in ``out``; each record is written as its run ends.
+
+    Args:
+        grid: a :class:`SweepGrid` or the run specs themselves.
+        out: results folder (``records.jsonl``, ``runs/*.npz``, ``sweep.json``); created if needed.
+        backend: ``serial``, ``process`` (default, ``workers`` processes, default all cores) or ``ray``.
+        address: Ray cluster address (None: a local Ray instance).
+        retry_failed: also rerun the runs whose last record is an error.
+        progress: a progress bar with ETA on stderr.
+    """
+    from tqdm import tqdm
+
+    from toa5g._backends import execute
+    from toa5g._store import ResultsStore, latest_records
+
+    specs = grid.runs() if isinstance(grid, SweepGrid) else list(grid)
+    specs = list({s.run_id: s for s in specs}.values())  # a grid naming a value twice runs it once
+    start = time.perf_counter()
+    with ResultsStore(out) as store:
+        latest = latest_records(store.records())
+        pending = [s for s in specs if s.run_id not in latest
+                   or (retry_failed and latest[s.run_id]["status"] != "ok")]
+        manifest = {"version": __version__, "runs": len(specs), "backend": backend,
+                    "grid": dataclasses.asdict(grid) if isinstance(grid, SweepGrid) else None}
+        (store.folder / "sweep.json").write_text(json.dumps(manifest, indent=2) + "\n")
+        failed = 0
+        with tqdm(total=len(specs), initial=len(specs) - len(pending), unit="run", disable=not progress,
+                  dynamic_ncols=True) as bar:
+            for i, (record, arrays) in execute(run_task, [dataclasses.asdict(s) for s in pending], backend,
+                                               workers, address):
+                store.append(record, arrays)
+                latest[record["run_id"]] = record
+                failed += record["status"] != "ok"
+                bar.set_postfix_str(f"{pending[i].label}: {record['wall_s']:.1f} s"
+                                    + ("" if record["status"] == "ok" else f" FAILED ({record['error']['type']})"))
+                bar.update()
+    return SweepOutcome(records=[latest[s.run_id] for s in specs], total=len(specs),
+                        skipped=len(specs) - len(pending), ran=len(pending), failed=failed,
+                        wall_s=time.perf_counter() - start)
