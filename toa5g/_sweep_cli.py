@@ -170,7 +170,7 @@ def run_sweep_command(args: argparse.Namespace) -> int:
     out = args.out or config.get("out")
     if not out:
         raise ValueError("toa5g sweep needs --out DIR (the results folder; rerunning into it resumes)")
-    specs = grid.runs()
+    specs = grid.runs()  # checks the whole grid before anything runs or is printed
     missing = grid.resolved_sequences()[1]
     if missing:
         print(f"sequences not found, skipped: {', '.join(missing)}", file=sys.stderr)
@@ -183,7 +183,7 @@ def run_sweep_command(args: argparse.Namespace) -> int:
         return 0
     backend = args.backend or config.get("backend") or "process"
     try:
-        outcome = run_sweep(specs, out, backend=backend, workers=args.workers or config.get("workers"),
+        outcome = run_sweep(grid, out, backend=backend, workers=args.workers or config.get("workers"),
                             address=args.address or config.get("address"), retry_failed=args.retry_failed,
                             progress=not args.no_progress)
     except KeyboardInterrupt:

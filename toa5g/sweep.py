@@ -347,6 +347,7 @@ def run_sweep(grid: SweepGrid | Iterable[RunSpec], out: str | os.PathLike, backe
     from tqdm import tqdm
 
     from toa5g._backends import execute
+    from toa5g._machine import machine_line
     from toa5g._store import ResultsStore, latest_records
 
     specs = grid.runs() if isinstance(grid, SweepGrid) else list(grid)
@@ -356,7 +357,7 @@ def run_sweep(grid: SweepGrid | Iterable[RunSpec], out: str | os.PathLike, backe
         latest = latest_records(store.records())
         pending = [s for s in specs if s.run_id not in latest
                    or (retry_failed and latest[s.run_id]["status"] != "ok")]
-        manifest = {"version": __version__, "runs": len(specs), "backend": backend,
+        manifest = {"version": __version__, "machine": machine_line(), "runs": len(specs), "backend": backend,
                     "grid": dataclasses.asdict(grid) if isinstance(grid, SweepGrid) else None}
         (store.folder / "sweep.json").write_text(json.dumps(manifest, indent=2) + "\n")
         failed = 0
