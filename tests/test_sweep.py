@@ -189,6 +189,16 @@ def test_sweep_cli_errors_are_clear(argv, message, capsys, tmp_path, monkeypatch
         main(argv)
     assert exc.value.code == 2
     assert message in capsys.readouterr().err
+    assert not (tmp_path / "x").exists()  # refused before any results folder is made
+
+
+def test_ray_backend_without_ray_says_how_to_get_it(tmp_path, monkeypatch):
+    from toa5g._backends import BackendError
+
+    monkeypatch.setitem(sys.modules, "ray", None)  # import ray → ImportError
+    with pytest.raises(BackendError, match=r'pip install "toa5g\[ray\]"'):
+        run_sweep(SweepGrid(**TINY), tmp_path / "out", backend="ray", progress=False)
+    assert read_records(tmp_path / "out" / "records.jsonl") == []
 
 
 @pytest.fixture(scope="module")

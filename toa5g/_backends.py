@@ -54,6 +54,18 @@ def default_workers() -> int:
     return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
 
 
+def check_backend(backend: str, workers: int | None = None, address: str | None = None) -> None:
+    """Raise a clear error for a backend, worker count or address that cannot work together."""
+    if backend not in BACKENDS:
+        from toa5g.radio._errors import unknown_name
+
+        raise unknown_name("backend", backend, BACKENDS)
+    if workers is not None and workers < 1:
+        raise ValueError(f"workers must be ≥ 1, got {workers}")
+    if address is not None and backend != "ray":
+        raise ValueError(f"--address is a Ray cluster address; it needs --backend ray (got --backend {backend})")
+
+
 def execute(task: Task, items: Sequence[Any], backend: str = "process", workers: int | None = None,
             address: str | None = None) -> Iterator[tuple[int, Any]]:
     """Run ``task`` on every item; yield (index, result) in completion order.
@@ -65,26 +77,17 @@ def execute(task: Task, items: Sequence[Any], backend: str = "process", workers:
         workers: parallel runs (default: the cores here; with Ray and an ``address``, the cluster's CPUs).
         address: Ray cluster address (``auto``, ``ray://host:10001``, ...); None starts a local instance.
     """
-    if backend not in BACKENDS:
-        from toa5g.radio._errors import unknown_name
-
-        raise unknown_name("backend", backend, BACKENDS)
-    if workers is not None and workers < 1:
-        raise ValueError(f"workers must be ≥ 1, got {workers}")
-    if address is not None and backend != "ray":
-        raise ValueError(f"--address is a Ray cluster address; it needs --backend ray (got --backend {backend})")
+    check_backend(backend, workers, address)
+    if not items:
+        return iter(())
     if backend == "serial":
-        for i, item in enumerate(items):
-            yield i, task(item)
-    elif backend == "process":
-        yield from _process(task, items, workers or default_workers())
-    else:
-        yield from _ray(task, items, workers, address)
+        return ((i, task(item)) for i, item in enumerate(items))
+    if backend == "process":
+        return _process(task, items, workers or default_workers())
+    return _ray(task, items, workers, address)
 
 
 def _process(task: Task, items: Sequence[Any], workers: int) -> Iterator[tuple[int, Any]]:
-    if not items:
-        return
     spawn = multiprocessing.get_context("spawn")
     with _environment(worker_environment()):  # the workers are all started by the submits below
         pool = ProcessPoolExecutor(max_workers=min(workers, len(items)), mp_context=spawn)

@@ -58,7 +58,8 @@ def _trajectories(folder: Path, rows: list[Row], suffix: str) -> list[Path]:
         fig, ax = _figure(1, 2, (11, 4.2))
         truth_drawn = False
         for i, r in enumerate(sorted((r for r in group if r.bs == bs), key=lambda r: r.estimator)):
-            arrays = load_arrays(folder, r.run_ids[int(np.argmin(r.seeds))])
+            first = int(np.argmin(r.seeds))
+            arrays = load_arrays(folder, r.run_ids[first])
             if arrays is None:
                 continue
             t, p, p_ref = (arrays[f"{k}_{r.evaluated}"] for k in ("t", "p", "p_ref"))
@@ -66,7 +67,7 @@ def _trajectories(folder: Path, rows: list[Row], suffix: str) -> list[Path]:
                 ax[0, 0].plot(p_ref[:, 0], p_ref[:, 1], color="black", lw=1.2, label="ground truth")
                 ax[0, 1].plot(t - t[0], p_ref[:, 2], color="black", lw=1.2, label="ground truth")
                 truth_drawn = True
-            label = f"{r.estimator} ({r.evaluated}), ATE {r.mean('ate'):.3f} m"
+            label = f"{r.estimator} ({r.evaluated}), seed {r.seeds[first]}, ATE {r.values['ate'][first]:.3f} m"
             ax[0, 0].plot(p[:, 0], p[:, 1], color=_color(r.estimator, i), lw=0.9, label=label)
             ax[0, 1].plot(t - t[0], p[:, 2], color=_color(r.estimator, i), lw=0.9, label=label)
         if not truth_drawn:

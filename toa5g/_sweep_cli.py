@@ -69,7 +69,8 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
     r.add_argument("--out", default=None, help="results folder (records.jsonl, runs/, report); required")
     r.add_argument("--backend", choices=("serial", "process", "ray"), default=None,
                    help="[default: process, one worker per core]")
-    r.add_argument("--workers", type=int, default=None, help="parallel runs [default: all cores]")
+    r.add_argument("--workers", type=int, default=None,
+                   help="parallel runs [default: all cores here; with --address, the cluster's CPUs]")
     r.add_argument("--address", default=None, help="Ray cluster address (auto, ray://HOST:10001); "
                    "without it --backend ray starts a local Ray instance")
     r.add_argument("--retry-failed", action="store_true", help="rerun the runs whose last record is an error")

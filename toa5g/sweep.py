@@ -346,10 +346,11 @@ def run_sweep(grid: SweepGrid | Iterable[RunSpec], out: str | os.PathLike, backe
     """
     from tqdm import tqdm
 
-    from toa5g._backends import execute
+    from toa5g._backends import check_backend, execute
     from toa5g._machine import machine_line
     from toa5g._store import ResultsStore, latest_records
 
+    check_backend(backend, workers, address)
     specs = grid.runs() if isinstance(grid, SweepGrid) else list(grid)
     specs = list({s.run_id: s for s in specs}.values())  # a grid naming a value twice runs it once
     start = time.perf_counter()
