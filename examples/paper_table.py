@@ -11,6 +11,9 @@ posterior Cramér–Rao bounds (filtering, smoothing) of the run, beside the pap
 Each finished run is appended to the JSONL file at once (a crash loses nothing done; a rerun skips
 the rows already there). V1_01_easy ships without an ASL ground-truth file in some copies: the TUM
 file ``groundtruth_tum/V1_01_easy_original.txt`` next to it is used when present.
+
+This prints one table as it goes, in one process. For whole grids (parallel workers or Ray, resumption,
+failures recorded, the paper-layout report with ratios and figures) use ``toa5g sweep``.
 """
 
 from __future__ import annotations
