@@ -18,11 +18,10 @@ from pathlib import Path
 import numpy as np
 
 from toa5g.radio import ChannelModel, SignalRadio, Snr, get_scenario, load_quadriga, simulate_toa
+from toa5g.report import PAPER_SCENARIO_NAMES
+from toa5g.sweep import PAPER_NAMES
 
 REPO = Path(__file__).resolve().parents[1]
-PAPER_NAMES = {"V1_01_easy": "V101", "V1_03_difficult": "V103", "V2_02_medium": "V202"}
-PAPER_SCENARIOS = {"industrial": "QuaDRiGa-Industrial-LOS", "3gpp": "3GPP-38.901-Indoor-LOS",
-                   "mmmagic": "mmMAGIC-Indoor-LOS"}
 
 
 def _paper_stats(path: Path) -> dict[tuple[str, str, str], list[float]]:
@@ -48,8 +47,8 @@ def main(argv: list[str] | None = None) -> list[dict]:
                         default=Path(os.environ.get("TOA5G_QUADRIGA_DIR", REPO.parent / "shared" / "quadriga")))
     parser.add_argument("--paper", type=Path,
                         default=REPO.parent / "shared" / "reference" / "paper_toa_error_stats.csv")
-    parser.add_argument("--sequences", nargs="+", default=list(PAPER_NAMES))
-    parser.add_argument("--scenarios", nargs="+", default=list(PAPER_SCENARIOS))
+    parser.add_argument("--sequences", nargs="+", default=["V1_01_easy", "V1_03_difficult", "V2_02_medium"])
+    parser.add_argument("--scenarios", nargs="+", default=list(PAPER_SCENARIO_NAMES))
     parser.add_argument("--detectors", nargs="+", default=["paper", "refined", "tapered", "robust"])
     parser.add_argument("--channel", choices=("quadriga", "model"), default="quadriga")
     parser.add_argument("--seeds", nargs="+", type=int, default=[0])
@@ -83,7 +82,7 @@ def main(argv: list[str] | None = None) -> list[dict]:
           "outliers | RMS w/o outliers |")
     print("|---|---|---|---|---|---|---|---|---|---|")
     for r in rows:
-        ref = paper.get((PAPER_NAMES.get(r["sequence"], ""), PAPER_SCENARIOS[r["scenario"]], "std"))
+        ref = paper.get((PAPER_NAMES.get(r["sequence"], ""), PAPER_SCENARIO_NAMES[r["scenario"]], "std"))
         ref_s = " ".join(f"{v:.2f}" for v in ref) if ref and r["detector"] == "paper" else ""
         print(f"| {r['sequence']} | {r['scenario']} | {r['detector']} | {r['seed'] if r['seed'] is not None else ''} | "
               f"{' '.join(f'{v:.3f}' for v in r['std_m'])} | {ref_s} | {' '.join(f'{v:+.3f}' for v in r['mean_m'])} | "
