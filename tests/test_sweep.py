@@ -171,6 +171,12 @@ def test_config_file_and_flags_drive_the_same_grid(tmp_path, capsys):
     assert main([*_tiny_argv(tmp_path / "cfg", "--option", "eskf:gate_chi2=25"), "--dry-run"]) == 0
     assert capsys.readouterr().out == from_file
     assert "4 runs, 0 recorded" in from_file and "[gate_chi2=25]" in from_file
+    as_json = tmp_path / "sweep.json"  # keys spelled as the flags (duration-s) work too
+    as_json.write_text(json.dumps({"sequences": ["builtin:lissajous", "builtin:circle"], "imu": "sim",
+                                   "scenarios": "mmmagic", "bs": [4, 5], "estimators": "eskf", "duration-s": 6.0,
+                                   "out": str(tmp_path / "cfg"), "option": ["eskf:gate_chi2=25"]}))
+    assert main(["sweep", "--config", str(as_json), "--dry-run"]) == 0
+    assert capsys.readouterr().out == from_file
     assert main(["sweep", "--config", str(config), "--seeds", "3", "--dry-run"]) == 0  # a flag overrides the file
     assert "seed3" in capsys.readouterr().out
 

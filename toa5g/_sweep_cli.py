@@ -122,12 +122,12 @@ def load_config(path: Path) -> dict[str, Any]:
         raise ValueError(f"--config {path}: expected a .toml, .yaml/.yml or .json file")
     if not isinstance(data, dict):
         raise ValueError(f"--config {path}: expected a table of keys, got {type(data).__name__}")
+    data = {k.replace("-", "_"): v for k, v in data.items()}  # duration-s as the flag, or duration_s
     unknown = sorted(set(data) - set(CONFIG_KEYS))
     if unknown:
         from toa5g.radio._errors import unknown_name
 
         raise unknown_name(f"key in {path.name}:", unknown[0], CONFIG_KEYS)
-    data = {k.replace("-", "_"): v for k, v in data.items()}
     for key in ("sequences", "imu", "scenarios", "estimators", "radio", "detectors", "bs", "seeds"):
         if isinstance(data.get(key), str | int):
             data[key] = [data[key]]
@@ -171,11 +171,11 @@ def run_sweep_command(args: argparse.Namespace) -> int:
     out = args.out or config.get("out")
     if not out:
         raise ValueError("toa5g sweep needs --out DIR (the results folder; rerunning into it resumes)")
-    specs = grid.runs()  # checks the whole grid before anything runs or is printed
     missing = grid.resolved_sequences()[1]
     if missing:
         print(f"sequences not found, skipped: {', '.join(missing)}", file=sys.stderr)
     if args.dry_run:
+        specs = grid.runs()
         done = latest_records(read_records(Path(out) / "records.jsonl"))
         for s in specs:
             status = done.get(s.run_id, {}).get("status", "todo")
