@@ -27,12 +27,14 @@ P ← (I − KH)P, no gating) for comparison.
 from __future__ import annotations
 
 import bisect
+import math
 from dataclasses import dataclass
 
 import numpy as np
 
 from toa5g.radio import RangeMeasurement
 
+from ._kernels import eskf_inject, eskf_propagate, eskf_range_update
 from ._messages import GroundTruth, ImuSample, InitialState, Message, StateEstimate
 from ._quantized import QuantizedSites, cell_blur_m, cell_posterior, implied_site, range_marginals
 from ._registry import check_time, checked_imu, usable_range
@@ -41,10 +43,12 @@ from ._stationary import RestDetector
 
 G_W = np.array([0.0, 0.0, -9.81])
 """Gravity in W [m/s²]."""
+_G_Z = float(G_W[2])
 
 _CHI2_3DOF_99 = 11.34  # 99 % point of χ² with 3 degrees of freedom
 
 TH, BG, V, BA, P = slice(0, 3), slice(3, 6), slice(6, 9), slice(9, 12), slice(12, 15)
+_NOMINAL = ((0, 4), (4, 7), (7, 10), (10, 13), (13, 16))  # q, b_g, v, b_a, p in ``Eskf._x``
 
 
 def transition(R_WB: np.ndarray, w: np.ndarray, a: np.ndarray, dt: float) -> np.ndarray:
@@ -207,12 +211,10 @@ class Eskf:
     def __init__(self, initial: InitialState, config: EskfConfig | None = None) -> None:
         self.config = config = config or EskfConfig()
         self._t = float(initial.t)
-        self._q = initial.q_WB.copy()
+        # the nominal state in one buffer (the compiled propagation writes it in place); the names are views
+        self._x = np.concatenate([initial.q_WB, initial.b_g, initial.v_WB, initial.b_a, initial.p_WB])
+        self._q, self._b_g, self._v, self._b_a, self._p = (self._x[i:j] for i, j in _NOMINAL)
         self._R = quat_to_rot_single(self._q)
-        self._b_g = initial.b_g.copy()
-        self._v = initial.v_WB.copy()
-        self._b_a = initial.b_a.copy()
-        self._p = initial.p_WB.copy()
         self._P = prior_covariance(config)
         self._qc = process_noise_diagonal(config)
         self._imu: tuple[np.ndarray, np.ndarray] | None = None
@@ -243,7 +245,8 @@ class Eskf:
             self._window_due = False
             self._solve_window()
         if isinstance(message, ImuSample):
-            check_time(self._t, message.t, "IMU sample")
+            if message.t < self._t:
+                check_time(self._t, message.t, "IMU sample")
             w, a = checked_imu(message)
             self._propagate_to(message.t)
             self._imu = (w, a)
@@ -251,7 +254,7 @@ class Eskf:
                 self._rest.add(message.t, w, a)
             if self.config.smoother:
                 self._ticks_t.append(self._t)
-                self._ticks_x.append(self._nominal())
+                self._ticks_x.append(self._x.copy())  # laid out as ``_x``: turned into records when smoothing
                 self._ticks_epoch.append(len(self._epochs))
         elif isinstance(message, RangeMeasurement):
             check_time(self._t, message.t, "range")
@@ -280,8 +283,8 @@ class Eskf:
 
     def estimate(self) -> StateEstimate:
         """The current state and its error covariance (copies)."""
-        return StateEstimate(self._t, self._p.copy(), self._q.copy(), self._v.copy(),
-                             self._b_g.copy(), self._b_a.copy(), self._P.copy())
+        x = self._x.copy()  # one copy; the fields are views into it
+        return StateEstimate(self._t, x[13:16], x[0:4], x[7:10], x[4:7], x[10:13], self._P.copy())
 
     def smoothed_trajectory(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(t, p_WB, q_WB) at every IMU tick after the RTS backward pass over the range epochs.
@@ -299,7 +302,7 @@ class Eskf:
             to_post, to_pred = self._rts()
         t_epoch = np.array([e[0] for e in self._epochs])
         out_p, out_q = [], []
-        for t, x, k in zip(self._ticks_t, self._ticks_x, self._ticks_epoch, strict=True):
+        for t, x, k in zip(self._ticks_t, map(_record, self._ticks_x), self._ticks_epoch, strict=True):
             if k == 0:  # before the first range epoch
                 corr = to_pred[0] if n else np.zeros(15)
             elif k == n:  # after the last one: the filter's own prediction
@@ -343,8 +346,8 @@ class Eskf:
             k0 -= 1
         smooth, cov, _ = self._ep_solve(k0, self.config.ep_window_passes, keep_sites=True, newest_only=True)
         x = _boxplus(self._epochs[-1][1], smooth[-1])
-        self._b_g, self._v, self._b_a, self._p, self._q = x[BG], x[V], x[BA], x[P], x[15:19]
-        self._R = quat_to_rot_single(self._q)
+        self._b_g[:], self._v[:], self._b_a[:], self._p[:], self._q[:] = x[BG], x[V], x[BA], x[P], x[15:19]
+        self._R[:] = quat_to_rot_single(self._q)
         self._P = 0.5 * (cov[-1] + cov[-1].T)
         self._epochs[-1][3:5] = [self._nominal(), self._P.copy()]
 
@@ -423,7 +426,7 @@ class Eskf:
     # -- internals ----------------------------------------------------------------------------
     def _nominal(self) -> np.ndarray:
         """(19,) [δθ placeholder (3), b_g, v, b_a, p, q] laid out like the error state plus q."""
-        return np.concatenate([np.zeros(3), self._b_g, self._v, self._b_a, self._p, self._q])
+        return _record(self._x)
 
     def _propagate_to(self, t: float) -> None:
         dt = t - self._t
@@ -431,24 +434,20 @@ class Eskf:
             self._t = max(self._t, t)
             return
         w_m, a_m = self._imu
-        w = w_m - self._b_g
-        a = a_m - self._b_a
-        R = self._R
-        acc_W = R @ a + G_W
         if self.config.cov_block_s > 0:
             if self._block is None:
-                self._block = [R, np.zeros(3), np.zeros(3), 0.0]
+                self._block = [self._R.copy(), np.zeros(3), np.zeros(3), 0.0]
             block = self._block
-            block[1], block[2], block[3] = block[1] + w * dt, block[2] + a * dt, block[3] + dt
+            block[1], block[2], block[3] = block[1] + (w_m - self._b_g) * dt, block[2] + (a_m - self._b_a) * dt, \
+                block[3] + dt
             if block[3] >= self.config.cov_block_s - 1e-12:
                 self._flush_covariance()
+            cov = phi = None
         else:
-            self._propagate_covariance(R, w, a, dt)
-        # Nominal state (exact for constant ω and a over the interval in the body frame).
-        self._p = self._p + self._v * dt + 0.5 * acc_W * dt * dt
-        self._v = self._v + acc_W * dt
-        self._q = quat_mul_exp_single(self._q, w * dt)
-        self._R = quat_to_rot_single(self._q)
+            cov, phi = self._P, self._phi_acc if self.config.smoother else None
+        # Φ and P ← ΦPΦᵀ + Q_d (unless blocked), then the nominal state, exact for constant ω and a over the
+        # interval in the body frame: compiled (``_kernels.c``; ``transition`` is its NumPy reference).
+        eskf_propagate(self._x, self._R, cov, phi, w_m, a_m, dt, self._qc, _G_Z)
         self._t = t
 
     def _propagate_covariance(self, R: np.ndarray, w: np.ndarray, a: np.ndarray, dt: float) -> None:
@@ -469,7 +468,8 @@ class Eskf:
         space, or None when it was not fused (gated, or the UE on the antenna)."""
         p_lin = self._p if self.config.relinearize else self._epoch_p
         diff = p_lin - z.p_WA
-        d = float(np.linalg.norm(diff))
+        dx, dy, dz = diff.tolist()
+        d = math.sqrt(dx * dx + dy * dy + dz * dz)
         if d < 1e-6:
             return None  # the UE sits on the antenna: no direction, no information
         u = diff / d  # H[P] = uᵀ
@@ -477,7 +477,7 @@ class Eskf:
             d += float(u @ (self._p - p_lin))  # h(x⁻) + H (x − x⁻): the linearization of the epoch
         PH = self._P[:, P] @ u
         S = float(u @ PH[P]) + z.sigma**2
-        if not (np.isfinite(S) and S > 0 and np.all(np.isfinite(self._p))):
+        if not (math.isfinite(S) and S > 0 and math.isfinite(sum(self._p.tolist()))):
             raise FloatingPointError(f"ESKF diverged before the range at t={z.t:.6f} s (innovation variance {S!r}, "
                                      f"position {self._p}); check the IMU data and the noise settings")
         r = z.range - d
@@ -493,13 +493,8 @@ class Eskf:
                 self._apply_range_posterior(PH, prior_var, d, *moments)
                 return implied_site(d, prior_var, *moments, z.range)
         K = PH / S
-        if self.config.joseph:  # (I − KH)P(I − KH)ᵀ + K R Kᵀ, with H = [0 … uᵀ]
-            A = self._P - np.outer(K, PH)  # (I − KH)P
-            AH = A[:, P] @ u  # (I − KH)P Hᵀ
-            self._P = A - np.outer(AH, K) + (z.sigma ** 2) * np.outer(K, K)
-        else:
-            self._P = self._P - np.outer(K, PH)
-        self._P = 0.5 * (self._P + self._P.T)
+        # (I − KH)P(I − KH)ᵀ + K R Kᵀ with ``joseph``, else (I − KH)P; then symmetrized (compiled)
+        eskf_range_update(self._P, K, u, z.sigma ** 2, self.config.joseph)
         self.n_updates += 1
         self._inject(K * r)
         return 1.0 / z.sigma ** 2, z.range / z.sigma ** 2
@@ -529,12 +524,8 @@ class Eskf:
         self._inject(K * (mean - prior_mean))
 
     def _inject(self, dx: np.ndarray) -> None:
-        self._q = quat_mul_exp_single(self._q, dx[TH])
-        self._R = quat_to_rot_single(self._q)
-        self._b_g = self._b_g + dx[BG]
-        self._v = self._v + dx[V]
-        self._b_a = self._b_a + dx[BA]
-        self._p = self._p + dx[P]
+        """x ← x ⊕ δx (compiled; ``_boxplus`` is the same on records)."""
+        eskf_inject(self._x, self._R, np.ascontiguousarray(dx, float))
 
 
 def rest_detector(config: EskfConfig) -> RestDetector | None:
@@ -548,6 +539,14 @@ def zupt_applies(detector: RestDetector | None, v_W: np.ndarray, config: EskfCon
     """Whether a zero-velocity update is due now: a quiet IMU and an estimated speed below the limit."""
     return (detector is not None and float(np.linalg.norm(v_W)) < config.zupt_max_speed_mps
             and detector.at_rest())
+
+
+def _record(x: np.ndarray) -> np.ndarray:
+    """The (19,) nominal record [δθ placeholder (3), b_g, v, b_a, p, q] of a (16,) state [q, b_g, v, b_a, p]."""
+    return np.concatenate([_ZEROS3, x[4:16], x[0:4]])
+
+
+_ZEROS3 = np.zeros(3)
 
 
 def _boxminus(x: np.ndarray, y: np.ndarray) -> np.ndarray:
@@ -623,6 +622,8 @@ class DeadReckoning(Eskf):
 
 class TruthEstimator:
     """Reports the latest GroundTruth message (the ``truth`` baseline, an upper bound)."""
+
+    uses_ground_truth = True  # the env sends GroundTruth messages only to estimators that declare this
 
     def __init__(self, initial: InitialState) -> None:
         self._t = float(initial.t)

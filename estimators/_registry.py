@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from typing import Any, Protocol, runtime_checkable
 
@@ -62,8 +63,11 @@ def check_time(current_t: float, t: float, what: str) -> None:
 
 def checked_imu(sample: ImuSample) -> tuple[np.ndarray, np.ndarray]:
     """(gyro, accelerometer) of an IMU sample as float arrays; ValueError if any value is NaN/inf."""
-    w, a = np.asarray(sample.w_WB_B, float), np.asarray(sample.aproper_WB_B, float)
-    if not (np.isfinite(w).all() and np.isfinite(a).all()):
+    w, a = np.ascontiguousarray(sample.w_WB_B, float), np.ascontiguousarray(sample.aproper_WB_B, float)
+    # a finite sum of Python floats is the cheap common case (called at the IMU rate; NumPy reductions cost
+    # microseconds on 3 values); an overflowing one is checked in full
+    if not math.isfinite(sum(w.ravel().tolist()) + sum(a.ravel().tolist())) and not (
+            np.isfinite(w).all() and np.isfinite(a).all()):
         raise ValueError(f"IMU sample at t={sample.t:.6f} s is not finite (gyro {w}, accel {a})")
     return w, a
 

@@ -285,6 +285,58 @@ def test_transition_matches_finite_differences_of_the_nominal_propagation():
         assert np.allclose(numeric, phi[:, i], atol=2.5e-4), i
 
 
+def test_compiled_propagation_matches_the_numpy_reference():
+    """The compiled ESKF steps (``_kernels``) against ``transition``, the held-sample nominal step, the range
+    update and ``_boxplus`` written in NumPy."""
+    from toa5g.estimators._eskf import G_W, _boxplus, transition
+    from toa5g.estimators._kernels import eskf_inject, eskf_propagate, eskf_range_update
+    from toa5g.estimators._so3 import quat_mul_exp_single, quat_to_rot_single
+
+    rng = np.random.default_rng(11)
+    for _ in range(20):
+        q = quat_mul_exp_single(np.array([1.0, 0, 0, 0]), rng.normal(0, 1.0, 3))
+        b_g, v, b_a, p = rng.normal(0, 0.02, 3), rng.normal(0, 1, 3), rng.normal(0, 0.2, 3), rng.normal(0, 3, 3)
+        w_m, a_m, dt = rng.normal(0, 1.0, 3), rng.normal([0, 0, 9.81], 2.0), rng.uniform(1e-4, 0.05)
+        root = rng.normal(size=(15, 15))
+        cov, phi_acc, qc = root @ root.T, rng.normal(size=(15, 15)), rng.uniform(1e-8, 1e-2, 15)
+        x, rot = np.concatenate([q, b_g, v, b_a, p]), quat_to_rot_single(q)
+        cov_out, phi_out = cov.copy(), phi_acc.copy()
+        eskf_propagate(x, rot, cov_out, phi_out, w_m, a_m, dt, qc, G_W[2])
+
+        phi = transition(quat_to_rot_single(q), w_m - b_g, a_m - b_a, dt)
+        acc = quat_to_rot_single(q) @ (a_m - b_a) + G_W
+        q_ref = quat_mul_exp_single(q, (w_m - b_g) * dt)
+        np.testing.assert_allclose(cov_out, phi @ cov @ phi.T + np.diag(qc * dt), rtol=1e-12, atol=1e-12)
+        np.testing.assert_allclose(phi_out, phi @ phi_acc, rtol=1e-12, atol=1e-12)
+        np.testing.assert_allclose(x, np.concatenate([q_ref, b_g, v + acc * dt, b_a, p + v * dt + 0.5 * acc * dt ** 2]),
+                                   rtol=1e-14, atol=1e-14)
+        np.testing.assert_allclose(rot, quat_to_rot_single(q_ref), rtol=1e-14, atol=1e-14)
+        unchanged = cov.copy()
+        eskf_propagate(x, rot, None, None, w_m, a_m, dt, qc, G_W[2])  # nominal only: nothing else is touched
+        np.testing.assert_array_equal(cov, unchanged)
+        # one range: the Joseph form (and the plain one) written out, and x ⊕ δx against the record version
+        u = rng.normal(size=3)
+        u /= np.linalg.norm(u)
+        H, var = np.r_[np.zeros(12), u], rng.uniform(1e-3, 1.0)
+        K = cov @ H / (H @ cov @ H + var)
+        A = (np.eye(15) - np.outer(K, H)) @ cov
+        for joseph, expected in ((True, A @ (np.eye(15) - np.outer(K, H)).T + var * np.outer(K, K)), (False, A)):
+            out = cov.copy()
+            eskf_range_update(out, K, u, var, joseph)
+            np.testing.assert_allclose(out, 0.5 * (expected + expected.T), rtol=1e-10, atol=1e-12)
+            np.testing.assert_array_equal(out, out.T)
+        dx = rng.normal(0, 0.1, 15)
+        record = _boxplus(np.concatenate([np.zeros(3), x[4:16], x[0:4]]), dx)
+        eskf_inject(x, rot, dx)
+        np.testing.assert_allclose(np.concatenate([x[0:4], x[4:16]]), np.concatenate([record[15:19], record[3:15]]),
+                                   rtol=1e-14, atol=1e-14)
+        np.testing.assert_allclose(rot, quat_to_rot_single(x[0:4]), rtol=1e-15, atol=1e-15)
+    with pytest.raises(TypeError, match="x: expected 16 float64 values"):
+        eskf_propagate(np.zeros(15), rot, None, None, w_m, a_m, dt, qc, G_W[2])
+    with pytest.raises(TypeError, match="P: expected a C-contiguous"):
+        eskf_propagate(x, rot, np.zeros((15, 15)).T[:, ::2], None, w_m, a_m, dt, qc, G_W[2])
+
+
 @pytest.mark.parametrize("name", ["eskf", "graph"])
 def test_nees_is_in_its_chi2_band_over_a_seeded_monte_carlo(name):
     """10 runs with IMU noise matching the model: the run-averaged 6-dof NEES sits in its 95 % band."""
