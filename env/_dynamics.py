@@ -8,6 +8,7 @@ IMU sample is stamped with that time. The model is compiled once; ``reset`` only
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import mujoco
@@ -64,6 +65,15 @@ class QuadrotorDynamics(QuadrotorPhysics):
         yaw = np.array([m.actuator_gear[a, 5] for a in self._act])
         self.mixer = np.vstack([np.ones(4), pos[:, 1], -pos[:, 0], yaw])
         self._unmix = np.linalg.inv(self.mixer)
+        self._unmix_rows = self._unmix.tolist()  # thrusts_for runs at the control rate: in Python floats
+        self._wind = np.asarray(self.config.wind_mps, float)
+        self._lag: dict[int, float] = {}  # motor lag factor 1 − e^(−nΔt/τ) per block length n
+        first = int(self._act[0])  # the rotor commands, by a slice when the actuators are consecutive (faster)
+        consecutive = np.array_equal(self._act, np.arange(first, first + len(self._act)))
+        self._ctrl_index = slice(first, first + len(self._act)) if consecutive else self._act
+        # views into MjData, which MuJoCo never reallocates: the body's velocity and its applied force
+        self._v_W = self.data.qvel[self._qvel][:3]
+        self._drag_W = self.data.xfrc_applied[self.body_id, :3]
 
     @property
     def t(self) -> float:
@@ -85,8 +95,10 @@ class QuadrotorDynamics(QuadrotorPhysics):
 
     def thrusts_for(self, collective_n: float, torque_B: np.ndarray) -> np.ndarray:
         """Rotor thrusts [N] for a collective thrust and body torque, clipped to the actuator range."""
-        f = self._unmix @ np.concatenate([[collective_n], torque_B])
-        return np.clip(f, 0.0, self.thrust_max_n)
+        u = (float(collective_n), *np.asarray(torque_B, float).tolist())
+        top = self.thrust_max_n
+        return np.array([min(max(m0 * u[0] + m1 * u[1] + m2 * u[2] + m3 * u[3], 0.0), top)
+                         for m0, m1, m2, m3 in self._unmix_rows])
 
     def step(self, thrust_cmd: np.ndarray, rng: np.random.Generator | None = None) -> tuple[np.ndarray, np.ndarray]:
         """Advance one physics step with rotor thrust commands [N]; returns the IMU of the step's start state."""
@@ -100,24 +112,32 @@ class QuadrotorDynamics(QuadrotorPhysics):
         The motor lag is applied exactly over the block (f += (cmd − f)(1 − e^(−nΔt/τ))). Returns
         (t, gyro, accelerometer) of the last step's start state, which is what MuJoCo's sensors hold.
         """
+        cmd = np.minimum(np.maximum(np.asarray(thrust_cmd, float), 0.0), self.thrust_max_n)
+        return self.advance(cmd, n_steps, rng)
+
+    def advance(self, cmd: np.ndarray, n_steps: int,
+                rng: np.random.Generator | None = None) -> tuple[float, np.ndarray, np.ndarray]:
+        """``step_block`` for a (4,) float array of commands already within [0, thrust_max_n] (unchecked)."""
         c = self.config
-        cmd = np.clip(np.asarray(thrust_cmd, float), 0.0, self.thrust_max_n)
         block = n_steps * self.dt
         if c.motor_tau_s > 0:
-            self._thrust += (cmd - self._thrust) * (1.0 - np.exp(-block / c.motor_tau_s))
+            if (lag := self._lag.get(n_steps)) is None:
+                lag = self._lag[n_steps] = 1.0 - math.exp(-block / c.motor_tau_s)
+            self._thrust += (cmd - self._thrust) * lag
         else:
             self._thrust[:] = cmd
         d = self.data
-        d.ctrl[self._act] = self._thrust
-        wind = np.asarray(c.wind_mps, float)
+        d.ctrl[self._ctrl_index] = self._thrust
+        wind = self._wind
         if c.gust_sigma_mps > 0 and rng is not None:
-            a = np.exp(-block / c.gust_tau_s)
-            self._gust = a * self._gust + c.gust_sigma_mps * np.sqrt(1 - a * a) * rng.standard_normal(3)
+            a = math.exp(-block / c.gust_tau_s)
+            self._gust = a * self._gust + c.gust_sigma_mps * math.sqrt(1 - a * a) * rng.standard_normal(3)
             wind = wind + self._gust
-        d.xfrc_applied[self.body_id, :3] = -c.drag_n_per_mps * (d.qvel[self._qvel][:3] - wind)
+        np.multiply(self._v_W - wind, -c.drag_n_per_mps, out=self._drag_W)
         t_last = d.time + (n_steps - 1) * self.dt
         mujoco.mj_step(self.model, d, nstep=n_steps)
-        return t_last, d.sensordata[self._gyro].copy(), d.sensordata[self._acc].copy()
+        sensors = d.sensordata
+        return t_last, sensors[self._gyro].copy(), sensors[self._acc].copy()
 
     def state(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """(p_WB, q_WB, v_WB, w_WB_B) now."""
@@ -130,3 +150,4 @@ class QuadrotorDynamics(QuadrotorPhysics):
         body = self.model.geom_bodyid
         return any(body[d.contact[i].geom1] == self.body_id or body[d.contact[i].geom2] == self.body_id
                    for i in range(d.ncon))
+

@@ -33,7 +33,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from toa5g.estimators import Estimator, GroundTruth, ImuSample, InitialState, make_estimator, quat_to_rot_single
+from toa5g.estimators import Estimator, GroundTruth, ImuSample, InitialState, make_estimator
 from toa5g.radio import (
     BsLayout,
     ChannelModel,
@@ -55,6 +55,8 @@ ACTIONS = ("setpoint", "ctbr", "motors")
 OBSERVATIONS = ("estimate", "truth")
 ROOM_HALF_M = (4.0, 4.0)  # |x|, |y| limits of the flight volume [m]
 ROOM_TOP_M = 3.5
+MAX_TILT_DEG = 60.0
+_COS_MAX_TILT = math.cos(math.radians(MAX_TILT_DEG))
 IMU_RATE_HZ = 200.0
 
 
@@ -163,6 +165,7 @@ class ToA5GHoverEnv(gym.Env):
         self.action_space = spaces.Box(-1.0, 1.0, (4,), dtype=np.float32)
         high = np.array([20.0] * 3 + [20.0] * 3 + [1.0] * 6 + [35.0] * 3 + [1.0] * 4, dtype=np.float32)
         self.observation_space = spaces.Box(-high, high, dtype=np.float32)  # [m, m/s, -, rad/s, -]
+        self._obs_low, self._obs_high = self.observation_space.low, self.observation_space.high
         self._estimator: Estimator | None = None
         self.last_step_s = 0.0
         if record_path is not None and Path(record_path).suffix != ".rrd":
@@ -190,9 +193,11 @@ class ToA5GHoverEnv(gym.Env):
         else:
             self._ranges = RangeSampler(self.layout, self._scenario, self._range_model, radio_rng)
         self._estimator = self._factory(InitialState(t=0.0, p_WB=p0, q_WB=q0, v_WB=v_ref))
+        self._feed_truth = bool(getattr(self._estimator, "uses_ground_truth", False))
         self._gyro = np.zeros(3)
         self._last_action = np.zeros(4, dtype=np.float32)
         self._k_imu = self._step = 0
+        self._n_noise = len(self._noise)
         self._finish_recording("reset before the episode ended")
         self._episode += 1
         if self.record_path is not None:
@@ -209,51 +214,58 @@ class ToA5GHoverEnv(gym.Env):
         if self._estimator is None:
             raise RuntimeError("call reset() before step()")
         a = np.asarray(action, dtype=np.float64)
-        if a.shape != (4,) or not np.isfinite(a).all():
+        if a.shape != (4,) or not (math.isfinite(sum(a.tolist())) or np.isfinite(a).all()):
             raise ValueError(f"action must be 4 finite numbers in [-1, 1], got {action!r}")
-        a = np.clip(a, -1.0, 1.0)
+        a = np.minimum(np.maximum(a, -1.0), 1.0)
         start = time.perf_counter()
         s = self._estimate  # the estimate the last observation was built from
         thrusts = self._thrusts(a, s)
-        if not np.isfinite(thrusts).all():  # a diverged estimate: motors off, the episode ends below
+        if not math.isfinite(sum(thrusts.tolist())):  # a diverged estimate: motors off, the episode ends below
             thrusts = np.zeros(4)
         measured = []
-        dyn = self._dyn
+        dyn, process, recorder, noise = self._dyn, self._estimator.process, self._recorder, self._noise
         for _ in range(self._steps_per_control // self._steps_per_imu):  # IMU blocks, stepped inside MuJoCo
             if self._step % self._steps_per_range == 0:  # a ToA epoch at the block start
                 p_now = dyn.state()[0]
                 zs = self._ranges.measure(dyn.t, p_now)
                 for z in zs:
                     rejected = getattr(self._estimator, "n_rejected", 0)
-                    self._estimator.process(z)
-                    if self._recorder is not None:
-                        self._recorder.ranges.append((z.t, z.bs_id, z.range, z.sigma, float(
+                    process(z)
+                    if recorder is not None:
+                        recorder.ranges.append((z.t, z.bs_id, z.range, z.sigma, float(
                             np.linalg.norm(p_now - z.p_WA)), getattr(self._estimator, "n_rejected", 0) > rejected))
                 measured += zs
-            t_imu, w_m, a_m = dyn.step_block(thrusts, self._steps_per_imu, self._dyn_rng)
+            t_imu, w_m, a_m = dyn.advance(thrusts, self._steps_per_imu, self._dyn_rng)  # thrusts are in range
             self._step += self._steps_per_imu
-            if self._k_imu < len(self._noise):
-                self._gyro = w_m + self._noise.w_WB_B[self._k_imu]
-                sample = ImuSample(t_imu, self._gyro, a_m + self._noise.aproper_WB_B[self._k_imu])
-                self._estimator.process(sample)
+            if self._k_imu < self._n_noise:
+                w_m += noise.w_WB_B[self._k_imu]
+                a_m += noise.aproper_WB_B[self._k_imu]
+                self._gyro = w_m
+                process(ImuSample(t_imu, w_m, a_m))
                 self._k_imu += 1
-                if self._recorder is not None:
-                    self._recorder.imu.append((t_imu, sample.w_WB_B, sample.aproper_WB_B))
-            truth = p_t, q_t, v_t, _ = dyn.state()
-            self._estimator.process(GroundTruth(dyn.t, p_t, q_t, v_t))
+                if recorder is not None:
+                    recorder.imu.append((t_imu, w_m, a_m))
+            if self._feed_truth:  # only to estimators that ask for it (the ``truth`` baseline)
+                p_t, q_t, v_t, _ = dyn.state()
+                process(GroundTruth(dyn.t, p_t, q_t, v_t))
+        truth = p_t, q_t, v_t, _ = dyn.state()
         self._last_action = a.astype(np.float32)
         obs, s = self._observe()
         self._estimate = s
-        p_ref, v_ref, _ = self.reference(dyn.t)
-        terms = {"alive": 1.0, "position": -float(np.linalg.norm(p_t - p_ref)),
-                 "velocity": -0.1 * float(np.linalg.norm(v_t - v_ref)), "action": -0.01 * float(a @ a)}
+        t = dyn.t
+        p_ref, v_ref, _ = self.reference(t)
+        (px, py, pz), (vx, vy, vz), (rx, ry, rz), (ux, uy, uz) = map(_floats, (p_t, v_t, p_ref, v_ref))
+        a0, a1, a2, a3 = a.tolist()
+        terms = {"alive": 1.0, "position": -math.sqrt((px - rx) ** 2 + (py - ry) ** 2 + (pz - rz) ** 2),
+                 "velocity": -0.1 * math.sqrt((vx - ux) ** 2 + (vy - uy) ** 2 + (vz - uz) ** 2),
+                 "action": -0.01 * (a0 * a0 + a1 * a1 + a2 * a2 + a3 * a3)}
         reward = float(sum(terms.values()))
         reason = self._termination(p_t, q_t, s)
-        truncated = not reason and dyn.t >= self.episode_s - 1e-9
+        truncated = not reason and t >= self.episode_s - 1e-9
         self.last_step_s = time.perf_counter() - start  # wall time, kept out of info so info stays deterministic
-        if self._recorder is not None:
-            self._recorder.steps.append((dyn.t, p_t, q_t, np.array(s.p_WB, float), np.array(s.q_WB, float),
-                                         None if s.cov is None else s.cov[12:15, 12:15].copy(), terms, p_ref))
+        if recorder is not None:
+            recorder.steps.append((t, p_t, q_t, np.array(s.p_WB, float), np.array(s.q_WB, float),
+                                   None if s.cov is None else s.cov[12:15, 12:15].copy(), terms, p_ref))
             if reason or truncated:
                 self._finish_recording(reason or "time limit")
         return obs, reward, bool(reason), truncated, self._info(terms, measured, reason, s, truth)
@@ -303,8 +315,9 @@ class ToA5GHoverEnv(gym.Env):
             torque = J * self._controller.gains.kw * (rate_ref - w_est) + _cross(w_est, J * w_est)
             return dyn.thrusts_for(collective, torque)
         p_ref, v_ref, a_ref = self.reference(dyn.t)
-        thrust, torque = self._controller(s.p_WB, s.v_WB, s.q_WB, w_est, p_ref + a[:3] * self.setpoint_range_m,
-                                          v_ref, a_ref, yaw_ref=float(a[3]) * np.pi)
+        (rx, ry, rz), (ax, ay, az, yaw), k = _floats(p_ref), a.tolist(), self.setpoint_range_m
+        thrust, torque = self._controller.scalar(s.p_WB, s.v_WB, s.q_WB, w_est, (rx + ax * k, ry + ay * k, rz + az * k),
+                                                 v_ref, a_ref, yaw * math.pi)
         return dyn.thrusts_for(thrust, torque)
 
     def _observe(self):
@@ -313,36 +326,42 @@ class ToA5GHoverEnv(gym.Env):
             p, q, v, w = self._dyn.state()
         else:
             p, q, v, w = s.p_WB, s.q_WB, s.v_WB, self._gyro - s.b_g
-        R = quat_to_rot_single(q)
         p_ref, v_ref, _ = self.reference(self._dyn.t)
-        obs = np.concatenate([p - p_ref, v - v_ref, R[:, 0], R[:, 1], w, self._last_action]).astype(np.float32)
-        if not np.isfinite(obs).all():  # a diverged estimate: zeros here, and the episode terminates
+        (px, py, pz), (vx, vy, vz), (rx, ry, rz), (ux, uy, uz) = map(_floats, (p, v, p_ref, v_ref))
+        qw, qx, qy, qz = _floats(q)
+        values = [px - rx, py - ry, pz - rz, vx - ux, vy - uy, vz - uz,  # then R_WB[:, 0] and R_WB[:, 1]
+                  1 - 2 * (qy * qy + qz * qz), 2 * (qx * qy + qw * qz), 2 * (qx * qz - qw * qy),
+                  2 * (qx * qy - qw * qz), 1 - 2 * (qx * qx + qz * qz), 2 * (qy * qz + qw * qx),
+                  *_floats(w), *self._last_action.tolist()]
+        obs = np.array(values, dtype=np.float32)
+        if not math.isfinite(sum(values)):  # a diverged estimate: zeros here, and the episode terminates
             obs = np.nan_to_num(obs, nan=0.0, posinf=0.0, neginf=0.0)
-        return obs.clip(self.observation_space.low, self.observation_space.high), s
+        return np.minimum(np.maximum(obs, self._obs_low), self._obs_high), s
 
     def _termination(self, p: np.ndarray, q: np.ndarray, s) -> str:
         # scalar float checks: numpy reductions on 3-vectors cost more than the checks themselves
-        ex, ey, ez = (float(c) for c in s.p_WB)
-        if not (math.isfinite(ex + ey + ez) and math.isfinite(float(np.sum(s.q_WB)))):
+        ex, ey, ez = _floats(s.p_WB)
+        if not (math.isfinite(ex + ey + ez) and math.isfinite(sum(_floats(s.q_WB)))):
             return "estimator diverged (non-finite estimate)"
         (hx, hy), top = ROOM_HALF_M, ROOM_TOP_M
         if abs(ex) > hx + 3.0 or abs(ey) > hy + 3.0 or not -3.0 < ez < top + 3.0:
             return "estimator diverged (estimate far outside the room)"
-        x, y, z = (float(c) for c in p)
-        if z < 0.05 or self._dyn.in_contact():
+        x, y, z = p.tolist()
+        if z < 0.05 or (self._dyn.data.ncon and self._dyn.in_contact()):
             return "crashed"
-        w, qx, qy, qz = (float(c) for c in q)
+        w, qx, qy, qz = q.tolist()
         cos_tilt = 1.0 - 2.0 * (qx * qx + qy * qy) / (w * w + qx * qx + qy * qy + qz * qz)  # R[2, 2]
-        tilt = math.degrees(math.acos(min(max(cos_tilt, -1.0), 1.0)))
-        if tilt > 60.0:
-            return f"tilt {tilt:.0f} deg > 60"
+        if cos_tilt < _COS_MAX_TILT:
+            tilt = math.degrees(math.acos(max(cos_tilt, -1.0)))
+            return f"tilt {tilt:.0f} deg > {MAX_TILT_DEG:g}"
         if abs(x) > hx or abs(y) > hy or z > top:
             return "left the room"
         return ""
 
     def _info(self, terms: dict[str, float], measured: list, reason: str, s, truth: tuple | None = None
               ) -> dict[str, Any]:
-        """``s``: the estimate now; ``truth``: (p, q, v, w) now (read from the physics if not given)."""
+        """``s``: the estimate now; ``truth``: (p, q, v, w) now (read from the physics if not given; fresh
+        arrays either way)."""
         p, q, v, w = self._dyn.state() if truth is None else truth
         cov = s.cov
         est = {name: np.array(getattr(s, name), dtype=float) for name in ("p_WB", "q_WB", "v_WB", "b_g", "b_a")}
@@ -350,13 +369,22 @@ class ToA5GHoverEnv(gym.Env):
         nis = getattr(self._estimator, "nis", None)
         health = {"rejected_ranges": getattr(self._estimator, "n_rejected", None),
                   "nis_last": float(nis[-1]) if nis else None}
+        (px, py, pz), (ex, ey, ez) = p.tolist(), est["p_WB"].tolist()
+        error = math.sqrt((ex - px) ** 2 + (ey - py) ** 2 + (ez - pz) ** 2)
         return {"t": self._dyn.t, "truth": {"p_WB": p, "q_WB": q, "v_WB": v, "w_WB_B": w}, "estimate": est,
                 "estimator_health": health,
-                "position_sigma_m": None if cov is None else float(np.sqrt(np.trace(cov[12:15, 12:15]))),
-                "position_error_m": float(np.linalg.norm(s.p_WB - p)) if np.isfinite(s.p_WB).all() else None,
-                "ranges": {"t": np.array([z.t for z in measured]), "bs_id": np.array([z.bs_id for z in measured], int),
-                           "range_m": np.array([z.range for z in measured])},
+                "position_sigma_m": None if cov is None else math.sqrt(float(cov[12, 12] + cov[13, 13] + cov[14, 14])),
+                "position_error_m": error if math.isfinite(error) else None,
+                "ranges": {"t": np.array([z.t for z in measured], float),
+                           "bs_id": np.array([z.bs_id for z in measured], int),
+                           "range_m": np.array([z.range for z in measured], float)} if measured else
+                          {"t": np.empty(0), "bs_id": np.empty(0, int), "range_m": np.empty(0)},
                 "reward_terms": terms, "reason": reason}
+
+
+def _floats(v) -> list[float]:
+    """Python floats of a short vector (arithmetic on NumPy scalars is several times slower)."""
+    return v.tolist() if isinstance(v, np.ndarray) else [float(c) for c in v]
 
 
 class ToA5GTrackEnv(ToA5GHoverEnv):
