@@ -47,19 +47,20 @@ class GeometricController:
                  p_ref: np.ndarray, v_ref: np.ndarray | None = None, a_ref: np.ndarray | None = None,
                  yaw_ref: float = 0.0) -> tuple[float, np.ndarray]:
         """(collective thrust [N], body torque [N·m]) to track the reference."""
-        return self.scalar(p_WB, v_WB, q_WB, w_WB_B, p_ref, (0.0, 0.0, 0.0) if v_ref is None else v_ref,
-                           (0.0, 0.0, 0.0) if a_ref is None else a_ref, yaw_ref)
+        thrust, torque = self.scalar(p_WB, v_WB, q_WB, w_WB_B, p_ref, (0.0, 0.0, 0.0) if v_ref is None else v_ref,
+                                     (0.0, 0.0, 0.0) if a_ref is None else a_ref, yaw_ref)
+        return thrust, np.array(torque)
 
-    def scalar(self, p_WB, v_WB, q_WB, w_WB_B, p_ref, v_ref, a_ref, yaw_ref: float) -> tuple[float, np.ndarray]:
-        """``__call__`` with every argument given, in scalar float math (the env calls it at the control rate).
-
-        3-vectors of NumPy's size cost more in call overhead than in arithmetic, so the law is written out.
+    def scalar(self, p_WB, v_WB, q_WB, w_WB_B, p_ref, v_ref, a_ref,
+               yaw_ref: float) -> tuple[float, tuple[float, float, float]]:
+        """``__call__`` with every argument given and the torque as floats, in scalar float math (the env calls
+        it at the control rate): 3-vectors of NumPy's size cost more in call overhead than in arithmetic.
         """
         g, m = self.gains, self.mass
-        px, py, pz = _floats(p_WB)
-        vx, vy, vz = _floats(v_WB)
-        qw, qx, qy, qz = _floats(q_WB)
-        p_ref, v_ref, a_ref = _floats(p_ref), _floats(v_ref), _floats(a_ref)
+        px, py, pz = floats(p_WB)
+        vx, vy, vz = floats(v_WB)
+        qw, qx, qy, qz = floats(q_WB)
+        p_ref, v_ref, a_ref = floats(p_ref), floats(v_ref), floats(a_ref)
         n2 = qw * qw + qx * qx + qy * qy + qz * qz  # R of the normalized quaternion
         qw, qx, qy, qz = (c / math.sqrt(n2) for c in (qw, qx, qy, qz))
         r00, r01, r02 = 1 - 2 * (qy * qy + qz * qz), 2 * (qx * qy - qw * qz), 2 * (qx * qz + qw * qy)
@@ -85,15 +86,15 @@ class GeometricController:
         m21 = b3x * r01 + b3y * r11 + b3z * r21
         ex, ey, ez = 0.5 * (m21 - m12), 0.5 * (m02 - m20), 0.5 * (m10 - m01)
         jx, jy, jz = self._inertia
-        wx, wy, wz = _floats(w_WB_B)
+        wx, wy, wz = floats(w_WB_B)
         hwx, hwy, hwz = jx * wx, jy * wy, jz * wz
-        torque = np.array([-g.kr * jx * ex - g.kw * hwx + (wy * hwz - wz * hwy),
-                           -g.kr * jy * ey - g.kw * hwy + (wz * hwx - wx * hwz),
-                           -g.kr * jz * ez - g.kw * hwz + (wx * hwy - wy * hwx)])
+        torque = (-g.kr * jx * ex - g.kw * hwx + (wy * hwz - wz * hwy),
+                  -g.kr * jy * ey - g.kw * hwy + (wz * hwx - wx * hwz),
+                  -g.kr * jz * ez - g.kw * hwz + (wx * hwy - wy * hwx))
         return max(thrust, 0.0), torque
 
 
-def _floats(v) -> list[float]:
+def floats(v) -> list[float]:
     """Python floats of a short vector (arithmetic on NumPy scalars is several times slower)."""
     return v.tolist() if isinstance(v, np.ndarray) else [float(c) for c in v]
 

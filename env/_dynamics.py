@@ -3,7 +3,8 @@
 Rotor thrust commands pass a first-order motor lag (time constant ``motor_tau_s``) and the actuator
 range; a linear drag −c·(v − wind) acts at the centre of mass. MuJoCo's own gyro/accelerometer read the
 flight: after ``mj_step`` the sensors hold the values of the state the step started from, so each
-IMU sample is stamped with that time. The model is compiled once; ``reset`` only rewrites the state.
+IMU sample is stamped with that time. The frame collides with the floor (ground contact). The model is
+compiled once; ``reset`` only rewrites the state.
 """
 
 from __future__ import annotations
@@ -15,6 +16,7 @@ import mujoco
 import numpy as np
 
 from . import _constants as names
+from ._control import floats
 from ._physics import QuadrotorPhysics
 
 
@@ -53,6 +55,13 @@ class QuadrotorDynamics(QuadrotorPhysics):
         super().__init__()
         self.config = config or DynamicsConfig()
         m = self.model
+        # ground contact in flight: the frame (hub, arms, motors) collides with the floor; the rotor discs stay
+        # visual. The MJCF keeps every geom visual-only for kinematic replay, which this model never runs.
+        for g in range(m.ngeom):
+            if m.geom_bodyid[g] == self.body_id and not m.geom(g).name.startswith("rotor"):
+                m.geom_contype[g], m.geom_conaffinity[g] = 1, 1
+        m.body_contype[self.body_id] |= 1  # MuJoCo's broad phase reads these per-body unions (set at compile)
+        m.body_conaffinity[self.body_id] |= 1
         self._act = np.array([m.actuator(n).id for n in names.THRUST_ACTUATORS])
         self.thrust_max_n = float(m.actuator_ctrlrange[self._act[0], 1])
         self.dt = float(m.opt.timestep)
@@ -67,6 +76,9 @@ class QuadrotorDynamics(QuadrotorPhysics):
         self._unmix = np.linalg.inv(self.mixer)
         self._unmix_rows = self._unmix.tolist()  # thrusts_for runs at the control rate: in Python floats
         self._wind = np.asarray(self.config.wind_mps, float)
+        if self._acc.start != self._gyro.stop:
+            raise ValueError("the quadrotor model must declare its accelerometer right after its gyro")
+        self._imu6 = slice(self._gyro.start, self._acc.stop)  # gyro then accelerometer in sensordata
         self._lag: dict[int, float] = {}  # motor lag factor 1 − e^(−nΔt/τ) per block length n
         first = int(self._act[0])  # the rotor commands, by a slice when the actuators are consecutive (faster)
         consecutive = np.array_equal(self._act, np.arange(first, first + len(self._act)))
@@ -95,7 +107,7 @@ class QuadrotorDynamics(QuadrotorPhysics):
 
     def thrusts_for(self, collective_n: float, torque_B: np.ndarray) -> np.ndarray:
         """Rotor thrusts [N] for a collective thrust and body torque, clipped to the actuator range."""
-        u = (float(collective_n), *np.asarray(torque_B, float).tolist())
+        u = (float(collective_n), *floats(torque_B))
         top = self.thrust_max_n
         return np.array([min(max(m0 * u[0] + m1 * u[1] + m2 * u[2] + m3 * u[3], 0.0), top)
                          for m0, m1, m2, m3 in self._unmix_rows])
@@ -113,11 +125,14 @@ class QuadrotorDynamics(QuadrotorPhysics):
         (t, gyro, accelerometer) of the last step's start state, which is what MuJoCo's sensors hold.
         """
         cmd = np.minimum(np.maximum(np.asarray(thrust_cmd, float), 0.0), self.thrust_max_n)
-        return self.advance(cmd, n_steps, rng)
+        t, imu = self.advance(cmd, n_steps, rng)
+        return t, imu[:3].copy(), imu[3:].copy()
 
     def advance(self, cmd: np.ndarray, n_steps: int,
-                rng: np.random.Generator | None = None) -> tuple[float, np.ndarray, np.ndarray]:
-        """``step_block`` for a (4,) float array of commands already within [0, thrust_max_n] (unchecked)."""
+                rng: np.random.Generator | None = None) -> tuple[float, np.ndarray]:
+        """``step_block`` for a (4,) float array of commands already within [0, thrust_max_n] (unchecked);
+        returns (t, [gyro, accelerometer]) with the (6,) sensor values as a VIEW into MjData (valid until the
+        next step: copy or combine them at once)."""
         c = self.config
         block = n_steps * self.dt
         if c.motor_tau_s > 0:
@@ -136,8 +151,7 @@ class QuadrotorDynamics(QuadrotorPhysics):
         np.multiply(self._v_W - wind, -c.drag_n_per_mps, out=self._drag_W)
         t_last = d.time + (n_steps - 1) * self.dt
         mujoco.mj_step(self.model, d, nstep=n_steps)
-        sensors = d.sensordata
-        return t_last, sensors[self._gyro].copy(), sensors[self._acc].copy()
+        return t_last, d.sensordata[self._imu6]
 
     def state(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """(p_WB, q_WB, v_WB, w_WB_B) now."""

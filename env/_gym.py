@@ -45,7 +45,7 @@ from toa5g.radio import (
     unknown_name,
 )
 
-from ._control import GeometricController, GeometricGains, _cross
+from ._control import GeometricController, GeometricGains, _cross, floats
 from ._dynamics import DynamicsConfig, QuadrotorDynamics
 from ._imu import ADIS16448, ImuData, ImuNoiseModel, ImuProfile, VibrationModel
 from ._recording import EpisodeRecorder
@@ -185,8 +185,8 @@ class ToA5GHoverEnv(gym.Env):
         self._dyn.reset_state(p0, q0, v_ref)
         n_imu = int(self.episode_s * IMU_RATE_HZ) + 2
         zeros = np.zeros((n_imu, 3))
-        self._noise, _ = self._imu_model.apply(
-            ImuData(np.arange(n_imu) / IMU_RATE_HZ, zeros, zeros), imu_rng)
+        noise, _ = self._imu_model.apply(ImuData(np.arange(n_imu) / IMU_RATE_HZ, zeros, zeros), imu_rng)
+        self._noise = np.hstack([noise.w_WB_B, noise.aproper_WB_B])  # (n, 6): gyro, accelerometer
         if self.radio == "signal":
             epochs = np.arange(self.episode_s * self._range_model.rate_hz + 1) / self._range_model.rate_hz
             self._ranges = SignalSampler(self.layout, self._signal_radio, self._channel_model, p0, radio_rng, epochs)
@@ -235,11 +235,11 @@ class ToA5GHoverEnv(gym.Env):
                         recorder.ranges.append((z.t, z.bs_id, z.range, z.sigma, float(
                             np.linalg.norm(p_now - z.p_WA)), getattr(self._estimator, "n_rejected", 0) > rejected))
                 measured += zs
-            t_imu, w_m, a_m = dyn.advance(thrusts, self._steps_per_imu, self._dyn_rng)  # thrusts are in range
+            t_imu, ideal = dyn.advance(thrusts, self._steps_per_imu, self._dyn_rng)  # thrusts are in range
             self._step += self._steps_per_imu
             if self._k_imu < self._n_noise:
-                w_m += noise.w_WB_B[self._k_imu]
-                a_m += noise.aproper_WB_B[self._k_imu]
+                imu = ideal + noise[self._k_imu]  # [gyro, accelerometer] + this sample's noise
+                w_m, a_m = imu[:3], imu[3:]
                 self._gyro = w_m
                 process(ImuSample(t_imu, w_m, a_m))
                 self._k_imu += 1
@@ -254,7 +254,7 @@ class ToA5GHoverEnv(gym.Env):
         self._estimate = s
         t = dyn.t
         p_ref, v_ref, _ = self.reference(t)
-        (px, py, pz), (vx, vy, vz), (rx, ry, rz), (ux, uy, uz) = map(_floats, (p_t, v_t, p_ref, v_ref))
+        (px, py, pz), (vx, vy, vz), (rx, ry, rz), (ux, uy, uz) = map(floats, (p_t, v_t, p_ref, v_ref))
         a0, a1, a2, a3 = a.tolist()
         terms = {"alive": 1.0, "position": -math.sqrt((px - rx) ** 2 + (py - ry) ** 2 + (pz - rz) ** 2),
                  "velocity": -0.1 * math.sqrt((vx - ux) ** 2 + (vy - uy) ** 2 + (vz - uz) ** 2),
@@ -315,7 +315,7 @@ class ToA5GHoverEnv(gym.Env):
             torque = J * self._controller.gains.kw * (rate_ref - w_est) + _cross(w_est, J * w_est)
             return dyn.thrusts_for(collective, torque)
         p_ref, v_ref, a_ref = self.reference(dyn.t)
-        (rx, ry, rz), (ax, ay, az, yaw), k = _floats(p_ref), a.tolist(), self.setpoint_range_m
+        (rx, ry, rz), (ax, ay, az, yaw), k = floats(p_ref), a.tolist(), self.setpoint_range_m
         thrust, torque = self._controller.scalar(s.p_WB, s.v_WB, s.q_WB, w_est, (rx + ax * k, ry + ay * k, rz + az * k),
                                                  v_ref, a_ref, yaw * math.pi)
         return dyn.thrusts_for(thrust, torque)
@@ -327,12 +327,12 @@ class ToA5GHoverEnv(gym.Env):
         else:
             p, q, v, w = s.p_WB, s.q_WB, s.v_WB, self._gyro - s.b_g
         p_ref, v_ref, _ = self.reference(self._dyn.t)
-        (px, py, pz), (vx, vy, vz), (rx, ry, rz), (ux, uy, uz) = map(_floats, (p, v, p_ref, v_ref))
-        qw, qx, qy, qz = _floats(q)
+        (px, py, pz), (vx, vy, vz), (rx, ry, rz), (ux, uy, uz) = map(floats, (p, v, p_ref, v_ref))
+        qw, qx, qy, qz = floats(q)
         values = [px - rx, py - ry, pz - rz, vx - ux, vy - uy, vz - uz,  # then R_WB[:, 0] and R_WB[:, 1]
                   1 - 2 * (qy * qy + qz * qz), 2 * (qx * qy + qw * qz), 2 * (qx * qz - qw * qy),
                   2 * (qx * qy - qw * qz), 1 - 2 * (qx * qx + qz * qz), 2 * (qy * qz + qw * qx),
-                  *_floats(w), *self._last_action.tolist()]
+                  *floats(w), *self._last_action.tolist()]
         obs = np.array(values, dtype=np.float32)
         if not math.isfinite(sum(values)):  # a diverged estimate: zeros here, and the episode terminates
             obs = np.nan_to_num(obs, nan=0.0, posinf=0.0, neginf=0.0)
@@ -340,8 +340,8 @@ class ToA5GHoverEnv(gym.Env):
 
     def _termination(self, p: np.ndarray, q: np.ndarray, s) -> str:
         # scalar float checks: numpy reductions on 3-vectors cost more than the checks themselves
-        ex, ey, ez = _floats(s.p_WB)
-        if not (math.isfinite(ex + ey + ez) and math.isfinite(sum(_floats(s.q_WB)))):
+        ex, ey, ez = floats(s.p_WB)
+        if not (math.isfinite(ex + ey + ez) and math.isfinite(sum(floats(s.q_WB)))):
             return "estimator diverged (non-finite estimate)"
         (hx, hy), top = ROOM_HALF_M, ROOM_TOP_M
         if abs(ex) > hx + 3.0 or abs(ey) > hy + 3.0 or not -3.0 < ez < top + 3.0:
@@ -380,11 +380,6 @@ class ToA5GHoverEnv(gym.Env):
                            "range_m": np.array([z.range for z in measured], float)} if measured else
                           {"t": np.empty(0), "bs_id": np.empty(0, int), "range_m": np.empty(0)},
                 "reward_terms": terms, "reason": reason}
-
-
-def _floats(v) -> list[float]:
-    """Python floats of a short vector (arithmetic on NumPy scalars is several times slower)."""
-    return v.tolist() if isinstance(v, np.ndarray) else [float(c) for c in v]
 
 
 class ToA5GTrackEnv(ToA5GHoverEnv):

@@ -29,6 +29,27 @@ def test_mixer_hover_and_torque_signs():
     assert w[0] > 0.1 and abs(w[1]) < 1e-9 and abs(w[2]) < 1e-9
 
 
+def test_the_frame_lands_on_the_floor_and_a_fall_ends_the_episode_as_a_crash():
+    """Ground contact in dynamic flight: rotors off, the hub comes to rest on the floor (its half-height
+    0.03 m up) instead of falling through it; in the env the same fall terminates as "crashed"."""
+    from toa5g.env import ToA5GHoverEnv
+
+    dyn = QuadrotorDynamics()
+    dyn.reset_state([0, 0, 0.3], [1, 0, 0, 0])
+    assert not dyn.in_contact()
+    for _ in range(1500):
+        dyn.step(np.zeros(4))
+    p, _, v, _ = dyn.state()
+    assert dyn.in_contact() and p[2] == pytest.approx(0.03, abs=2e-3) and np.linalg.norm(v) < 1e-3
+    env = ToA5GHoverEnv(estimator="truth", action="motors")
+    env.reset(seed=0)
+    for _ in range(200):
+        *_, terminated, _, info = env.step(-np.ones(4, dtype=np.float32))
+        if terminated:
+            break
+    assert terminated and info["reason"] == "crashed" and info["truth"]["p_WB"][2] > 0.0
+
+
 def test_motor_lag_is_first_order_and_reset_does_not_recompile():
     dyn = QuadrotorDynamics(DynamicsConfig(motor_tau_s=0.02))
     model = dyn.model
