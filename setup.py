@@ -2,5 +2,7 @@
 
 from setuptools import Extension, setup
 
-# The ESKF's inner loop in plain C on the buffer protocol: no NumPy headers or Cython needed to build it.
-setup(ext_modules=[Extension("toa5g.estimators._kernels", ["estimators/_kernels.c"])])
+# The ESKF's inner loop and the envs' control law, in plain C on the buffer protocol: no NumPy headers or
+# Cython are needed to build them. Each has a NumPy reference in the package that a test holds it equal to.
+setup(ext_modules=[Extension("toa5g.estimators._kernels", ["estimators/_kernels.c"]),
+                   Extension("toa5g.env._kernels", ["env/_kernels.c"])])

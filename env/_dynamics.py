@@ -73,8 +73,8 @@ class QuadrotorDynamics(QuadrotorPhysics):
         pos = np.array([m.site_pos[s] for s in sites])
         yaw = np.array([m.actuator_gear[a, 5] for a in self._act])
         self.mixer = np.vstack([np.ones(4), pos[:, 1], -pos[:, 0], yaw])
-        self._unmix = np.linalg.inv(self.mixer)
-        self._unmix_rows = self._unmix.tolist()  # thrusts_for runs at the control rate: in Python floats
+        self.unmix = np.linalg.inv(self.mixer)
+        self._unmix_rows = self.unmix.tolist()  # thrusts_for in Python floats (cheaper than NumPy on 4 values)
         self._wind = np.asarray(self.config.wind_mps, float)
         if self._acc.start != self._gyro.stop:
             raise ValueError("the quadrotor model must declare its accelerometer right after its gyro")

@@ -315,10 +315,9 @@ class ToA5GHoverEnv(gym.Env):
             torque = J * self._controller.gains.kw * (rate_ref - w_est) + _cross(w_est, J * w_est)
             return dyn.thrusts_for(collective, torque)
         p_ref, v_ref, a_ref = self.reference(dyn.t)
-        (rx, ry, rz), (ax, ay, az, yaw), k = floats(p_ref), a.tolist(), self.setpoint_range_m
-        thrust, torque = self._controller.scalar(s.p_WB, s.v_WB, s.q_WB, w_est, (rx + ax * k, ry + ay * k, rz + az * k),
-                                                 v_ref, a_ref, yaw * math.pi)
-        return dyn.thrusts_for(thrust, torque)
+        p_cmd, yaw = p_ref + a[:3] * self.setpoint_range_m, float(a[3]) * math.pi
+        return self._controller.rotor_thrusts(dyn, *map(_float_array, (s.p_WB, s.v_WB, s.q_WB, w_est)), p_cmd,
+                                              v_ref, a_ref, yaw)
 
     def _observe(self):
         s = self._estimator.estimate()
@@ -380,6 +379,11 @@ class ToA5GHoverEnv(gym.Env):
                            "range_m": np.array([z.range for z in measured], float)} if measured else
                           {"t": np.empty(0), "bs_id": np.empty(0, int), "range_m": np.empty(0)},
                 "reward_terms": terms, "reason": reason}
+
+
+def _float_array(v) -> np.ndarray:
+    """A float64 C-contiguous array of ``v`` (no copy when it is one already, as estimates are)."""
+    return np.ascontiguousarray(v, dtype=float)
 
 
 class ToA5GTrackEnv(ToA5GHoverEnv):

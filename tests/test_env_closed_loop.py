@@ -29,6 +29,28 @@ def test_mixer_hover_and_torque_signs():
     assert w[0] > 0.1 and abs(w[1]) < 1e-9 and abs(w[2]) < 1e-9
 
 
+def test_compiled_control_law_matches_the_numpy_controller_and_mixer():
+    """``GeometricController.rotor_thrusts`` (``env/_kernels.c``) against ``thrusts_for(*controller(...))``."""
+    dyn = QuadrotorDynamics()
+    c = GeometricController(dyn.mass, dyn.inertia)
+    rng = np.random.default_rng(5)
+    clipped = 0
+    for _ in range(200):
+        q = rng.normal(size=4)
+        q /= np.linalg.norm(q)
+        p, v, w, p_ref, v_ref, a_ref = (rng.normal(0, s, 3) for s in (1.0, 1.0, 2.0, 1.0, 1.0, 2.0))
+        yaw = float(rng.uniform(-np.pi, np.pi))
+        expected = dyn.thrusts_for(*c(p, v, q, w, p_ref, v_ref, a_ref, yaw_ref=yaw))
+        np.testing.assert_allclose(c.rotor_thrusts(dyn, p, v, q, w, p_ref, v_ref, a_ref, yaw), expected,
+                                   rtol=1e-12, atol=1e-12)
+        clipped += np.any((expected == 0) | (expected == dyn.thrust_max_n))
+    assert 20 < clipped < 200  # both the clipped and the unclipped branches were compared
+    nan = c.rotor_thrusts(dyn, p * np.nan, v, q, w, p_ref, v_ref, a_ref, yaw)
+    assert np.isnan(nan).all()  # a diverged estimate stays visible to the env, which then cuts the motors
+    with pytest.raises(TypeError, match="p: expected 3 float64 values"):
+        c.rotor_thrusts(dyn, np.zeros(4), v, q, w, p_ref, v_ref, a_ref, yaw)
+
+
 def test_the_frame_lands_on_the_floor_and_a_fall_ends_the_episode_as_a_crash():
     """Ground contact in dynamic flight: rotors off, the hub comes to rest on the floor (its half-height
     0.03 m up) instead of falling through it; in the env the same fall terminates as "crashed"."""
