@@ -1,7 +1,8 @@
 """Dynamic flight: MuJoCo integrates the quadrotor under rotor thrusts (the "follow / hover" mode).
 
-Rotor thrust commands pass a first-order motor lag (time constant ``motor_tau_s``) and the actuator
-range; a linear drag −c·(v − wind) acts at the centre of mass. MuJoCo's own gyro/accelerometer read the
+Rotor thrust commands pass the actuator range and a first-order motor lag (time constant ``motor_tau_s``),
+which MuJoCo integrates exactly at every physics step (the model's ``filterexact`` thrust actuators); a
+linear drag −c·(v − wind) acts at the centre of mass. MuJoCo's own gyro/accelerometer read the
 flight: after ``mj_step`` the sensors hold the values of the state the step started from, so each
 IMU sample is stamped with that time. The frame collides with the floor (ground contact). The model is
 compiled once; ``reset`` only rewrites the state.
@@ -65,7 +66,6 @@ class QuadrotorDynamics(QuadrotorPhysics):
         self._act = np.array([m.actuator(n).id for n in names.THRUST_ACTUATORS])
         self.thrust_max_n = float(m.actuator_ctrlrange[self._act[0], 1])
         self.dt = float(m.opt.timestep)
-        self._thrust = np.zeros(4)
         self._gust = np.zeros(3)
         self.inertia = np.array(m.body_inertia[self.body_id])
         # mixer: [T, τx, τy, τz] = M · f from the rotor sites (thrust along body z) and the yaw gears
@@ -79,7 +79,7 @@ class QuadrotorDynamics(QuadrotorPhysics):
         if self._acc.start != self._gyro.stop:
             raise ValueError("the quadrotor model must declare its accelerometer right after its gyro")
         self._imu6 = slice(self._gyro.start, self._acc.stop)  # gyro then accelerometer in sensordata
-        self._lag: dict[int, float] = {}  # motor lag factor 1 − e^(−nΔt/τ) per block length n
+        m.actuator_dynprm[self._act, 0] = self.config.motor_tau_s  # 0: the thrust follows at once (actearly)
         first = int(self._act[0])  # the rotor commands, by a slice when the actuators are consecutive (faster)
         consecutive = np.array_equal(self._act, np.arange(first, first + len(self._act)))
         self._ctrl_index = slice(first, first + len(self._act)) if consecutive else self._act
@@ -100,9 +100,10 @@ class QuadrotorDynamics(QuadrotorPhysics):
         d.qvel[self._qvel] = np.concatenate([np.zeros(3) if v_WB is None else v_WB,
                                              np.zeros(3) if w_WB_B is None else w_WB_B])
         d.time = t
-        self._thrust[:] = self.mass * 9.81 / 4.0
+        hover = self.mass * 9.81 / 4.0
         self._gust[:] = 0.0
-        d.ctrl[self._act] = self._thrust
+        d.ctrl[self._act] = hover
+        d.act[self.model.actuator_actadr[self._act]] = hover
         mujoco.mj_forward(self.model, d)
 
     def thrusts_for(self, collective_n: float, torque_B: np.ndarray) -> np.ndarray:
@@ -119,10 +120,9 @@ class QuadrotorDynamics(QuadrotorPhysics):
 
     def step_block(self, thrust_cmd: np.ndarray, n_steps: int,
                    rng: np.random.Generator | None = None) -> tuple[float, np.ndarray, np.ndarray]:
-        """Advance ``n_steps`` physics steps in one MuJoCo call (thrust command, drag and wind held).
-
-        The motor lag is applied exactly over the block (f += (cmd − f)(1 − e^(−nΔt/τ))). Returns
-        (t, gyro, accelerometer) of the last step's start state, which is what MuJoCo's sensors hold.
+        """Advance ``n_steps`` physics steps in one MuJoCo call (thrust command, drag and wind held; the
+        rotor thrusts follow the command through the motor lag at every step). Returns (t, gyro,
+        accelerometer) of the last step's start state, which is what MuJoCo's sensors hold.
         """
         cmd = np.minimum(np.maximum(np.asarray(thrust_cmd, float), 0.0), self.thrust_max_n)
         t, imu = self.advance(cmd, n_steps, rng)
@@ -134,24 +134,22 @@ class QuadrotorDynamics(QuadrotorPhysics):
         returns (t, [gyro, accelerometer]) with the (6,) sensor values as a VIEW into MjData (valid until the
         next step: copy or combine them at once)."""
         c = self.config
-        block = n_steps * self.dt
-        if c.motor_tau_s > 0:
-            if (lag := self._lag.get(n_steps)) is None:
-                lag = self._lag[n_steps] = 1.0 - math.exp(-block / c.motor_tau_s)
-            self._thrust += (cmd - self._thrust) * lag
-        else:
-            self._thrust[:] = cmd
         d = self.data
-        d.ctrl[self._ctrl_index] = self._thrust
+        d.ctrl[self._ctrl_index] = cmd
         wind = self._wind
         if c.gust_sigma_mps > 0 and rng is not None:
-            a = math.exp(-block / c.gust_tau_s)
+            a = math.exp(-n_steps * self.dt / c.gust_tau_s)
             self._gust = a * self._gust + c.gust_sigma_mps * math.sqrt(1 - a * a) * rng.standard_normal(3)
             wind = wind + self._gust
         np.multiply(self._v_W - wind, -c.drag_n_per_mps, out=self._drag_W)
         t_last = d.time + (n_steps - 1) * self.dt
         mujoco.mj_step(self.model, d, nstep=n_steps)
         return t_last, d.sensordata[self._imu6]
+
+    @property
+    def thrust_n(self) -> np.ndarray:
+        """(4,) the rotor thrusts delivered now [N] (the motor-lag states; ``data.ctrl`` holds the commands)."""
+        return self.data.act[self.model.actuator_actadr[self._act]].copy()
 
     def state(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """(p_WB, q_WB, v_WB, w_WB_B) now."""

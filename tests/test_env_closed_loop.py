@@ -80,8 +80,13 @@ def test_motor_lag_is_first_order_and_reset_does_not_recompile():
     start = dyn.mass * 9.81 / 4
     for _ in range(20):  # one time constant
         dyn.step(target)
-    reached = (dyn.data.ctrl[0] - start) / (4.0 - start)
-    assert reached == pytest.approx(1 - np.exp(-1), abs=0.01)
+    reached = (dyn.thrust_n - start) / (4.0 - start)
+    assert reached == pytest.approx(np.full(4, 1 - np.exp(-1)), abs=1e-12)  # exact: integrated every step
+    assert np.all(dyn.data.ctrl == 4.0)
+    instant = QuadrotorDynamics(DynamicsConfig(motor_tau_s=0.0))
+    instant.reset_state([0, 0, 1], [1, 0, 0, 0])
+    instant.step(target)
+    assert np.all(instant.thrust_n == 4.0)  # no lag: the first step already delivers the command
     t0 = time.perf_counter()
     for _ in range(100):
         dyn.reset_state([0, 0, 1], [1, 0, 0, 0])

@@ -16,8 +16,10 @@
         <geom type="capsule" size="0.008" mass="0.02" rgba="0.3 0.3 0.3 1"/>
       </default>
       <default class="thrust">
-        <!-- ctrl is the rotor thrust [N]; gear[5] is the reaction (yaw) torque per newton [m]. -->
-        <general ctrlrange="0 6.5" gear="0 0 1 0 0 0.016"/>
+        <!-- ctrl is the commanded rotor thrust [N]; gear[5] is the reaction (yaw) torque per newton [m].
+             The thrust follows the command through a first-order motor lag (time constant dynprm[0] [s],
+             integrated exactly every step; actearly: a step already uses its own updated thrust). -->
+        <general ctrlrange="0 6.5" gear="0 0 1 0 0 0.016" dyntype="filterexact" dynprm="0.02" actearly="true"/>
       </default>
     </default>
   </default>

@@ -33,7 +33,7 @@
   </worldbody>
 
   <keyframe>
-    <!-- Hover at 1 m: each rotor carries a quarter of the weight (mass from the compiled model). -->
-    <key name="hover" qpos="0 0 1 1 0 0 0" ctrl="2.4525 2.4525 2.4525 2.4525"/>
+    <!-- Hover at 1 m: each rotor commands and delivers a quarter of the weight (mass from the compiled model). -->
+    <key name="hover" qpos="0 0 1 1 0 0 0" ctrl="2.4525 2.4525 2.4525 2.4525" act="2.4525 2.4525 2.4525 2.4525"/>
   </keyframe>
 </mujoco>
