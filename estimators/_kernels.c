@@ -83,31 +83,43 @@ static void mul_dense_sparse_t_sym(const double *B, const Sparse *A, double *out
     }
 }
 
-/* Φ = I + FΔt + ½(FΔt)² for attitude R, ω̂ = w and â = a. */
+/* 3×3 helpers (row-major). */
+static void mul33(const double *A, const double *B, double *out) {
+    for (int i = 0; i < 3; i++) {
+        for (int j = 0; j < 3; j++) out[i * 3 + j] = A[i * 3] * B[j] + A[i * 3 + 1] * B[3 + j] + A[i * 3 + 2] * B[6 + j];
+    }
+}
+
+static void put33(double *Phi, int row, int col, const double *B, double scale) {
+    for (int i = 0; i < 3; i++) {
+        for (int j = 0; j < 3; j++) Phi[(row + i) * N + col + j] += scale * B[i * 3 + j];
+    }
+}
+
+/* Φ = I + FΔt + ½(FΔt)² for attitude R, ω̂ = w and â = a, block by block. With F's blocks
+ * F_θθ = −[ω̂]×, F_θg = −I, F_vθ = −R[â]×, F_va = −R, F_pv = I, the square has
+ * (F²)_θθ = [ω̂]×², (F²)_θg = [ω̂]×, (F²)_vθ = R[â]×[ω̂]×, (F²)_vg = R[â]×, (F²)_pθ = −R[â]×, (F²)_pa = −R. */
 static void transition(const double *R, const double *w, const double *a, double dt, double *Phi) {
-    double F[N * N];
-    memset(F, 0, sizeof F);
-    /* skew(w), skew(a) */
     const double sw[9] = {0.0, -w[2], w[1], w[2], 0.0, -w[0], -w[1], w[0], 0.0};
     const double sa[9] = {0.0, -a[2], a[1], a[2], 0.0, -a[0], -a[1], a[0], 0.0};
-    for (int i = 0; i < 3; i++) {
-        for (int j = 0; j < 3; j++) {
-            F[i * N + j] = -sw[i * 3 + j];                  /* TH, TH: −[ω̂]× */
-            double ra = 0.0;
-            for (int k = 0; k < 3; k++) ra += R[i * 3 + k] * sa[k * 3 + j];
-            F[(6 + i) * N + j] = -ra;                        /* V, TH: −R[â]× */
-            F[(6 + i) * N + 9 + j] = -R[i * 3 + j];          /* V, BA: −R */
-        }
-        F[i * N + 3 + i] = -1.0;                             /* TH, BG: −I */
-        F[(12 + i) * N + 6 + i] = 1.0;                       /* P, V: I */
-    }
-    for (int i = 0; i < N * N; i++) F[i] *= dt;
-    double F2[N * N];
-    Sparse Fs;
-    sparsify(F, &Fs);
-    mul_sparse_dense(&Fs, F, F2);
-    for (int i = 0; i < N * N; i++) Phi[i] = F[i] + 0.5 * F2[i];
-    for (int i = 0; i < N; i++) Phi[i * N + i] += 1.0;
+    double sw2[9], Rsa[9], Rsasw[9];
+    mul33(sw, sw, sw2);
+    mul33(R, sa, Rsa);
+    mul33(Rsa, sw, Rsasw);
+    const double h = 0.5 * dt * dt;
+    memset(Phi, 0, sizeof(double) * N * N);
+    for (int i = 0; i < N; i++) Phi[i * N + i] = 1.0;
+    put33(Phi, 0, 0, sw, -dt);      /* θθ: I − [ω̂]×Δt + ½[ω̂]×²Δt² */
+    put33(Phi, 0, 0, sw2, h);
+    put33(Phi, 0, 3, sw, h);        /* θg: −IΔt + ½[ω̂]×Δt² */
+    for (int i = 0; i < 3; i++) Phi[i * N + 3 + i] -= dt;
+    put33(Phi, 6, 0, Rsa, -dt);     /* vθ: −R[â]×Δt + ½R[â]×[ω̂]×Δt² */
+    put33(Phi, 6, 0, Rsasw, h);
+    put33(Phi, 6, 3, Rsa, h);       /* vg: ½R[â]×Δt² */
+    put33(Phi, 6, 9, R, -dt);       /* va: −RΔt */
+    put33(Phi, 12, 0, Rsa, -h);     /* pθ: −½R[â]×Δt² */
+    for (int i = 0; i < 3; i++) Phi[(12 + i) * N + 6 + i] += dt; /* pv: IΔt */
+    put33(Phi, 12, 9, R, -h);       /* pa: −½RΔt² */
 }
 
 static void rotation(const double *q, double *R) {
