@@ -74,4 +74,7 @@ def checked_imu(sample: ImuSample) -> tuple[np.ndarray, np.ndarray]:
 
 def usable_range(z: RangeMeasurement) -> bool:
     """A finite range with a positive sigma from a finite BS position (others are counted and skipped)."""
-    return bool(np.isfinite(z.range) and z.sigma > 0 and np.isfinite(z.p_WA).all())
+    if not (math.isfinite(z.range) and z.sigma > 0):
+        return False
+    p = np.asarray(z.p_WA, float).ravel().tolist()  # Python floats: this runs for every range
+    return math.isfinite(sum(p)) or bool(np.isfinite(z.p_WA).all())  # a sum can overflow on finite values
