@@ -88,6 +88,33 @@ def test_a_user_estimator_class_plugs_in_and_truth_is_only_in_info():
     assert "p_WB" in info["truth"] and info["position_sigma_m"] > 0 and len(info["ranges"]["range_m"]) == 5
 
 
+def test_ground_truth_reaches_only_estimators_that_ask_for_it():
+    """The env sends GroundTruth messages only to estimators declaring ``uses_ground_truth`` (the truth
+    baseline); a real estimator sees IMU samples and ranges only."""
+    from toa5g.estimators import GroundTruth, ImuSample
+    from toa5g.radio import RangeMeasurement
+
+    class Recorder(Eskf):
+        def __init__(self, initial):
+            super().__init__(initial)
+            self.kinds = set()
+
+        def process(self, message):
+            self.kinds.add(type(message))
+            super().process(message)
+
+    class TruthHungry(Recorder):
+        uses_ground_truth = True
+
+    for cls, expected in ((Recorder, {ImuSample, RangeMeasurement}),
+                          (TruthHungry, {ImuSample, RangeMeasurement, GroundTruth})):
+        env = gym.make("ToA5GHover-v0", estimator=cls, episode_s=1.0)
+        env.reset(seed=0)
+        for _ in range(30):
+            env.step(np.zeros(4, dtype=np.float32))
+        assert env.unwrapped._estimator.kinds == expected, cls.__name__
+
+
 def test_rgb_array_render():
     env = gym.make("ToA5GHover-v0", render_mode="rgb_array", episode_s=1.0)
     env.reset(seed=0)
