@@ -48,6 +48,7 @@ from toa5g.radio import (
 from ._control import GeometricController, GeometricGains, _cross, floats
 from ._dynamics import DynamicsConfig, QuadrotorDynamics
 from ._imu import ADIS16448, ImuData, ImuNoiseModel, ImuProfile, VibrationModel
+from ._kernels import observation
 from ._recording import EpisodeRecorder
 from ._replay import RADIOS
 
@@ -320,22 +321,18 @@ class ToA5GHoverEnv(gym.Env):
                                               v_ref, a_ref, yaw)
 
     def _observe(self):
+        """(observation, estimate): the module docstring's layout, from the estimate or (``truth``) the physics;
+        a non-finite entry (a diverged estimate) becomes 0, then the box clips it (compiled, ``_kernels.c``)."""
         s = self._estimator.estimate()
         if self.observation_type == "truth":
             p, q, v, w = self._dyn.state()
         else:
             p, q, v, w = s.p_WB, s.q_WB, s.v_WB, self._gyro - s.b_g
         p_ref, v_ref, _ = self.reference(self._dyn.t)
-        (px, py, pz), (vx, vy, vz), (rx, ry, rz), (ux, uy, uz) = map(floats, (p, v, p_ref, v_ref))
-        qw, qx, qy, qz = floats(q)
-        values = [px - rx, py - ry, pz - rz, vx - ux, vy - uy, vz - uz,  # then R_WB[:, 0] and R_WB[:, 1]
-                  1 - 2 * (qy * qy + qz * qz), 2 * (qx * qy + qw * qz), 2 * (qx * qz - qw * qy),
-                  2 * (qx * qy - qw * qz), 1 - 2 * (qx * qx + qz * qz), 2 * (qy * qz + qw * qx),
-                  *floats(w), *self._last_action.tolist()]
-        obs = np.array(values, dtype=np.float32)
-        if not math.isfinite(sum(values)):  # a diverged estimate: zeros here, and the episode terminates
-            obs = np.nan_to_num(obs, nan=0.0, posinf=0.0, neginf=0.0)
-        return np.minimum(np.maximum(obs, self._obs_low), self._obs_high), s
+        obs = np.empty(19, dtype=np.float32)
+        observation(obs, *map(_float_array, (p, v, q, w, p_ref, v_ref)), self._last_action, self._obs_low,
+                    self._obs_high)
+        return obs, s
 
     def _termination(self, p: np.ndarray, q: np.ndarray, s) -> str:
         # scalar float checks: numpy reductions on 3-vectors cost more than the checks themselves

@@ -1,4 +1,4 @@
-/* Compiled control law of the envs: the geometric SE(3) controller followed by the mixer.
+/* Compiled step code of the envs: the geometric SE(3) controller followed by the mixer, and the observation.
  *
  * The same arithmetic as the NumPy reference ``GeometricController.__call__`` (_control.py) and
  * ``QuadrotorDynamics.thrusts_for`` (_dynamics.py):
@@ -15,22 +15,30 @@
 #include <math.h>
 #include <string.h>
 
-static int get_doubles(PyObject *obj, Py_buffer *view, Py_ssize_t count, int writable, const char *name) {
+/* A C-contiguous buffer of ``count`` values of type ``fmt`` ("d": float64, "f": float32). */
+static int get_values(PyObject *obj, Py_buffer *view, Py_ssize_t count, int writable, const char *name,
+                      const char *fmt) {
+    const char *type = fmt[0] == 'd' ? "float64" : "float32";
+    const Py_ssize_t size = fmt[0] == 'd' ? (Py_ssize_t)sizeof(double) : (Py_ssize_t)sizeof(float);
     int flags = PyBUF_C_CONTIGUOUS | PyBUF_FORMAT | (writable ? PyBUF_WRITABLE : 0);
     if (PyObject_GetBuffer(obj, view, flags) != 0) {
-        PyErr_Format(PyExc_TypeError, "%s: expected a C-contiguous%s float64 array", name,
-                     writable ? ", writable" : "");
+        PyErr_Format(PyExc_TypeError, "%s: expected a C-contiguous%s %s array", name, writable ? ", writable" : "",
+                     type);
         return -1;
     }
     const char *f = view->format;
     if (f[0] == '@' || f[0] == '=' || f[0] == '<') f++;
-    if (strcmp(f, "d") != 0 || view->len != count * (Py_ssize_t)sizeof(double)) {
-        PyErr_Format(PyExc_TypeError, "%s: expected %zd float64 values, got format %s and %zd bytes", name,
-                     count, view->format, view->len);
+    if (strcmp(f, fmt) != 0 || view->len != count * size) {
+        PyErr_Format(PyExc_TypeError, "%s: expected %zd %s values, got format %s and %zd bytes", name, count, type,
+                     view->format, view->len);
         PyBuffer_Release(view);
         return -1;
     }
     return 0;
+}
+
+static int get_doubles(PyObject *obj, Py_buffer *view, Py_ssize_t count, int writable, const char *name) {
+    return get_values(obj, view, count, writable, name, "d");
 }
 
 static double fmax0(double a, double b) { return a > b ? a : b; }
@@ -100,13 +108,61 @@ static PyObject *geometric_thrusts(PyObject *self, PyObject *args) {
     return PyFloat_FromDouble(u[0]);
 }
 
+PyDoc_STRVAR(observation_doc,
+"observation(out, p, v, q, w, p_ref, v_ref, last_action, low, high) -> bool\n--\n\n"
+"The envs' observation into out (19,, float32): p − p_ref, v − v_ref, the first two columns of R(q), w and\n"
+"the last action (4,, float32), each rounded to float32; an entry that is not a finite number becomes 0, then\n"
+"every entry is clipped to [low, high] (19,, float32). Returns whether every entry was finite.");
+
+static PyObject *observation(PyObject *self, PyObject *args) {
+    PyObject *objs[10];
+    if (!PyArg_ParseTuple(args, "OOOOOOOOOO", &objs[0], &objs[1], &objs[2], &objs[3], &objs[4], &objs[5], &objs[6],
+                          &objs[7], &objs[8], &objs[9]))
+        return NULL;
+    static const char *names[10] = {"out", "p", "v", "q", "w", "p_ref", "v_ref", "last_action", "low", "high"};
+    static const Py_ssize_t sizes[10] = {19, 3, 3, 4, 3, 3, 3, 4, 19, 19};
+    static const char *formats[10] = {"f", "d", "d", "d", "d", "d", "d", "f", "f", "f"};
+    Py_buffer b[10];
+    int got = 0;
+    for (; got < 10; got++) {
+        if (get_values(objs[got], &b[got], sizes[got], got == 0, names[got], formats[got]) < 0) break;
+    }
+    if (got < 10) {
+        for (int i = 0; i < got; i++) PyBuffer_Release(&b[i]);
+        return NULL;
+    }
+    float *out = b[0].buf;
+    const double *p = b[1].buf, *v = b[2].buf, *q = b[3].buf, *w = b[4].buf, *pr = b[5].buf, *vr = b[6].buf;
+    const float *act = b[7].buf, *low = b[8].buf, *high = b[9].buf;
+    const double qw = q[0], qx = q[1], qy = q[2], qz = q[3];
+    const double values[19] = {
+        p[0] - pr[0], p[1] - pr[1], p[2] - pr[2], v[0] - vr[0], v[1] - vr[1], v[2] - vr[2],
+        1 - 2 * (qy * qy + qz * qz), 2 * (qx * qy + qw * qz), 2 * (qx * qz - qw * qy),  /* R[:, 0] */
+        2 * (qx * qy - qw * qz), 1 - 2 * (qx * qx + qz * qz), 2 * (qy * qz + qw * qx),  /* R[:, 1] */
+        w[0], w[1], w[2], act[0], act[1], act[2], act[3],
+    };
+    int finite = 1;
+    for (int i = 0; i < 19; i++) {
+        float x = 0.0f;
+        if (isfinite(values[i])) {
+            x = (float)values[i]; /* beyond float32's range this is ±inf, clipped below */
+        } else {
+            finite = 0;
+        }
+        out[i] = x < low[i] ? low[i] : (x > high[i] ? high[i] : x);
+    }
+    for (int i = 0; i < 10; i++) PyBuffer_Release(&b[i]);
+    return PyBool_FromLong(finite);
+}
+
 static PyMethodDef methods[] = {
     {"geometric_thrusts", geometric_thrusts, METH_VARARGS, geometric_thrusts_doc},
+    {"observation", observation, METH_VARARGS, observation_doc},
     {NULL, NULL, 0, NULL},
 };
 
 static struct PyModuleDef module = {
-    PyModuleDef_HEAD_INIT, "_kernels", "Compiled control law of the envs (see _kernels.c).", -1, methods,
+    PyModuleDef_HEAD_INIT, "_kernels", "Compiled step code of the envs (see _kernels.c).", -1, methods,
 };
 
 PyMODINIT_FUNC PyInit__kernels(void) { return PyModule_Create(&module); }

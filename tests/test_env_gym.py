@@ -12,6 +12,7 @@ import pytest
 from gymnasium.utils.env_checker import check_env
 
 import toa5g  # noqa: F401  (registers the environments)
+from toa5g.env import ToA5GHoverEnv
 from toa5g.estimators import Eskf, EskfConfig
 
 
@@ -86,6 +87,33 @@ def test_a_user_estimator_class_plugs_in_and_truth_is_only_in_info():
     est_err = obs[:3] + env.unwrapped.target - info["estimate"]["p_WB"]
     assert np.allclose(est_err, 0.0, atol=1e-5)  # the observation is the estimate
     assert "p_WB" in info["truth"] and info["position_sigma_m"] > 0 and len(info["ranges"]["range_m"]) == 5
+
+
+def test_compiled_observation_matches_its_numpy_definition():
+    """``env/_kernels.c: observation`` against the documented layout written in NumPy, with the box clip and
+    non-finite entries zeroed (a diverged estimate); values beyond float32's range clip to the box."""
+    from toa5g.env._kernels import observation
+    from toa5g.estimators import quat_to_rot_single
+
+    space = ToA5GHoverEnv().observation_space
+    rng = np.random.default_rng(2)
+    for trial in range(50):
+        q = rng.normal(size=4)
+        q /= np.linalg.norm(q)
+        p, v, w, p_ref, v_ref = (rng.normal(0, 15, 3) for _ in range(5))
+        if trial % 5 == 0:
+            p[trial % 3] = (np.nan, np.inf, 1e300)[trial % 3]
+        last = rng.uniform(-1, 1, 4).astype(np.float32)
+        R = quat_to_rot_single(q)
+        with np.errstate(invalid="ignore", over="ignore"):
+            expected = np.concatenate([p - p_ref, v - v_ref, R[:, 0], R[:, 1], w, last])
+            expected = np.where(np.isfinite(expected), expected, 0.0).astype(np.float32)
+        expected = np.clip(expected, space.low, space.high)
+        out = np.empty(19, np.float32)
+        finite = observation(out, p, v, q, w, p_ref, v_ref, last, space.low, space.high)
+        np.testing.assert_array_equal(out, expected)
+        assert finite == bool(np.isfinite(np.concatenate([p, v, w])).all())
+        assert out in space
 
 
 def test_ground_truth_reaches_only_estimators_that_ask_for_it():
