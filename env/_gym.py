@@ -360,8 +360,8 @@ class ToA5GHoverEnv(gym.Env):
         arrays either way)."""
         p, q, v, w = self._dyn.state() if truth is None else truth
         cov = s.cov
-        est = {name: np.array(getattr(s, name), dtype=float) for name in ("p_WB", "q_WB", "v_WB", "b_g", "b_a")}
-        est["position_cov"] = None if cov is None else np.array(cov[12:15, 12:15], dtype=float)
+        est = {name: _float_copy(getattr(s, name)) for name in ("p_WB", "q_WB", "v_WB", "b_g", "b_a")}
+        est["position_cov"] = None if cov is None else _float_copy(cov[12:15, 12:15])
         nis = getattr(self._estimator, "nis", None)
         health = {"rejected_ranges": getattr(self._estimator, "n_rejected", None),
                   "nis_last": float(nis[-1]) if nis else None}
@@ -376,6 +376,11 @@ class ToA5GHoverEnv(gym.Env):
                            "range_m": np.array([z.range for z in measured], float)} if measured else
                           {"t": np.empty(0), "bs_id": np.empty(0, int), "range_m": np.empty(0)},
                 "reward_terms": terms, "reason": reason}
+
+
+def _float_copy(v) -> np.ndarray:
+    """A float64 copy of ``v`` (``ndarray.copy`` when it is float64 already: the cheaper call)."""
+    return v.copy() if isinstance(v, np.ndarray) and v.dtype == np.float64 else np.array(v, dtype=float)
 
 
 def _float_array(v) -> np.ndarray:

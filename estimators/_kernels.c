@@ -301,10 +301,39 @@ static PyObject *eskf_inject(PyObject *self, PyObject *args) {
     Py_RETURN_NONE;
 }
 
+PyDoc_STRVAR(all_finite_doc,
+"all_finite(*arrays) -> bool\n--\n\n"
+"Whether every value of the given C-contiguous float64 arrays is finite (no NaN, no ±inf).");
+
+static PyObject *all_finite(PyObject *self, PyObject *args) {
+    int finite = 1;
+    for (Py_ssize_t i = 0; i < PyTuple_GET_SIZE(args) && finite; i++) {
+        Py_buffer b;
+        if (PyObject_GetBuffer(PyTuple_GET_ITEM(args, i), &b, PyBUF_C_CONTIGUOUS | PyBUF_FORMAT) != 0) return NULL;
+        const char *f = b.format;
+        if (f[0] == '@' || f[0] == '=' || f[0] == '<') f++;
+        if (strcmp(f, "d") != 0) {
+            PyErr_Format(PyExc_TypeError, "all_finite: expected float64 arrays, got format %s", b.format);
+            PyBuffer_Release(&b);
+            return NULL;
+        }
+        const double *v = b.buf;
+        for (Py_ssize_t j = 0; j < b.len / (Py_ssize_t)sizeof(double); j++) {
+            if (!isfinite(v[j])) {
+                finite = 0;
+                break;
+            }
+        }
+        PyBuffer_Release(&b);
+    }
+    return PyBool_FromLong(finite);
+}
+
 static PyMethodDef methods[] = {
     {"eskf_propagate", eskf_propagate, METH_VARARGS, eskf_propagate_doc},
     {"eskf_range_update", eskf_range_update, METH_VARARGS, eskf_range_update_doc},
     {"eskf_inject", eskf_inject, METH_VARARGS, eskf_inject_doc},
+    {"all_finite", all_finite, METH_VARARGS, all_finite_doc},
     {NULL, NULL, 0, NULL},
 };
 

@@ -10,6 +10,7 @@ import numpy as np
 
 from toa5g.radio import RangeMeasurement, unknown_name
 
+from ._kernels import all_finite
 from ._messages import ImuSample, InitialState, Message, StateEstimate
 
 
@@ -64,17 +65,11 @@ def check_time(current_t: float, t: float, what: str) -> None:
 def checked_imu(sample: ImuSample) -> tuple[np.ndarray, np.ndarray]:
     """(gyro, accelerometer) of an IMU sample as float arrays; ValueError if any value is NaN/inf."""
     w, a = np.ascontiguousarray(sample.w_WB_B, float), np.ascontiguousarray(sample.aproper_WB_B, float)
-    # a finite sum of Python floats is the cheap common case (called at the IMU rate; NumPy reductions cost
-    # microseconds on 3 values); an overflowing one is checked in full
-    if not math.isfinite(sum(w.ravel().tolist()) + sum(a.ravel().tolist())) and not (
-            np.isfinite(w).all() and np.isfinite(a).all()):
+    if not all_finite(w, a):  # compiled: NumPy reductions on 3 values cost microseconds, at the IMU rate
         raise ValueError(f"IMU sample at t={sample.t:.6f} s is not finite (gyro {w}, accel {a})")
     return w, a
 
 
 def usable_range(z: RangeMeasurement) -> bool:
     """A finite range with a positive sigma from a finite BS position (others are counted and skipped)."""
-    if not (math.isfinite(z.range) and z.sigma > 0):
-        return False
-    p = np.asarray(z.p_WA, float).ravel().tolist()  # Python floats: this runs for every range
-    return math.isfinite(sum(p)) or bool(np.isfinite(z.p_WA).all())  # a sum can overflow on finite values
+    return math.isfinite(z.range) and z.sigma > 0 and all_finite(np.ascontiguousarray(z.p_WA, float))

@@ -289,7 +289,7 @@ def test_compiled_propagation_matches_the_numpy_reference():
     """The compiled ESKF steps (``_kernels``) against ``transition``, the held-sample nominal step, the range
     update and ``_boxplus`` written in NumPy."""
     from toa5g.estimators._eskf import G_W, _boxplus, transition
-    from toa5g.estimators._kernels import eskf_inject, eskf_propagate, eskf_range_update
+    from toa5g.estimators._kernels import all_finite, eskf_inject, eskf_propagate, eskf_range_update
     from toa5g.estimators._so3 import quat_mul_exp_single, quat_to_rot_single
 
     rng = np.random.default_rng(11)
@@ -331,6 +331,10 @@ def test_compiled_propagation_matches_the_numpy_reference():
         np.testing.assert_allclose(np.concatenate([x[0:4], x[4:16]]), np.concatenate([record[15:19], record[3:15]]),
                                    rtol=1e-14, atol=1e-14)
         np.testing.assert_allclose(rot, quat_to_rot_single(x[0:4]), rtol=1e-15, atol=1e-15)
+    assert all_finite(np.zeros(3), np.full(2, 1e308)) and all_finite()
+    assert not all_finite(np.zeros(3), np.array([0.0, np.inf])) and not all_finite(np.array([np.nan]))
+    with pytest.raises(TypeError, match="float64"):
+        all_finite(np.zeros(3, np.float32))
     with pytest.raises(TypeError, match="x: expected 16 float64 values"):
         eskf_propagate(np.zeros(15), rot, None, None, w_m, a_m, dt, qc, G_W[2])
     with pytest.raises(TypeError, match="P: expected a C-contiguous"):
