@@ -51,6 +51,24 @@ def test_compiled_control_law_matches_the_numpy_controller_and_mixer():
         c.rotor_thrusts(dyn, np.zeros(4), v, q, w, p_ref, v_ref, a_ref, yaw)
 
 
+def test_drag_pulls_the_vehicle_to_the_wind_speed():
+    """At hover thrust the only horizontal force is the drag −c·(v − wind): v_x → wind as 1 − e^(−ct/m)."""
+    c, wind = 0.3, 1.5
+    dyn = QuadrotorDynamics(DynamicsConfig(motor_tau_s=0.0, drag_n_per_mps=c, wind_mps=(wind, 0.0, 0.0)))
+    dyn.reset_state([0, 0, 1], [1, 0, 0, 0])
+    hover = np.full(4, dyn.mass * 9.81 / 4)
+    for _ in range(400):
+        dyn.step_block(hover, 5)  # 2 s
+    v = dyn.state()[2]
+    assert v[0] == pytest.approx(wind * (1 - np.exp(-c * 2.0 / dyn.mass)), rel=2e-3)
+    assert abs(v[1]) < 1e-12 and abs(v[2]) < 1e-3  # drag on z only opposes the tiny sink
+    still = QuadrotorDynamics(DynamicsConfig(drag_n_per_mps=c))
+    still.reset_state([0, 0, 1], [1, 0, 0, 0], v_WB=np.array([1.0, 0.0, 0.0]))
+    for _ in range(200):
+        still.step_block(hover, 5)  # 1 s without wind: the speed decays as e^(−ct/m)
+    assert still.state()[2][0] == pytest.approx(np.exp(-c * 1.0 / still.mass), rel=2e-3)
+
+
 def test_the_frame_lands_on_the_floor_and_a_fall_ends_the_episode_as_a_crash():
     """Ground contact in dynamic flight: rotors off, the hub comes to rest on the floor (its half-height
     0.03 m up) instead of falling through it; in the env the same fall terminates as "crashed"."""
