@@ -316,9 +316,12 @@ class ToA5GHoverEnv(gym.Env):
             torque = J * self._controller.gains.kw * (rate_ref - w_est) + _cross(w_est, J * w_est)
             return dyn.thrusts_for(collective, torque)
         p_ref, v_ref, a_ref = self.reference(dyn.t)
-        p_cmd, yaw = p_ref + a[:3] * self.setpoint_range_m, float(a[3]) * math.pi
-        return self._controller.rotor_thrusts(dyn, *map(_float_array, (s.p_WB, s.v_WB, s.q_WB, w_est)), p_cmd,
-                                              v_ref, a_ref, yaw)
+        vectors = (s.p_WB, s.v_WB, s.q_WB, w_est, p_ref + a[:3] * self.setpoint_range_m, v_ref, a_ref)
+        yaw = float(a[3]) * math.pi
+        try:
+            return self._controller.rotor_thrusts(dyn, *vectors, yaw)
+        except TypeError:  # not float64 arrays (a user estimator's lists, say): convert and call again
+            return self._controller.rotor_thrusts(dyn, *map(_float_array, vectors), yaw)
 
     def _observe(self):
         """(observation, estimate): the module docstring's layout, from the estimate or (``truth``) the physics;
@@ -329,9 +332,11 @@ class ToA5GHoverEnv(gym.Env):
         else:
             p, q, v, w = s.p_WB, s.q_WB, s.v_WB, self._gyro - s.b_g
         p_ref, v_ref, _ = self.reference(self._dyn.t)
-        obs = np.empty(19, dtype=np.float32)
-        observation(obs, *map(_float_array, (p, v, q, w, p_ref, v_ref)), self._last_action, self._obs_low,
-                    self._obs_high)
+        obs, vectors, bounds = np.empty(19, np.float32), (p, v, q, w, p_ref, v_ref), (self._obs_low, self._obs_high)
+        try:
+            observation(obs, *vectors, self._last_action, *bounds)
+        except TypeError:  # not float64 arrays (a user estimator's lists, say): convert and call again
+            observation(obs, *map(_float_array, vectors), self._last_action, *bounds)
         return obs, s
 
     def _termination(self, p: np.ndarray, q: np.ndarray, s) -> str:
@@ -360,8 +365,9 @@ class ToA5GHoverEnv(gym.Env):
         arrays either way)."""
         p, q, v, w = self._dyn.state() if truth is None else truth
         cov = s.cov
-        est = {name: _float_copy(getattr(s, name)) for name in ("p_WB", "q_WB", "v_WB", "b_g", "b_a")}
-        est["position_cov"] = None if cov is None else _float_copy(cov[12:15, 12:15])
+        flat = np.concatenate([s.p_WB, s.q_WB, s.v_WB, s.b_g, s.b_a], dtype=float)  # one fresh copy, then views
+        est = {"p_WB": flat[0:3], "q_WB": flat[3:7], "v_WB": flat[7:10], "b_g": flat[10:13], "b_a": flat[13:16],
+               "position_cov": None if cov is None else np.array(cov[12:15, 12:15], dtype=float)}
         nis = getattr(self._estimator, "nis", None)
         health = {"rejected_ranges": getattr(self._estimator, "n_rejected", None),
                   "nis_last": float(nis[-1]) if nis else None}
@@ -378,13 +384,8 @@ class ToA5GHoverEnv(gym.Env):
                 "reward_terms": terms, "reason": reason}
 
 
-def _float_copy(v) -> np.ndarray:
-    """A float64 copy of ``v`` (``ndarray.copy`` when it is float64 already: the cheaper call)."""
-    return v.copy() if isinstance(v, np.ndarray) and v.dtype == np.float64 else np.array(v, dtype=float)
-
-
 def _float_array(v) -> np.ndarray:
-    """A float64 C-contiguous array of ``v`` (no copy when it is one already, as estimates are)."""
+    """A float64 C-contiguous array of ``v`` (the compiled step code reads nothing else)."""
     return np.ascontiguousarray(v, dtype=float)
 
 

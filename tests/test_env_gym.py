@@ -116,6 +116,34 @@ def test_compiled_observation_matches_its_numpy_definition():
         assert out in space
 
 
+def test_an_estimator_reporting_plain_lists_flies_too():
+    """The compiled step code reads float64 arrays; an estimate made of lists (or float32) is converted."""
+    from toa5g.estimators import StateEstimate
+
+    class Lists:
+        def __init__(self, initial):
+            self._inner = Eskf(initial, EskfConfig())
+
+        def process(self, message):
+            self._inner.process(message)
+
+        def estimate(self):
+            s = self._inner.estimate()
+            return StateEstimate(s.t, s.p_WB.tolist(), s.q_WB.astype(np.float32), list(s.v_WB), s.b_g.tolist(),
+                                 tuple(s.b_a), s.cov)
+
+    runs = {}
+    for name, factory in (("lists", Lists), ("arrays", lambda initial: Eskf(initial, EskfConfig()))):
+        env = gym.make("ToA5GHover-v0", estimator=factory, episode_s=1.0)
+        obs, _ = env.reset(seed=3)
+        for _ in range(50):
+            obs, _, terminated, _, info = env.step(np.zeros(4, dtype=np.float32))
+        runs[name] = obs, info["estimate"]["p_WB"]
+        assert not terminated and info["estimate"]["p_WB"].dtype == np.float64
+    np.testing.assert_allclose(runs["lists"][0], runs["arrays"][0], atol=1e-5)  # float32 q: close, not equal
+    np.testing.assert_allclose(runs["lists"][1], runs["arrays"][1], atol=1e-5)
+
+
 def test_ground_truth_reaches_only_estimators_that_ask_for_it():
     """The env sends GroundTruth messages only to estimators declaring ``uses_ground_truth`` (the truth
     baseline); a real estimator sees IMU samples and ranges only."""
