@@ -56,6 +56,8 @@ ACTIONS = ("setpoint", "ctbr", "motors")
 OBSERVATIONS = ("estimate", "truth")
 ROOM_HALF_M = (4.0, 4.0)  # |x|, |y| limits of the flight volume [m]
 ROOM_TOP_M = 3.5
+_ZERO3 = np.zeros(3)
+_ZERO3.flags.writeable = False
 MAX_TILT_DEG = 60.0
 _COS_MAX_TILT = math.cos(math.radians(MAX_TILT_DEG))
 IMU_RATE_HZ = 200.0
@@ -145,7 +147,8 @@ class ToA5GHoverEnv(gym.Env):
         self.estimator_name = estimator if isinstance(estimator, str) else getattr(estimator, "__name__", "custom")
         self.action_type, self.observation_type = action, observation
         self.control_hz, self.episode_s = float(control_hz), float(episode_s)
-        self.target = np.asarray(target, float)
+        self.target = np.array(target, dtype=float)
+        self.target.flags.writeable = False  # reference() hands it out at every step
         self.start_offset_m = np.broadcast_to(np.asarray(start_offset_m, float), (3,)).copy()
         if not np.all(self.start_offset_m >= 0):
             raise ValueError(f"start_offset_m must be >= 0 m (one number or x, y, z), got {start_offset_m!r}")
@@ -255,7 +258,8 @@ class ToA5GHoverEnv(gym.Env):
         self._estimate = s
         t = dyn.t
         p_ref, v_ref, _ = self.reference(t)
-        (px, py, pz), (vx, vy, vz), (rx, ry, rz), (ux, uy, uz) = map(floats, (p_t, v_t, p_ref, v_ref))
+        (px, py, pz), (vx, vy, vz) = p_t.tolist(), v_t.tolist()
+        (rx, ry, rz), (ux, uy, uz) = floats(p_ref), floats(v_ref)
         a0, a1, a2, a3 = a.tolist()
         terms = {"alive": 1.0, "position": -math.sqrt((px - rx) ** 2 + (py - ry) ** 2 + (pz - rz) ** 2),
                  "velocity": -0.1 * math.sqrt((vx - ux) ** 2 + (vy - uy) ** 2 + (vz - uz) ** 2),
@@ -288,8 +292,9 @@ class ToA5GHoverEnv(gym.Env):
             self._renderer = None
 
     def reference(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """(position, velocity, acceleration) the vehicle should have at time ``t``: the hover target."""
-        return self.target, np.zeros(3), np.zeros(3)
+        """(position, velocity, acceleration) the vehicle should have at time ``t``: the hover target (arrays
+        shared between calls, read-only)."""
+        return self.target, _ZERO3, _ZERO3
 
     # -- internals ----------------------------------------------------------------------------
     def _record_config(self) -> dict[str, Any]:
@@ -414,6 +419,8 @@ class ToA5GTrackEnv(ToA5GHoverEnv):
         t = np.arange(round(self.episode_s * self.control_hz) + 1) / self.control_hz
         k = self.motion.evaluate(self.motion.t_start + np.minimum(t, length))
         self._ref = (k.p_WB, k.v_WB, k.a_WB)
+        for array in self._ref:
+            array.flags.writeable = False  # reference() hands out its rows
 
     def reference(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         i = min(round(t * self.control_hz), len(self._ref[0]) - 1)
