@@ -16,10 +16,12 @@ for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):  # o
 import argparse  # noqa: E402
 import time  # noqa: E402
 
+import gymnasium as gym  # noqa: E402
 import mujoco  # noqa: E402
 import numpy as np  # noqa: E402
 from _common import machine_line, median_time  # noqa: E402
 
+import toa5g  # noqa: E402, F401  (registers ToA5GHover-v0)
 from toa5g.env import QuadrotorPhysics, ToA5GHoverEnv  # noqa: E402
 
 
@@ -34,13 +36,15 @@ def bare_loop(sim_s: float) -> float:
     return time.process_time() - start
 
 
-def env_loop(sim_s: float, estimator: str, radio: str, options: dict | None = None) -> float:
-    """CPU seconds for ``sim_s`` of ToA5GHover-v0 holding its target."""
-    env = ToA5GHoverEnv(estimator=estimator, radio=radio, episode_s=sim_s + 1.0, estimator_options=options)
+def env_loop(sim_s: float, estimator: str, radio: str, wrapped: bool = False) -> float:
+    """CPU seconds for ``sim_s`` of ToA5GHover-v0 holding its target (``wrapped``: as ``gym.make`` returns it,
+    with Gymnasium's order-enforcing and env-checker wrappers)."""
+    kwargs = dict(estimator=estimator, radio=radio, episode_s=sim_s + 1.0)
+    env = gym.make("ToA5GHover-v0", **kwargs) if wrapped else ToA5GHoverEnv(**kwargs)
     env.reset(seed=0)
     hold = np.zeros(4, dtype=np.float32)
     start = time.process_time()
-    for _ in range(round(sim_s * env.control_hz)):
+    for _ in range(round(sim_s * env.unwrapped.control_hz)):
         env.step(hold)
     return time.process_time() - start
 
@@ -55,12 +59,10 @@ def main() -> None:
     print(f"{'loop':72s} {'sim s per CPU s':>16s} {'x slower than bare':>19s}")
     bare = np.median([bare_loop(sim_s) for _ in range(repeats)])
     print(f"{'bare MuJoCo mj_step loop':72s} {sim_s / bare:16.0f} {1.0:19.1f}")
-    for estimator, radio, options in (("truth", "quantized", None), ("eskf", "quantized", None),
-                                      ("eskf", "quantized", {"cov_block_s": 0.04, "smoother": False}),
-                                      ("graph", "quantized", None)):
-        cpu = np.median([env_loop(sim_s, estimator, radio, options) for _ in range(repeats)])
-        extra = "" if options is None else " (" + ", ".join(f"{k}={v}" for k, v in options.items()) + ")"
-        label = f"env: IMU + {radio} ToA + {estimator}{extra}"
+    for estimator, radio, wrapped in (("truth", "quantized", False), ("eskf", "quantized", False),
+                                      ("eskf", "quantized", True), ("graph", "quantized", False)):
+        cpu = np.median([env_loop(sim_s, estimator, radio, wrapped) for _ in range(repeats)])
+        label = f"env: IMU + {radio} ToA + {estimator}{' (gym.make, with its wrappers)' if wrapped else ''}"
         print(f"{label:72s} {sim_s / cpu:16.1f} {cpu / bare:19.1f}")
     env = ToA5GHoverEnv(estimator="eskf")
     reset_s = median_time(lambda: env.reset(seed=1), 5 if args.quick else 20)

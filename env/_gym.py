@@ -68,7 +68,7 @@ class ToA5GHoverEnv(gym.Env):
 
     Args:
         estimator: registered name, or a callable ``initial -> Estimator`` (your own class).
-        estimator_options: keyword options for a registered estimator's factory (e.g. ``{"cov_block_s": 0.04}``).
+        estimator_options: keyword options for a registered estimator's factory (e.g. ``{"quantization_aware": True}``).
         scenario, bs, radio: ToA scenario, number of the paper's BS (or a (K, 3) array of positions), and
             ``gaussian``/``quantized`` range model or ``signal`` (each BS's PRS through a spatially consistent
             multipath channel drawn at reset, noise and a ToA detector, epoch by epoch along the true flight).

@@ -149,7 +149,9 @@ class EskfConfig:
         cov_block_s: propagate the covariance in blocks of this length [s] (one Φ per block, from the block's
             first attitude and its mean ω̂ and â; flushed before every range update) instead of at every IMU
             sample (0). The nominal state is still integrated per sample. ``estimate().cov`` is then the
-            covariance at the last block boundary or update (at most ``cov_block_s`` old).
+            covariance at the last block boundary or update (at most ``cov_block_s`` old). Since the per-sample
+            propagation is compiled it is also the faster one (``benchmarks/bench_estimators.py``): blocks only
+            approximate it.
     """
 
     gyro_noise_density: float = 4.0e-3
