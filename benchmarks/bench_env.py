@@ -1,7 +1,7 @@
 """ToA5GHover-v0 speed: simulated seconds per CPU second with IMU + ToA + estimator, vs a bare MuJoCo loop.
 
-Both run the same model at the same 1 kHz physics rate in this process, one thread; the reset cost is
-the median of repeated ``reset()`` calls.
+Both run the same model at the same 1 kHz physics rate in this process, one thread, in interleaved rounds;
+the reset cost is the median of repeated ``reset()`` calls.
 
     python benchmarks/bench_env.py [--quick]
 """
@@ -49,21 +49,30 @@ def env_loop(sim_s: float, estimator: str, radio: str, wrapped: bool = False) ->
     return time.process_time() - start
 
 
+CONFIGS = (("truth", "quantized", False), ("eskf", "quantized", False), ("eskf", "quantized", True),
+           ("graph", "quantized", False))
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="short run (CI smoke)")
     args = parser.parse_args()
-    sim_s, repeats = (2.0, 1) if args.quick else (20.0, 3)
-    print(f"# ToA5GHover-v0, 1 kHz physics, 100 Hz control, {sim_s:g} s simulated, median of {repeats}, one thread")
+    sim_s, repeats = (2.0, 1) if args.quick else (10.0, 5)
+    print(f"# ToA5GHover-v0, 1 kHz physics, 100 Hz control, {sim_s:g} s simulated per run, one thread; each of "
+          f"{repeats} rounds runs the bare loop, then every env: medians over the rounds, and of each round's "
+          "ratio to its own bare loop (this VM's speed drifts within seconds)")
     print(f"# {machine_line()}")
+    bare, cpu = [], {config: [] for config in CONFIGS}
+    for _ in range(repeats):
+        bare.append(bare_loop(sim_s))
+        for config in CONFIGS:
+            cpu[config].append(env_loop(sim_s, *config))
     print(f"{'loop':72s} {'sim s per CPU s':>16s} {'x slower than bare':>19s}")
-    bare = np.median([bare_loop(sim_s) for _ in range(repeats)])
-    print(f"{'bare MuJoCo mj_step loop':72s} {sim_s / bare:16.0f} {1.0:19.1f}")
-    for estimator, radio, wrapped in (("truth", "quantized", False), ("eskf", "quantized", False),
-                                      ("eskf", "quantized", True), ("graph", "quantized", False)):
-        cpu = np.median([env_loop(sim_s, estimator, radio, wrapped) for _ in range(repeats)])
+    print(f"{'bare MuJoCo mj_step loop':72s} {sim_s / np.median(bare):16.0f} {1.0:19.1f}")
+    for (estimator, radio, wrapped), times in cpu.items():
         label = f"env: IMU + {radio} ToA + {estimator}{' (gym.make, with its wrappers)' if wrapped else ''}"
-        print(f"{label:72s} {sim_s / cpu:16.1f} {cpu / bare:19.1f}")
+        ratio = np.median(np.array(times) / np.array(bare))
+        print(f"{label:72s} {sim_s / np.median(times):16.1f} {ratio:19.2f}")
     env = ToA5GHoverEnv(estimator="eskf")
     reset_s = median_time(lambda: env.reset(seed=1), 5 if args.quick else 20)
     print(f"# reset(): {reset_s * 1e3:.2f} ms median (state write + the episode's IMU noise draw; no recompilation)")
