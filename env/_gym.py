@@ -33,6 +33,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
+from toa5g._kernels import observation
 from toa5g.estimators import Estimator, GroundTruth, ImuSample, InitialState, make_estimator
 from toa5g.radio import (
     BsLayout,
@@ -48,7 +49,6 @@ from toa5g.radio import (
 from ._control import GeometricController, GeometricGains, _cross, floats
 from ._dynamics import DynamicsConfig, QuadrotorDynamics
 from ._imu import ADIS16448, ImuData, ImuNoiseModel, ImuProfile, VibrationModel
-from ._kernels import observation
 from ._recording import EpisodeRecorder
 from ._replay import RADIOS
 
@@ -330,7 +330,7 @@ class ToA5GHoverEnv(gym.Env):
 
     def _observe(self):
         """(observation, estimate): the module docstring's layout, from the estimate or (``truth``) the physics;
-        a non-finite entry (a diverged estimate) becomes 0, then the box clips it (compiled, ``_kernels.c``)."""
+        a non-finite entry (a diverged estimate) becomes 0, then the box clips it (compiled, ``toa5g/_kernels.c``)."""
         s = self._estimator.estimate()
         if self.observation_type == "truth":
             p, q, v, w = self._dyn.state()
