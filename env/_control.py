@@ -78,11 +78,6 @@ class GeometricController:
         return out
 
 
-def floats(v) -> list[float]:
-    """Python floats of a short vector (arithmetic on NumPy scalars is several times slower)."""
-    return v.tolist() if isinstance(v, np.ndarray) else [float(c) for c in v]
-
-
 def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """a × b for two 3-vectors (np.cross costs ~15 µs of overhead per call at this size)."""
     return np.array([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]])

@@ -17,7 +17,6 @@ import mujoco
 import numpy as np
 
 from . import _constants as names
-from ._control import floats
 from ._physics import QuadrotorPhysics
 
 
@@ -74,7 +73,6 @@ class QuadrotorDynamics(QuadrotorPhysics):
         yaw = np.array([m.actuator_gear[a, 5] for a in self._act])
         self.mixer = np.vstack([np.ones(4), pos[:, 1], -pos[:, 0], yaw])
         self.unmix = np.linalg.inv(self.mixer)
-        self._unmix_rows = self.unmix.tolist()  # thrusts_for in Python floats (cheaper than NumPy on 4 values)
         self._wind = np.asarray(self.config.wind_mps, float)
         if self._acc.start != self._gyro.stop:
             raise ValueError("the quadrotor model must declare its accelerometer right after its gyro")
@@ -108,10 +106,8 @@ class QuadrotorDynamics(QuadrotorPhysics):
 
     def thrusts_for(self, collective_n: float, torque_B: np.ndarray) -> np.ndarray:
         """Rotor thrusts [N] for a collective thrust and body torque, clipped to the actuator range."""
-        u = (float(collective_n), *floats(torque_B))
-        top = self.thrust_max_n
-        return np.array([min(max(m0 * u[0] + m1 * u[1] + m2 * u[2] + m3 * u[3], 0.0), top)
-                         for m0, m1, m2, m3 in self._unmix_rows])
+        f = self.unmix @ np.concatenate([[collective_n], torque_B])
+        return np.clip(f, 0.0, self.thrust_max_n)
 
     def step(self, thrust_cmd: np.ndarray, rng: np.random.Generator | None = None) -> tuple[np.ndarray, np.ndarray]:
         """Advance one physics step with rotor thrust commands [N]; returns the IMU of the step's start state."""
@@ -162,4 +158,3 @@ class QuadrotorDynamics(QuadrotorPhysics):
         body = self.model.geom_bodyid
         return any(body[d.contact[i].geom1] == self.body_id or body[d.contact[i].geom2] == self.body_id
                    for i in range(d.ncon))
-

@@ -46,7 +46,7 @@ from toa5g.radio import (
     unknown_name,
 )
 
-from ._control import GeometricController, GeometricGains, _cross, floats
+from ._control import GeometricController, GeometricGains, _cross
 from ._dynamics import DynamicsConfig, QuadrotorDynamics
 from ._imu import ADIS16448, ImuData, ImuNoiseModel, ImuProfile, VibrationModel
 from ._recording import EpisodeRecorder
@@ -387,6 +387,11 @@ class ToA5GHoverEnv(gym.Env):
                            "range_m": np.array([z.range for z in measured], float)} if measured else
                           {"t": np.empty(0), "bs_id": np.empty(0, int), "range_m": np.empty(0)},
                 "reward_terms": terms, "reason": reason}
+
+
+def floats(v) -> list[float]:
+    """Python floats of a short vector (arithmetic on NumPy scalars is several times slower)."""
+    return v.tolist() if isinstance(v, np.ndarray) else [float(c) for c in v]
 
 
 def _float_array(v) -> np.ndarray:
