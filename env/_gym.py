@@ -259,7 +259,7 @@ class ToA5GHoverEnv(gym.Env):
         t = dyn.t
         p_ref, v_ref, _ = self.reference(t)
         (px, py, pz), (vx, vy, vz) = p_t.tolist(), v_t.tolist()
-        (rx, ry, rz), (ux, uy, uz) = floats(p_ref), floats(v_ref)
+        (rx, ry, rz), (ux, uy, uz) = _floats(p_ref), _floats(v_ref)
         a0, a1, a2, a3 = a.tolist()
         terms = {"alive": 1.0, "position": -math.sqrt((px - rx) ** 2 + (py - ry) ** 2 + (pz - rz) ** 2),
                  "velocity": -0.1 * math.sqrt((vx - ux) ** 2 + (vy - uy) ** 2 + (vz - uz) ** 2),
@@ -346,8 +346,8 @@ class ToA5GHoverEnv(gym.Env):
 
     def _termination(self, p: np.ndarray, q: np.ndarray, s) -> str:
         # scalar float checks: numpy reductions on 3-vectors cost more than the checks themselves
-        ex, ey, ez = floats(s.p_WB)
-        if not (math.isfinite(ex + ey + ez) and math.isfinite(sum(floats(s.q_WB)))):
+        ex, ey, ez = _floats(s.p_WB)
+        if not (math.isfinite(ex + ey + ez) and math.isfinite(sum(_floats(s.q_WB)))):
             return "estimator diverged (non-finite estimate)"
         (hx, hy), top = ROOM_HALF_M, ROOM_TOP_M
         if abs(ex) > hx + 3.0 or abs(ey) > hy + 3.0 or not -3.0 < ez < top + 3.0:
@@ -389,7 +389,7 @@ class ToA5GHoverEnv(gym.Env):
                 "reward_terms": terms, "reason": reason}
 
 
-def floats(v) -> list[float]:
+def _floats(v) -> list[float]:
     """Python floats of a short vector (arithmetic on NumPy scalars is several times slower)."""
     return v.tolist() if isinstance(v, np.ndarray) else [float(c) for c in v]
 
