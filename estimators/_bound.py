@@ -13,7 +13,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ._eskf import EskfConfig, P, prior_covariance, process_noise_diagonal, transition
+from toa5g._kernels import eskf_propagate_covariance, eskf_range_update
+
+from ._eskf import EskfConfig, P, prior_covariance, process_noise_diagonal
 from ._so3 import quat_to_rot
 
 
@@ -55,7 +57,8 @@ def position_bound(t: np.ndarray, p_WB: np.ndarray, q_WB: np.ndarray, w_WB_B: np
     """
     config = config or EskfConfig()
     t = np.asarray(t, float)
-    R = quat_to_rot(np.asarray(q_WB, float))
+    R = np.ascontiguousarray(quat_to_rot(np.asarray(q_WB, float)))
+    w_WB_B, aproper_WB_B = np.ascontiguousarray(w_WB_B, float), np.ascontiguousarray(aproper_WB_B, float)
     qc = process_noise_diagonal(config)
     cov = prior_covariance(config)
     t_range = np.asarray(t_range, float)
@@ -72,11 +75,8 @@ def position_bound(t: np.ndarray, p_WB: np.ndarray, q_WB: np.ndarray, w_WB_B: np
     def propagate(i: int, t_to: float) -> None:
         nonlocal cov, phi_acc, t_now
         dt = t_to - t_now
-        if dt > 0:
-            phi = transition(R[i], w_WB_B[i], aproper_WB_B[i], dt)
-            cov = phi @ cov @ phi.T
-            cov[np.diag_indices(15)] += qc * dt
-            phi_acc = phi @ phi_acc
+        if dt > 0:  # the ESKF's Φ and Q_d (compiled; ``transition`` is the reference), in place
+            eskf_propagate_covariance(cov, phi_acc, R[i], w_WB_B[i], aproper_WB_B[i], dt, qc)
             t_now = t_to
 
     for i in range(len(t)):
@@ -89,15 +89,14 @@ def position_bound(t: np.ndarray, p_WB: np.ndarray, q_WB: np.ndarray, w_WB_B: np
                 epochs_t.append(t_range[j])
                 pred.append(cov.copy())
                 phis.append(phi_acc)
-                post.append(cov)
+                post.append(None)
                 phi_acc = np.eye(15)
             diff = p_range[j] - p_WA[j]
             u = diff / np.linalg.norm(diff)
             ph = cov[:, P] @ u
             s = float(u @ ph[P]) + sigma_m[j] ** 2
-            cov = cov - np.outer(ph, ph) / s
-            cov = 0.5 * (cov + cov.T)
-            post[-1] = cov
+            eskf_range_update(cov, ph / s, u, sigma_m[j] ** 2, False)  # P − PHᵀHP / S, symmetrized, in place
+            post[-1] = cov.copy()  # cov is propagated in place from here on
             j += 1
 
     n = len(epochs_t)

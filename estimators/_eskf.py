@@ -32,7 +32,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from toa5g._kernels import eskf_inject, eskf_propagate, eskf_range_update
+from toa5g._kernels import eskf_inject, eskf_propagate, eskf_propagate_covariance, eskf_range_update
 from toa5g.radio import RangeMeasurement
 
 from ._messages import GroundTruth, ImuSample, InitialState, Message, StateEstimate
@@ -453,11 +453,8 @@ class Eskf:
         self._t = t
 
     def _propagate_covariance(self, R: np.ndarray, w: np.ndarray, a: np.ndarray, dt: float) -> None:
-        Phi = transition(R, w, a, dt)
-        self._P = Phi @ self._P @ Phi.T
-        self._P[np.diag_indices(15)] += self._qc * dt
-        if self.config.smoother:
-            self._phi_acc = Phi @ self._phi_acc
+        """P ← ΦPΦᵀ + Q_d (and Φ_acc ← ΦΦ_acc for the smoother) for one covariance block (compiled)."""
+        eskf_propagate_covariance(self._P, self._phi_acc if self.config.smoother else None, R, w, a, dt, self._qc)
 
     def _flush_covariance(self) -> None:
         """Apply the covariance block accumulated so far (``cov_block_s``), if any."""

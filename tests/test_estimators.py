@@ -288,7 +288,13 @@ def test_transition_matches_finite_differences_of_the_nominal_propagation():
 def test_compiled_propagation_matches_the_numpy_reference():
     """The compiled ESKF steps (``toa5g._kernels``) against ``transition``, the held-sample nominal step, the range
     update and ``_boxplus`` written in NumPy."""
-    from toa5g._kernels import all_finite, eskf_inject, eskf_propagate, eskf_range_update
+    from toa5g._kernels import (
+        all_finite,
+        eskf_inject,
+        eskf_propagate,
+        eskf_propagate_covariance,
+        eskf_range_update,
+    )
     from toa5g.estimators._eskf import G_W, _boxplus, transition
     from toa5g.estimators._so3 import quat_mul_exp_single, quat_to_rot_single
 
@@ -311,6 +317,10 @@ def test_compiled_propagation_matches_the_numpy_reference():
         np.testing.assert_allclose(x, np.concatenate([q_ref, b_g, v + acc * dt, b_a, p + v * dt + 0.5 * acc * dt ** 2]),
                                    rtol=1e-14, atol=1e-14)
         np.testing.assert_allclose(rot, quat_to_rot_single(q_ref), rtol=1e-14, atol=1e-14)
+        alone, alone_phi = cov.copy(), phi_acc.copy()  # the covariance part alone
+        eskf_propagate_covariance(alone, alone_phi, quat_to_rot_single(q), w_m - b_g, a_m - b_a, dt, qc)
+        np.testing.assert_array_equal(alone, cov_out)
+        np.testing.assert_array_equal(alone_phi, phi_out)
         unchanged = cov.copy()
         eskf_propagate(x, rot, None, None, w_m, a_m, dt, qc, G_W[2])  # nominal only: nothing else is touched
         np.testing.assert_array_equal(cov, unchanged)

@@ -9,6 +9,7 @@
  *                        p ← p + vΔt + ½a_WΔt²,  v ← v + a_WΔt,  q ← normalize(q ⊗ Exp(ω̂Δt)),  R ← R(q)
  *                      with F of the error state [δθ, δb_g, δv, δb_a, δp]; products run over the nonzeros of Φ
  *                      only, and ΦPΦᵀ is computed as a symmetric matrix (its upper triangle, mirrored)
+ *   eskf_propagate_covariance  its covariance part alone (the posterior bound, covariance blocks)
  *   eskf_range_update  the Joseph (or plain) covariance update of one scalar range
  *   eskf_inject        x ⊕ δx, as ``_boxplus``
  *   geometric_thrusts  ``GeometricController.__call__`` then ``QuadrotorDynamics.thrusts_for`` (env/):
@@ -183,6 +184,22 @@ static void quat_mul_exp(double *q, const double *phi) {
 
 static double fmax0(double a, double b) { return a > b ? a : b; }
 
+/* P ← ΦPΦᵀ + diag(qc)Δt and (if given) Φ_acc ← ΦΦ_acc, for Φ of attitude R, ω̂ = w and â = a. */
+static void propagate_covariance(double *P, double *phi_acc, const double *R, const double *w, const double *a,
+                                 double dt, const double *qc) {
+    double Phi[N * N], M[N * N];
+    Sparse Phis;
+    transition(R, w, a, dt, Phi);
+    sparsify(Phi, &Phis);
+    mul_sparse_dense(&Phis, P, M);
+    mul_dense_sparse_t_sym(M, &Phis, P);
+    for (int i = 0; i < N; i++) P[i * N + i] += qc[i] * dt;
+    if (phi_acc != NULL) {
+        mul_sparse_dense(&Phis, phi_acc, M);
+        memcpy(phi_acc, M, sizeof M);
+    }
+}
+
 PyDoc_STRVAR(eskf_propagate_doc,
 "eskf_propagate(x, R, P, phi, w_m, a_m, dt, qc, g_z)\n--\n\n"
 "One held-sample ESKF step of length dt, in place. x: (16,) [q_WB (wxyz), b_g, v_WB, b_a, p_WB];\n"
@@ -212,21 +229,7 @@ static PyObject *eskf_propagate(PyObject *self, PyObject *args) {
     }
     for (int i = 0; i < 3; i++) acc[i] = R[i * 3] * a[0] + R[i * 3 + 1] * a[1] + R[i * 3 + 2] * a[2];
     acc[2] += g_z;
-    if (have_P) {
-        double Phi[N * N], M[N * N];
-        Sparse Phis;
-        transition(R, w, a, dt, Phi);
-        sparsify(Phi, &Phis);
-        double *P = bP.buf;
-        mul_sparse_dense(&Phis, P, M);
-        mul_dense_sparse_t_sym(M, &Phis, P);
-        for (int i = 0; i < N; i++) P[i * N + i] += qc[i] * dt;
-        if (have_phi) {
-            double *acc_phi = bphi.buf;
-            mul_sparse_dense(&Phis, acc_phi, M);
-            memcpy(acc_phi, M, sizeof M);
-        }
-    }
+    if (have_P) propagate_covariance(bP.buf, have_phi ? bphi.buf : NULL, R, w, a, dt, qc);
     for (int i = 0; i < 3; i++) {
         p[i] = p[i] + v[i] * dt + 0.5 * acc[i] * dt * dt;
         v[i] = v[i] + acc[i] * dt;
@@ -236,6 +239,24 @@ static PyObject *eskf_propagate(PyObject *self, PyObject *args) {
     rotation(q, R);
 
     release(views, 7);
+    Py_RETURN_NONE;
+}
+
+PyDoc_STRVAR(eskf_propagate_covariance_doc,
+"eskf_propagate_covariance(P, phi, R, w, a, dt, qc) -> None\n--\n\n"
+"The covariance part of eskf_propagate alone, in place: P ← ΦPΦᵀ + diag(qc)Δt and (phi not None)\n"
+"phi ← Φ·phi, for Φ of attitude R (3, 3) and the bias-corrected rates w and specific force a (3,).");
+
+static PyObject *eskf_propagate_covariance(PyObject *self, PyObject *args) {
+    static const Arg spec[6] = {{"P", N * N, "d", 1, 0}, {"phi", N * N, "d", 1, 1}, {"R", 9, "d", 0, 0},
+                                {"w", 3, "d", 0, 0},     {"a", 3, "d", 0, 0},       {"qc", N, "d", 0, 0}};
+    PyObject *o[6];
+    double dt;
+    if (!PyArg_ParseTuple(args, "OOOOOdO", &o[0], &o[1], &o[2], &o[3], &o[4], &dt, &o[5])) return NULL;
+    Py_buffer v[6];
+    if (acquire(o, spec, 6, v) < 0) return NULL;
+    propagate_covariance(v[0].buf, v[1].obj != NULL ? v[1].buf : NULL, v[2].buf, v[3].buf, v[4].buf, dt, v[5].buf);
+    release(v, 6);
     Py_RETURN_NONE;
 }
 
@@ -430,6 +451,7 @@ static PyObject *observation(PyObject *self, PyObject *args) {
 
 static PyMethodDef methods[] = {
     {"eskf_propagate", eskf_propagate, METH_VARARGS, eskf_propagate_doc},
+    {"eskf_propagate_covariance", eskf_propagate_covariance, METH_VARARGS, eskf_propagate_covariance_doc},
     {"eskf_range_update", eskf_range_update, METH_VARARGS, eskf_range_update_doc},
     {"eskf_inject", eskf_inject, METH_VARARGS, eskf_inject_doc},
     {"all_finite", all_finite, METH_VARARGS, all_finite_doc},
