@@ -6,6 +6,7 @@
 from __future__ import annotations
 
 import dataclasses
+import functools
 import json
 import os
 import time
@@ -144,16 +145,51 @@ def _crop(traj: Trajectory, duration_s: float | None) -> Trajectory:
 
 
 def load_motion(config: ReplayConfig) -> tuple[Motion, Trajectory, ImuData | None, str]:
-    """(motion, reference trajectory, real IMU or None, sequence name) for a config."""
+    """(motion, reference trajectory, real IMU or None, sequence name) for a config.
+
+    A EuRoC sequence is read and its spline fitted once per process (the fit takes about a second): later
+    calls with the same folder, ground truth and duration get the same objects, with read-only arrays, as
+    long as the files read are unchanged (their sizes and modification times are part of the key).
+    """
     if config.sequence.startswith("builtin:"):
         motion = builtin_motion(config.sequence.removeprefix("builtin:"), config.duration_s)
         return motion, motion.sample(200.0), None, motion.name
-    seq = load_euroc(config.sequence, config.ground_truth)
-    reference = _crop(seq.ground_truth, config.duration_s)
+    sequence = os.path.abspath(os.path.expanduser(config.sequence))
+    ground_truth = None if config.ground_truth is None else os.path.abspath(os.path.expanduser(config.ground_truth))
+    return _euroc_motion(sequence, ground_truth, config.duration_s, _euroc_files_stamp(sequence, ground_truth))
+
+
+@functools.lru_cache(maxsize=8)
+def _euroc_motion(sequence: str, ground_truth: str | None, duration_s: float | None,
+                  _stamp: tuple) -> tuple[Motion, Trajectory, ImuData | None, str]:
+    seq = load_euroc(sequence, ground_truth)
+    reference = _crop(seq.ground_truth, duration_s)
     imu = seq.imu
     if imu is not None:
         imu = imu.select((imu.t >= reference.t[0]) & (imu.t <= reference.t[-1]))
+    for array in (reference.t, reference.p_WB, reference.q_WB, reference.v_WB,
+                  *(() if imu is None else (imu.t, imu.w_WB_B, imu.aproper_WB_B))):
+        if array is not None:
+            array.flags.writeable = False  # shared by every later call: nobody may change them
     return SplineMotion(reference), reference, imu, seq.name
+
+
+def _euroc_files_stamp(sequence: str, ground_truth: str | None) -> tuple:
+    """(path, size, mtime) of the files a EuRoC load can read (IMU, ground truth, sensor.yaml): the cache key's
+    part that changes when the data does. Missing folders give an empty stamp (the load then says what is wrong)."""
+    mav0 = Path(sequence) if Path(sequence).name == "mav0" else Path(sequence) / "mav0"
+    files = [Path(ground_truth)] if ground_truth is not None else []
+    for sub in ("imu0", "state_groundtruth_estimate0"):
+        if (mav0 / sub).is_dir():
+            files += sorted(p for p in (mav0 / sub).iterdir() if p.is_file())
+    stamp = []
+    for path in files:
+        try:
+            st = path.stat()
+        except OSError:
+            continue
+        stamp.append((str(path), st.st_size, st.st_mtime_ns))
+    return tuple(stamp)
 
 
 def run_replay(config: ReplayConfig = ReplayConfig(), estimator: Estimator | None = None,

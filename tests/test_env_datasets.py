@@ -62,6 +62,25 @@ def test_synthetic_asl_file_loads(tmp_path, gz):
     assert seq.ground_truth.t[1] == pytest.approx(0.005)
 
 
+def test_a_sequence_is_fitted_once_per_process_until_its_files_change(tmp_path):
+    """load_motion reuses the loaded sequence and its spline (read-only arrays); an edited file reloads."""
+    from toa5g.env import ReplayConfig
+    from toa5g.env._replay import load_motion
+
+    folder = _write_sequence(tmp_path, _asl_rows(200))
+    config = ReplayConfig(sequence=str(folder))
+    first = load_motion(config)
+    again = load_motion(ReplayConfig(sequence=str(folder)))
+    assert again[0] is first[0] and again[1] is first[1]
+    with pytest.raises(ValueError, match="read-only"):
+        first[1].p_WB[0, 0] = 5.0
+    data = folder / "mav0" / "state_groundtruth_estimate0" / "data.csv"
+    data.write_text(data.read_text().replace(",2.0,1.0,", ",2.25,1.0,"))  # y moves (and the size changes: a
+    changed = load_motion(config)  # rewrite within the clock's tick may keep the mtime)
+    assert changed[1] is not first[1] and changed[1].p_WB[0, 1] == pytest.approx(2.25)
+    assert load_motion(ReplayConfig(sequence=str(folder), duration_s=0.5))[1].t[-1] <= 0.5  # its own entry
+
+
 @pytest.mark.parametrize(("mutate", "pattern"), [
     (lambda r: [*r[:2], "1403715888389057920,0.1,2.0\n", *r[3:]], r"data.csv:4: .*needs 17 columns, found 3"),
     (lambda r: [*r[:3], r[3].replace("2.0", "nan", 1), *r[4:]], r"data.csv:5: .*NaN"),
