@@ -46,8 +46,7 @@ def _imu(initial: InitialState, config: EskfConfig | None = None, **fields: floa
 
 
 def _eskf_paper(initial: InitialState, config: EskfConfig | None = None, **fields: float) -> EskfPaper:
-    paper = {"joseph": False, "smoother": False, "gate_chi2": None, "zupt": False}
-    return EskfPaper(initial, config or EskfConfig(**{**paper, **fields}))
+    return EskfPaper(initial, config or EskfConfig(**{**EskfPaper.PAPER_FIELDS, **fields}))
 
 
 register_estimator("eskf", _eskf)

@@ -28,7 +28,10 @@ from __future__ import annotations
 
 import bisect
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass
+from types import MappingProxyType
+from typing import Any, ClassVar
 
 import numpy as np
 
@@ -571,9 +574,12 @@ class EskfPaper(Eskf):
     """
 
     smoothed_trajectory = None  # the paper's filter has no smoother
+    PAPER_FIELDS: ClassVar[Mapping[str, Any]] = MappingProxyType(
+        {"joseph": False, "gate_chi2": None, "smoother": False, "zupt": False})
+    """The ``EskfConfig`` fields of the paper's form (its default config; the registry's ``eskf-paper`` too)."""
 
     def __init__(self, initial: InitialState, config: EskfConfig | None = None) -> None:
-        super().__init__(initial, config or EskfConfig(joseph=False, gate_chi2=None, smoother=False, zupt=False))
+        super().__init__(initial, config or EskfConfig(**self.PAPER_FIELDS))
         if self.config.gate_chi2 is not None:
             raise ValueError("the paper's ESKF has no gating; use gate_chi2=None (or the 'eskf' estimator)")
         self._pending: list[RangeMeasurement] = []
