@@ -34,9 +34,14 @@ PAPER_COLUMNS = {"ate": "ate_m", "ex": "ex_m", "ey": "ey_m", "ez": "ez_m", "rpe_
 EVALUATIONS = ("paper", "online", "smoothed")
 
 
+def _paper_csv(path: str | os.PathLike | None, packaged: str) -> str:
+    """The text of a paper table: ``path``, or the packaged copy ``toa5g/paper/<packaged>``."""
+    return Path(path).read_text() if path else (files("toa5g") / "paper" / packaged).read_text()
+
+
 def paper_results(path: str | os.PathLike | None = None) -> dict[tuple[str, str, str, int], dict[str, float]]:
     """The paper's result rows, (dataset, scenario, approach, BS) → metric → value (default: the packaged copy)."""
-    text = Path(path).read_text() if path else (files("toa5g") / "paper" / "results.csv").read_text()
+    text = _paper_csv(path, "results.csv")
     out = {}
     for r in csv.DictReader(io.StringIO(text)):
         out[(r["dataset"], r["scenario"], r["approach"], int(r["bs_num"]))] = {
@@ -46,7 +51,7 @@ def paper_results(path: str | os.PathLike | None = None) -> dict[tuple[str, str,
 
 def paper_timing(path: str | os.PathLike | None = None) -> dict[tuple[str, str], dict[str, float]]:
     """The paper's timing table, (method, statistic) → dataset → ms (default: the packaged copy)."""
-    text = Path(path).read_text() if path else (files("toa5g") / "paper" / "timing.csv").read_text()
+    text = _paper_csv(path, "timing.csv")
     return {(r.pop("method"), r.pop("statistic")): {k: float(v) for k, v in r.items()}
             for r in csv.DictReader(io.StringIO(text))}
 
@@ -83,23 +88,27 @@ class Row:
     def dataset(self) -> str:
         return PAPER_NAMES.get(self.sequence, self.sequence)
 
+    def _known(self, metric: str) -> list[float]:
+        """The seeds' values of ``metric`` that exist (a run without a smoother has no smoothed ATE)."""
+        return [x for x in self.values.get(metric, []) if x is not None]
+
     def mean(self, metric: str) -> float | None:
-        v = [x for x in self.values.get(metric, []) if x is not None]
+        v = self._known(metric)
         return float(np.mean(v)) if v else None
 
     def std(self, metric: str) -> float | None:
-        v = [x for x in self.values.get(metric, []) if x is not None]
+        v = self._known(metric)
         return float(np.std(v, ddof=1)) if len(v) > 1 else None
 
     def ci95(self, metric: str) -> tuple[float, float] | None:
         """95 % confidence interval of the mean over seeds (Student t), None with one seed."""
         from scipy.stats import t as student_t
 
-        v = [x for x in self.values.get(metric, []) if x is not None]
-        if len(v) < 2:
+        n, mean, std = len(self._known(metric)), self.mean(metric), self.std(metric)
+        if n < 2:
             return None
-        half = float(student_t.ppf(0.975, len(v) - 1) * np.std(v, ddof=1) / np.sqrt(len(v)))
-        return float(np.mean(v)) - half, float(np.mean(v)) + half
+        half = float(student_t.ppf(0.975, n - 1) * std / np.sqrt(n))
+        return mean - half, mean + half
 
     def ratio(self, metric: str) -> float | None:
         ours, theirs = self.mean(metric), (self.paper or {}).get(metric)
