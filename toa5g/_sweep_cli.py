@@ -9,6 +9,8 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from toa5g._backends import BACKENDS  # standard library only: cheap for every toa5g command
+
 GRID_KEYS = ("sequences", "euroc", "imu", "scenarios", "bs", "estimators", "radio", "detectors", "channel",
              "quadriga", "seeds", "option", "duration_s")
 RUN_KEYS = ("out", "backend", "workers", "address")
@@ -67,7 +69,7 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
     g.add_argument("--duration-s", type=float, default=None, help="crop every run to its first seconds")
     r = p.add_argument_group("execution")
     r.add_argument("--out", default=None, help="results folder (records.jsonl, runs/, report); required")
-    r.add_argument("--backend", choices=("serial", "process", "ray"), default=None,
+    r.add_argument("--backend", choices=BACKENDS, default=None,
                    help="[default: process, one worker per core]")
     r.add_argument("--workers", type=int, default=None,
                    help="parallel runs [default: all cores here; with --address, the cluster's CPUs]")
@@ -163,7 +165,7 @@ def _grid(args: argparse.Namespace, config: dict[str, Any]):
 
 
 def run_sweep_command(args: argparse.Namespace) -> int:
-    from toa5g._store import latest_records, read_records
+    from toa5g._store import RECORDS, latest_records, read_records
     from toa5g.sweep import run_sweep
 
     config = load_config(args.config) if args.config else {}
@@ -176,7 +178,7 @@ def run_sweep_command(args: argparse.Namespace) -> int:
         print(f"sequences not found, skipped: {', '.join(missing)}", file=sys.stderr)
     if args.dry_run:
         specs = grid.runs()
-        done = latest_records(read_records(Path(out) / "records.jsonl"))
+        done = latest_records(read_records(Path(out) / RECORDS))
         for s in specs:
             status = done.get(s.run_id, {}).get("status", "todo")
             print(f"{s.run_id}  {status:5s}  {s.label}")
@@ -188,7 +190,7 @@ def run_sweep_command(args: argparse.Namespace) -> int:
                             address=args.address or config.get("address"), retry_failed=args.retry_failed,
                             progress=not args.no_progress)
     except KeyboardInterrupt:
-        n = len(read_records(Path(out) / "records.jsonl"))
+        n = len(read_records(Path(out) / RECORDS))
         print(f"\ninterrupted: {n} records kept in {out}; rerun the same command to do the rest", file=sys.stderr)
         return 130
     print(f"toa5g sweep: {outcome.total} runs in {out}: {outcome.ran} ran ({outcome.failed} failed), "
