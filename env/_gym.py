@@ -384,8 +384,7 @@ class ToA5GHoverEnv(gym.Env):
                 "position_error_m": error if math.isfinite(error) else None,
                 "ranges": {"t": np.array([z.t for z in measured], float),
                            "bs_id": np.array([z.bs_id for z in measured], int),
-                           "range_m": np.array([z.range for z in measured], float)} if measured else
-                          {"t": np.empty(0), "bs_id": np.empty(0, int), "range_m": np.empty(0)},
+                           "range_m": np.array([z.range for z in measured], float)},
                 "reward_terms": terms, "reason": reason}
 
 
