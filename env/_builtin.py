@@ -99,11 +99,29 @@ def _lissajous(duration_s: float) -> Motion:
                       yaw_amplitude_rad=0.8, yaw_omega=0.15, duration_s=duration_s, ramp_s=4.0)
 
 
+def _factory_aisle(duration_s: float) -> Motion:
+    # The built-in factory hall's 5 m central aisle: ±6 m along it, ±1.5 m across, 1.0-2.0 m high (up to
+    # 1.2 m/s); the racks (|y| > 2.6 m) and pillars (|x| = 8.5 m) are never closer than 1 m.
+    return FlatMotion("factory-aisle", [0, 0, 1.5], [6.0, 1.5, 0.5], [0.2, 0.35, 0.3], [0, 0.5, 1.0],
+                      yaw_amplitude_rad=0.5, yaw_omega=0.1, duration_s=duration_s, ramp_s=10.0)
+
+
+def _factory_loop(duration_s: float) -> Motion:
+    # Round the factory's north rack (x ±7 m, y 2.6-3.8 m): down the central aisle, back along the north wall,
+    # 7.8 m × 2.3 m semi-axes about (0, 3.2) m, ≥ 0.4 m from the rack corners and the pillars, up to 1.2 m/s.
+    # No ramp: it would start at the centre, inside the rack; the loop starts at speed at its east end.
+    w = 0.15
+    return FlatMotion("factory-loop", [0, 3.2, 1.5], [7.8, 2.3, 0.3], [w, w, 2 * w], [np.pi / 2, 0, 0],
+                      yaw_amplitude_rad=0.3, yaw_omega=0.1, duration_s=duration_s)
+
+
 BUILTIN_MOTIONS: dict[str, tuple[Callable[[float], Motion], float]] = {
     "hover": (_hover, 30.0),
     "circle": (_circle, 60.0),
     "figure8": (_figure8, 60.0),
     "lissajous": (_lissajous, 60.0),
+    "factory-aisle": (_factory_aisle, 90.0),
+    "factory-loop": (_factory_loop, 90.0),
 }
 """name → (factory(duration_s), default duration [s])."""
 

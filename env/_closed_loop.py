@@ -10,16 +10,18 @@ from __future__ import annotations
 
 import os
 import time
-from dataclasses import dataclass
+from dataclasses import InitVar, dataclass
 from typing import Any
 
 import numpy as np
 
 from toa5g.estimators import ate
+from toa5g.radio import Deployment, RangeMeasurement
 
 from ._control import GeometricGains
 from ._dynamics import DynamicsConfig
 from ._gym import ToA5GHoverEnv, ToA5GTrackEnv
+from ._replay import deployment_summary, link_summary, site_for
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -28,7 +30,8 @@ class HoverConfig:
 
     Args:
         estimator: registered estimator name (``truth`` flies on the true state).
-        scenario, bs, radio: the ToA setting (as in the replay); detector: the ToA detector of ``radio="signal"``.
+        deployment: the site and its radio chain (a ``Deployment``, a built-in name or a file; as in the replay).
+        scenario, bs, radio, detector: shorthands over the deployment, as in ``ReplayConfig`` (not stored).
         duration_s: flight time [s]; control_hz: controller rate (divides the 1 kHz physics rate).
         target: (3,) hover point in W [m]; start_offset_m: half-width of the uniform start offset [m].
         settle_s: the first seconds are left out of ``rms_pos_err_settled_m`` (the start transient).
@@ -37,10 +40,7 @@ class HoverConfig:
     """
 
     estimator: str = "eskf"
-    scenario: str = "mmmagic"
-    bs: int = 5
-    radio: str = "quantized"
-    detector: str = "paper"
+    deployment: Deployment | str = "paper"
     duration_s: float = 30.0
     control_hz: float = 100.0
     target: tuple[float, float, float] = (0.0, 0.0, 1.0)
@@ -49,6 +49,13 @@ class HoverConfig:
     vibration: bool = True
     seed: int = 0
     estimator_options: dict[str, Any] | None = None
+    scenario: InitVar[str | None] = None
+    bs: InitVar[int | None] = None
+    radio: InitVar[str | None] = None
+    detector: InitVar[str | None] = None
+
+    def __post_init__(self, scenario, bs, radio, detector) -> None:
+        object.__setattr__(self, "deployment", site_for(self.deployment, scenario, bs, radio, detector))
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -67,8 +74,7 @@ class TrackConfig(HoverConfig):
 
 def _env_kwargs(config: HoverConfig, dynamics: DynamicsConfig | None, gains: GeometricGains | None,
                 record_path: str | os.PathLike | None) -> dict:
-    return dict(estimator=config.estimator, scenario=config.scenario, bs=config.bs, radio=config.radio,
-                detector=config.detector,
+    return dict(estimator=config.estimator, deployment=config.deployment,
                 control_hz=config.control_hz, start_offset_m=config.start_offset_m, vibration=config.vibration,
                 dynamics=dynamics, gains=gains, record_path=record_path, estimator_options=config.estimator_options)
 
@@ -101,11 +107,15 @@ def _fly(env: ToA5GHoverEnv, config: HoverConfig, wall0: float) -> dict[str, Any
     _, info = env.reset(seed=config.seed)
     hold = np.zeros(4, dtype=np.float32)
     true_p, est_p, ref_p, reason = [], [], [], ""
+    ranges: list[RangeMeasurement] = []
+    true_m: list[np.ndarray] = []
     while True:
         _, _, terminated, truncated, info = env.step(hold)
         true_p.append(info["truth"]["p_WB"])
         est_p.append(info["estimate"]["p_WB"])
         ref_p.append(env.reference(info["t"])[0])
+        ranges += env.unwrapped.last_ranges
+        true_m += env.unwrapped.last_true_ranges_m
         if terminated or truncated:
             reason = info["reason"]
             break
@@ -114,14 +124,17 @@ def _fly(env: ToA5GHoverEnv, config: HoverConfig, wall0: float) -> dict[str, Any
     err = np.linalg.norm(true_p - np.array(ref_p), axis=1)
     settled = err[round(config.settle_s * config.control_hz):]
     finite = np.all(np.isfinite(est_p), axis=1)
+    site = config.deployment
     return {
-        "estimator": config.estimator, "scenario": config.scenario, "bs": config.bs, "radio": config.radio,
-        "detector": config.detector if config.radio == "signal" else None,
+        "estimator": config.estimator, "deployment": deployment_summary(site), "scenario": site.scenario,
+        "bs": len(site.bs), "radio": site.radio.model,
+        "detector": site.radio.detector if site.radio.model == "signal" else None,
         "seed": config.seed, "estimator_options": config.estimator_options or {},
         "rms_pos_err_m": float(np.sqrt(np.mean(err ** 2))), "max_pos_err_m": float(err.max()),
         "rms_pos_err_settled_m": float(np.sqrt(np.mean(settled ** 2))) if settled.size else None,
         "ate_m": ate(est_p[finite], true_p[finite]) if finite.any() else None,
         "terminated": bool(reason), "reason": reason, "sim_s": len(err) / config.control_hz,
+        **link_summary(ranges, np.array(true_m, float), len(site.bs)),
         "wall_s": time.perf_counter() - wall0,
     }
 
@@ -129,11 +142,13 @@ def _fly(env: ToA5GHoverEnv, config: HoverConfig, wall0: float) -> dict[str, Any
 def format_flights(rows: list[dict[str, Any]], title: str) -> str:
     """A Markdown table of ``fly_hover``/``fly_track`` results (one row per flight) under ``# title``."""
     lines = [f"# {title}",
-             "| scenario | estimator | seed | flown [s] | RMS error after settle [m] | max [m] | estimator ATE [m] | "
-             "terminated | sim s / wall s |", "|---|---|---|---|---|---|---|---|---|"]
+             "| deployment | scenario | estimator | seed | flown [s] | RMS error after settle [m] | max [m] | "
+             "estimator ATE [m] | "
+             "terminated | sim s / wall s |", "|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         settled = "–" if r["rms_pos_err_settled_m"] is None else f"{r['rms_pos_err_settled_m']:.3f}"
         ate_m = "–" if r["ate_m"] is None else f"{r['ate_m']:.3f}"
-        lines.append(f"| {r['scenario']} | {r['estimator']} | {r['seed']} | {r['sim_s']:.1f} | {settled} | "
+        lines.append(f"| {r['deployment']['name']} | {r['scenario']} | {r['estimator']} | {r['seed']} | "
+                     f"{r['sim_s']:.1f} | {settled} | "
                      f"{r['max_pos_err_m']:.3f} | {ate_m} | {r['reason'] or 'no'} | {r['sim_s'] / r['wall_s']:.1f} |")
     return "\n".join(lines)

@@ -7,5 +7,4 @@ GYRO = "gyro"
 ACCELEROMETER = "accelerometer"
 ROTORS = ("fr", "fl", "rl", "rr")
 THRUST_ACTUATORS = tuple(f"thrust_{r}" for r in ROTORS)
-BS_MARKERS = tuple(f"bs_{k}" for k in range(8))
 HOVER_KEY = "hover"

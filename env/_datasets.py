@@ -179,6 +179,20 @@ class EurocSequence:
     imu_profile: ImuProfile
 
 
+def is_tum_file(path: Path) -> bool:
+    """A TUM trajectory file by its name (``.txt`` or ``.txt.gz``); anything else is read as an ASL csv."""
+    return path.suffix == ".txt" or path.name.endswith(".txt.gz")
+
+
+def load_trajectory_file(path: str | Path) -> Trajectory:
+    """A flight from one file, TUM (``.txt[.gz]``: t x y z qx qy qz qw) or ASL ground-truth csv (``.csv[.gz]``)."""
+    path = Path(path).expanduser()
+    if not path.is_file():
+        raise DatasetError(f"{path}: no such trajectory file; pass a TUM .txt or an ASL ground-truth .csv")
+    name = path.name.split(".")[0]
+    return load_tum(path, name) if is_tum_file(path) else load_asl_ground_truth(path, name)
+
+
 def load_euroc(folder: str | Path, ground_truth: str | Path | None = None) -> EurocSequence:
     """Load an EuRoC ASL sequence folder (the one holding ``mav0/``, or ``mav0`` itself).
 
@@ -199,8 +213,7 @@ def load_euroc(folder: str | Path, ground_truth: str | Path | None = None) -> Eu
                                "truth explicitly (--ground-truth FILE, ASL csv or TUM txt)")
     else:
         gt_path = Path(ground_truth)
-    is_tum = gt_path.suffix == ".txt" or gt_path.name.endswith(".txt.gz")
-    gt = load_tum(gt_path, name) if is_tum else load_asl_ground_truth(gt_path, name)
+    gt = load_tum(gt_path, name) if is_tum_file(gt_path) else load_asl_ground_truth(gt_path, name)
     imu_path = _find(mav0, "imu0/data.csv")
     imu = None
     if imu_path is not None:

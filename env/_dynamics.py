@@ -16,6 +16,8 @@ from dataclasses import dataclass
 import mujoco
 import numpy as np
 
+from toa5g.radio import Deployment
+
 from . import _constants as names
 from ._physics import QuadrotorPhysics
 
@@ -51,8 +53,9 @@ class DynamicsConfig:
 class QuadrotorDynamics(QuadrotorPhysics):
     """The quadrotor in dynamic flight (see the module docstring)."""
 
-    def __init__(self, config: DynamicsConfig | None = None) -> None:
-        super().__init__()
+    def __init__(self, config: DynamicsConfig | None = None, deployment: Deployment | None = None) -> None:
+        """``deployment``: fly in its scene (its obstacles are solid: touching one is a contact)."""
+        super().__init__(deployment=deployment)
         self.config = config or DynamicsConfig()
         m = self.model
         # ground contact in flight: the frame (hub, arms, motors) collides with the floor; the rotor discs stay

@@ -12,16 +12,19 @@ two columns of R_WB (6, a continuous attitude), bias-corrected body rates (3), t
 to ±20 m, ±20 m/s, ±1, ±35 rad/s, ±1.
 Reward = ``alive`` (1) − ``position`` (|e_p|) − 0.1·``velocity`` (|v − v_ref|, v_ref = 0 when hovering)
 − 0.01·``action`` (|a|²), all from the TRUTH; the terms are in ``info["reward_terms"]`` and sum exactly to the reward.
-Termination: crash (contact or z < 5 cm), tilt > 60°, leaving the room, estimator divergence (non-finite
-estimate, or an estimate more than 3 m from the room); truncation after ``episode_s``.
+Termination: crash (contact with the floor or an obstacle, or z < 5 cm above the floor), tilt > 60°, leaving
+the deployment's flight volume, estimator divergence (non-finite estimate, or an estimate more than 3 m outside
+the volume); truncation after ``episode_s``.
 Info: ``t``, ``truth`` (p, q, v, ω), ``estimate`` (p, q, v, biases, ``position_cov``), ``estimator_health``
 (``rejected_ranges`` so far, ``nis_last``), ``position_sigma_m``, ``position_error_m``, this step's
-``ranges``, ``reward_terms`` and ``reason``. The step's wall time is ``env.unwrapped.last_step_s`` (kept
+``ranges`` (``los``: the geometry's line-of-sight flag per range, truth for scoring), ``reward_terms`` and
+``reason``. The step's wall time is ``env.unwrapped.last_step_s`` (kept
 out of ``info`` so that same-seed infos are identical).
 """
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import os
 import time
@@ -36,13 +39,15 @@ from gymnasium import spaces
 from toa5g._kernels import observation
 from toa5g.estimators import Estimator, GroundTruth, ImuSample, InitialState, make_estimator
 from toa5g.radio import (
-    BsLayout,
+    BaseStation,
     ChannelModel,
+    Deployment,
     RangeModel,
     RangeSampler,
     SignalRadio,
     SignalSampler,
     Snr,
+    get_deployment,
     unknown_name,
 )
 
@@ -51,11 +56,10 @@ from ._dynamics import DynamicsConfig, QuadrotorDynamics
 from ._imu import ADIS16448, ImuData, ImuNoiseModel, ImuProfile, VibrationModel
 from ._recording import EpisodeRecorder
 from ._replay import RADIOS
+from ._scene import SceneLineOfSight
 
 ACTIONS = ("setpoint", "ctbr", "motors")
 OBSERVATIONS = ("estimate", "truth")
-ROOM_HALF_M = (4.0, 4.0)  # |x|, |y| limits of the flight volume [m]
-ROOM_TOP_M = 3.5
 _ZERO3 = np.zeros(3)
 _ZERO3.flags.writeable = False
 MAX_TILT_DEG = 60.0
@@ -69,13 +73,17 @@ class ToA5GHoverEnv(gym.Env):
     Args:
         estimator: registered name, or a callable ``initial -> Estimator`` (your own class).
         estimator_options: keyword options for a registered estimator's factory (e.g. ``{"quantization_aware": True}``).
-        scenario, bs, radio: ToA scenario, number of the paper's BS (or a (K, 3) array of positions), and
+        deployment: the site: a ``toa5g.radio.Deployment``, a built-in name (``paper``, ``paper:3``, ``factory``)
+            or a deployment file. Its room is the flight volume, its obstacles are in the MuJoCo scene (the
+            vehicle can hit them; they block links by ray casting), its radio chain is the default below.
+        scenario, bs, radio, range_rate_hz, detector, snr_db: shorthands over the deployment (None: its own):
+            the scenario of every BS; the first ``bs`` of its BS (or a (K, 3) array of positions in its room);
             ``gaussian``/``quantized`` range model or ``signal`` (each BS's PRS through a spatially consistent
-            multipath channel drawn at reset, noise and a ToA detector, epoch by epoch along the true flight).
-            range_rate_hz: ToA epochs per second.
-        detector, snr_db, channel_model: ``signal`` only: the ToA detector (``paper``, ``refined``, ``tapered``,
-            ``robust``), the per-RE SNR [dB] (None: link budget) and the channel model (default: the
-            scenario's ``ChannelModel``; pass one with ``blockage=`` for LOS blockage episodes).
+            multipath channel drawn at reset, noise and a ToA detector, epoch by epoch along the true flight);
+            ToA epochs per second; the ToA detector (``paper``, ``refined``, ``tapered``, ``robust``) and the per-RE
+            SNR [dB] (``"link_budget"``: from the path loss) of ``signal``.
+        channel_model: ``signal`` only: the channel model (default: the scenario's ``ChannelModel``; pass one with
+            ``blockage=`` for random LOS blockage episodes on top of the geometry's).
         action, observation: see the module docstring.
         control_hz: env step rate (must divide the 200 Hz IMU rate; physics runs at 1 kHz in 5 ms MuJoCo
             blocks, one IMU sample each, stamped at the block's last physics step). episode_s: time limit [s].
@@ -92,9 +100,11 @@ class ToA5GHoverEnv(gym.Env):
 
     metadata: ClassVar[dict[str, Any]] = {"render_modes": ["rgb_array"], "render_fps": 30}
 
-    def __init__(self, estimator: str | Callable[[InitialState], Estimator] = "eskf", scenario: str = "mmmagic",
-                 bs: int | np.ndarray = 5, radio: str = "quantized", range_rate_hz: float = 5.0,
-                 detector: str = "paper", snr_db: float | None = 10.0, channel_model: ChannelModel | None = None,
+    def __init__(self, estimator: str | Callable[[InitialState], Estimator] = "eskf",
+                 deployment: Deployment | str = "paper", scenario: str | None = None,
+                 bs: int | np.ndarray | None = None, radio: str | None = None, range_rate_hz: float | None = None,
+                 detector: str | None = None, snr_db: float | str | None = None,
+                 channel_model: ChannelModel | None = None,
                  action: str = "setpoint", observation: str = "estimate", control_hz: float = 100.0,
                  episode_s: float = 30.0, target: tuple[float, float, float] = (0.0, 0.0, 1.0),
                  start_offset_m: float | tuple[float, float, float] = 0.3, imu: ImuProfile | str | None = None,
@@ -110,7 +120,22 @@ class ToA5GHoverEnv(gym.Env):
             raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
         if not episode_s > 0:
             raise ValueError(f"episode_s must be > 0 s, got {episode_s!r}")
-        self._dyn = QuadrotorDynamics(dynamics)
+        if radio is not None and radio not in RADIOS:
+            raise unknown_name("radio", radio, RADIOS)
+        site = get_deployment(deployment)
+        if bs is not None and not np.isscalar(bs):  # BS positions given as an array: in the deployment's room
+            p = np.asarray(bs, float)
+            if p.ndim != 2 or p.shape[1] != 3:
+                raise ValueError(f"bs must be a number of BS or a (K, 3) array of positions [m], got shape {p.shape}")
+            stations = tuple(BaseStation(id=f"BS{k + 1}", position=tuple(x)) for k, x in enumerate(p.tolist()))
+            site = dataclasses.replace(site, name=f"{site.name.split(':')[0]}+custom", bs=stations)
+            bs = None
+        if bs is not None and site.name.startswith("paper") and not 2 <= bs <= 5:
+            raise ValueError(f"the paper's layout has 2..5 BS, got bs={bs!r}")
+        self.deployment = site.with_radio(scenario=scenario, bs=bs, model=radio, rate_hz=range_rate_hz,
+                                          detector=detector, snr_db=snr_db)
+        setup = self.deployment.radio
+        self._dyn = QuadrotorDynamics(dynamics, self.deployment)
         steps = 1.0 / (control_hz * self._dyn.dt) if control_hz > 0 else 0.0
         if steps < 1 or abs(steps - round(steps)) > 1e-9:
             raise ValueError(f"control_hz={control_hz} must divide the physics rate {1 / self._dyn.dt:g} Hz")
@@ -118,21 +143,26 @@ class ToA5GHoverEnv(gym.Env):
             raise ValueError(f"control_hz={control_hz} must divide the {IMU_RATE_HZ:g} Hz IMU rate (e.g. 100, 50)")
         self._steps_per_control = round(steps)
         self._steps_per_imu = round(1.0 / (IMU_RATE_HZ * self._dyn.dt))
-        self._steps_per_range = round(1.0 / (range_rate_hz * self._dyn.dt))
-        self.layout = BsLayout.paper(bs) if np.isscalar(bs) else BsLayout(p_WA=np.asarray(bs, float))
-        if radio not in RADIOS:
-            raise unknown_name("radio", radio, RADIOS)
-        self.radio = radio
-        if radio == "signal":  # PRS waveform through a spatially consistent multipath channel, then a detector
-            self._signal_radio = SignalRadio(scenario=scenario, detector=detector,
-                                             snr=Snr(snr_db=snr_db) if snr_db is not None else Snr(mode="link_budget"))
+        self._steps_per_range = max(1, round(1.0 / (setup.rate_hz * self._dyn.dt)))
+        self.layout = self.deployment.layout
+        self.radio = setup.model
+        scenario = self.deployment.scenario
+        if setup.model == "signal":  # PRS waveform through a spatially consistent multipath channel, then a detector
+            if len(set(self.deployment.scenarios)) > 1:
+                raise ValueError(f"deployment {self.deployment.name}: the signal radio runs one scenario for every BS")
+            self._signal_radio = SignalRadio(scenario=scenario, detector=setup.detector,
+                                             snr=Snr(snr_db=setup.snr_db) if setup.snr_db is not None
+                                             else Snr(mode="link_budget"))
             self._channel_model = channel_model or ChannelModel(scenario=scenario)
-            self._range_model = RangeModel(rate_hz=range_rate_hz)  # checks the rate
-        elif channel_model is not None or detector != "paper":
-            raise ValueError(f"detector and channel_model apply to radio='signal', not radio={radio!r}")
+            self._range_model = RangeModel(rate_hz=setup.rate_hz)  # checks the rate
+        elif channel_model is not None or detector not in (None, "paper"):
+            raise ValueError(f"detector and channel_model apply to radio='signal', not radio={setup.model!r}")
         else:
-            self._range_model = RangeModel(kind=radio, rate_hz=range_rate_hz)
+            self._range_model = RangeModel(kind=setup.model, rate_hz=setup.rate_hz)
         self._scenario = scenario
+        self._line_of_sight = SceneLineOfSight(self._dyn.model, self.deployment) if self.deployment.obstacles else None
+        room = self.deployment.room
+        self._room = (*room.min, *room.max)
         options = dict(estimator_options or {})
         if isinstance(estimator, str):
             make_estimator(estimator, InitialState(t=0.0, p_WB=np.zeros(3), q_WB=[1, 0, 0, 0]), **options)  # check
@@ -172,6 +202,8 @@ class ToA5GHoverEnv(gym.Env):
         self._obs_low, self._obs_high = self.observation_space.low, self.observation_space.high
         self._estimator: Estimator | None = None
         self.last_step_s = 0.0
+        self.last_ranges: list = []  # the last step's RangeMeasurements (with their LOS flags)
+        self.last_true_ranges_m: list[float] = []  # and the true distances at their epochs [m]
         if record_path is not None and Path(record_path).suffix != ".rrd":
             raise ValueError(f"record_path {str(record_path)!r}: expected a file name ending in .rrd")
         self.record_path = None if record_path is None else Path(record_path)
@@ -193,9 +225,11 @@ class ToA5GHoverEnv(gym.Env):
         self._noise = np.hstack([noise.w_WB_B, noise.aproper_WB_B])  # (n, 6): gyro, accelerometer
         if self.radio == "signal":
             epochs = np.arange(self.episode_s * self._range_model.rate_hz + 1) / self._range_model.rate_hz
-            self._ranges = SignalSampler(self.layout, self._signal_radio, self._channel_model, p0, radio_rng, epochs)
+            self._ranges = SignalSampler(self.layout, self._signal_radio, self._channel_model, p0, radio_rng, epochs,
+                                         nlos=self._line_of_sight is not None)
         else:
-            self._ranges = RangeSampler(self.layout, self._scenario, self._range_model, radio_rng)
+            self._ranges = RangeSampler(self.layout, self.deployment.scenarios, self._range_model, radio_rng,
+                                        self.deployment.nlos if self._line_of_sight is not None else None)
         self._estimator = self._factory(InitialState(t=0.0, p_WB=p0, q_WB=q0, v_WB=v_ref))
         self._feed_truth = bool(getattr(self._estimator, "uses_ground_truth", False))
         self._gyro = np.zeros(3)
@@ -209,7 +243,7 @@ class ToA5GHoverEnv(gym.Env):
                 f"{self.record_path.stem}-ep{self._episode}.rrd")
             config = {"env": type(self).__name__, "seed": seed, "episode": self._episode, **self._record_config()}
             self._recorder = EpisodeRecorder(path, f"{type(self).__name__} episode {self._episode}",
-                                             self.estimator_name, self.layout.p_WA, config)
+                                             self.estimator_name, self.layout.p_WA, config, self.deployment)
         obs, s = self._observe()
         self._estimate = s  # nothing reaches the estimator until the next step: its estimate stays valid
         return obs, self._info({}, [], "", s)  # fresh dicts and arrays every call
@@ -226,18 +260,23 @@ class ToA5GHoverEnv(gym.Env):
         thrusts = self._thrusts(a, s)
         if not math.isfinite(sum(thrusts.tolist())):  # a diverged estimate: motors off, the episode ends below
             thrusts = np.zeros(4)
-        measured = []
+        measured, true_m = [], []
         dyn, process, recorder, noise = self._dyn, self._estimator.process, self._recorder, self._noise
         for _ in range(self._steps_per_control // self._steps_per_imu):  # IMU blocks, stepped inside MuJoCo
             if self._step % self._steps_per_range == 0:  # a ToA epoch at the block start
                 p_now = dyn.state()[0]
-                zs = self._ranges.measure(dyn.t, p_now)
+                if self._line_of_sight is None:
+                    zs = self._ranges.measure(dyn.t, p_now)
+                else:
+                    zs = self._ranges.measure(dyn.t, p_now, self._line_of_sight.loss_db(p_now))
+                true_m += np.linalg.norm(p_now - self.layout.p_WA, axis=1).tolist()
                 for z in zs:
                     rejected = getattr(self._estimator, "n_rejected", 0)
                     process(z)
                     if recorder is not None:
                         recorder.ranges.append((z.t, z.bs_id, z.range, z.sigma, float(
-                            np.linalg.norm(p_now - z.p_WA)), getattr(self._estimator, "n_rejected", 0) > rejected))
+                            np.linalg.norm(p_now - z.p_WA)), getattr(self._estimator, "n_rejected", 0) > rejected,
+                            z.los is not False))
                 measured += zs
             t_imu, ideal = dyn.advance(thrusts, self._steps_per_imu, self._dyn_rng)  # thrusts are in range
             self._step += self._steps_per_imu
@@ -267,6 +306,7 @@ class ToA5GHoverEnv(gym.Env):
         reward = float(sum(terms.values()))
         reason = self._termination(p_t, q_t, s)
         truncated = not reason and t >= self.episode_s - 1e-9
+        self.last_ranges, self.last_true_ranges_m = measured, true_m
         self.last_step_s = time.perf_counter() - start  # wall time, kept out of info so info stays deterministic
         if recorder is not None:
             recorder.steps.append((t, p_t, q_t, np.array(s.p_WB, float), np.array(s.q_WB, float),
@@ -298,7 +338,9 @@ class ToA5GHoverEnv(gym.Env):
 
     # -- internals ----------------------------------------------------------------------------
     def _record_config(self) -> dict[str, Any]:
-        return {"estimator": self.estimator_name, "scenario": self._scenario, "bs": self.layout.p_WA.tolist(),
+        site = self.deployment
+        return {"estimator": self.estimator_name, "deployment": f"{site.name}#{site.content_hash}",
+                "scenario": self._scenario, "bs": self.layout.p_WA.tolist(),
                 "radio": self.radio, "action": self.action_type, "observation": self.observation_type,
                 "control_hz": self.control_hz, "episode_s": self.episode_s, "target": self.target.tolist(),
                 "start_offset_m": self.start_offset_m.tolist(), "imu": self._imu_model.profile.name,
@@ -349,18 +391,18 @@ class ToA5GHoverEnv(gym.Env):
         ex, ey, ez = _floats(s.p_WB)
         if not (math.isfinite(ex + ey + ez) and math.isfinite(sum(_floats(s.q_WB)))):
             return "estimator diverged (non-finite estimate)"
-        (hx, hy), top = ROOM_HALF_M, ROOM_TOP_M
-        if abs(ex) > hx + 3.0 or abs(ey) > hy + 3.0 or not -3.0 < ez < top + 3.0:
+        x0, y0, z0, x1, y1, z1 = self._room
+        if not (x0 - 3.0 < ex < x1 + 3.0 and y0 - 3.0 < ey < y1 + 3.0 and z0 - 3.0 < ez < z1 + 3.0):
             return "estimator diverged (estimate far outside the room)"
         x, y, z = p.tolist()
-        if z < 0.05 or (self._dyn.data.ncon and self._dyn.in_contact()):
+        if z < z0 + 0.05 or (self._dyn.data.ncon and self._dyn.in_contact()):
             return "crashed"
         w, qx, qy, qz = q.tolist()
         cos_tilt = 1.0 - 2.0 * (qx * qx + qy * qy) / (w * w + qx * qx + qy * qy + qz * qz)  # R[2, 2]
         if cos_tilt < _COS_MAX_TILT:
             tilt = math.degrees(math.acos(max(cos_tilt, -1.0)))
             return f"tilt {tilt:.0f} deg > {MAX_TILT_DEG:g}"
-        if abs(x) > hx or abs(y) > hy or z > top:
+        if not (x0 <= x <= x1 and y0 <= y <= y1) or z > z1:
             return "left the room"
         return ""
 
@@ -384,7 +426,8 @@ class ToA5GHoverEnv(gym.Env):
                 "position_error_m": error if math.isfinite(error) else None,
                 "ranges": {"t": np.array([z.t for z in measured], float),
                            "bs_id": np.array([z.bs_id for z in measured], int),
-                           "range_m": np.array([z.range for z in measured], float)},
+                           "range_m": np.array([z.range for z in measured], float),
+                           "los": np.array([z.los is not False for z in measured], bool)},
                 "reward_terms": terms, "reason": reason}
 
 

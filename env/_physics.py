@@ -14,17 +14,22 @@ import mujoco
 import numpy as np
 
 from toa5g.assets import SCENE_XML
+from toa5g.radio import Deployment
 
 from . import _constants as names
 from ._imu import ImuData
+from ._scene import BS_MARKER_PREFIX, scene_model
 from ._trajectory import Kinematics
 
 
 class QuadrotorPhysics:
     """One compiled MuJoCo model and its data; never recompiled on reset."""
 
-    def __init__(self, xml_path: str | Path = SCENE_XML) -> None:
-        self.model = mujoco.MjModel.from_xml_path(str(xml_path))
+    def __init__(self, xml_path: str | Path = SCENE_XML, deployment: Deployment | None = None) -> None:
+        """``deployment``: lay the scene out for it (room, BS markers, obstacles; see ``scene_model``)."""
+        if deployment is not None and Path(xml_path) != Path(SCENE_XML):
+            raise ValueError("a deployment lays out the packaged scene; pass xml_path or deployment, not both")
+        self.model = scene_model(deployment) if deployment is not None else mujoco.MjModel.from_xml_path(str(xml_path))
         self.data = mujoco.MjData(self.model)
         m = self.model
         joint = m.joint(names.ROOT_JOINT)
@@ -33,7 +38,7 @@ class QuadrotorPhysics:
         gyro, acc = m.sensor(names.GYRO), m.sensor(names.ACCELEROMETER)
         self._gyro = slice(gyro.adr[0], gyro.adr[0] + 3)
         self._acc = slice(acc.adr[0], acc.adr[0] + 3)
-        self._bs_sites = [m.site(n).id for n in names.BS_MARKERS]
+        self._bs_sites = [i for i in range(m.nsite) if m.site(i).name.startswith(BS_MARKER_PREFIX)]
         self.body_id = m.body(names.BODY).id
 
     @property

@@ -41,6 +41,9 @@ COLORS = {"truth": (40, 200, 80), "eskf": (30, 120, 255), "eskf-paper": (120, 80
           "ekf": (0, 190, 200), "multilat": (200, 60, 160), "imu": (150, 150, 150), "smoothed": (255, 215, 0)}
 _FALLBACK = ((220, 60, 60), (60, 60, 220), (160, 110, 40), (90, 170, 90))
 _BODY_HALF_M = (0.12, 0.12, 0.03)
+_OBSTACLE_COLOR = (140, 120, 100, 200)
+LOS_COLORS = {True: (60, 200, 90), False: (200, 40, 40)}
+"""Colours of the truth → BS links in ``world/links``: line of sight, obstructed."""
 
 
 def estimator_color(name: str) -> tuple[int, int, int]:
@@ -58,6 +61,8 @@ class RunLog:
     position covariance (NaN where the estimator gave none) or None. Ranges: ``range_t``, ``range_bs``,
     ``range_m``, ``range_sigma``, ``range_true_m`` (the true distance) and ``range_gated`` (bool: the estimator
     rejected it). ``imu_t``/``gyro``/``accel``: the IMU stream. ``reward``: term → (N,) on ``t`` (env runs).
+    ``range_los`` (bool, or None: not modelled) says which links were in line of sight; ``deployment`` (a
+    ``toa5g.radio.Deployment``, or None: the paper's room) draws the room, the obstacles and the BS ids.
     ``events``: (t, level, text). ``smoothed``: (t, p) of the offline smoother. ``config``/``summary``: JSON-ready.
     ``recording_id``: runs that differ only in the estimator should share it (default: ``name``), so their
     files open as ONE recording in the viewer (``rerun a.rrd b.rrd``) with the estimators side by side.
@@ -78,6 +83,8 @@ class RunLog:
     range_sigma: np.ndarray = field(default_factory=lambda: np.zeros(0))
     range_true_m: np.ndarray = field(default_factory=lambda: np.zeros(0))
     range_gated: np.ndarray = field(default_factory=lambda: np.zeros(0, bool))
+    range_los: np.ndarray | None = None
+    deployment: Any = None
     imu_t: np.ndarray | None = None
     gyro: np.ndarray | None = None
     accel: np.ndarray | None = None
@@ -93,10 +100,12 @@ class RunLog:
 class EpisodeRecorder:
     """Buffers one env episode step by step (plain lists) and writes it as a recording when it ends."""
 
-    def __init__(self, path: Path, name: str, estimator: str, bs_p: np.ndarray, config: dict[str, Any]) -> None:
+    def __init__(self, path: Path, name: str, estimator: str, bs_p: np.ndarray, config: dict[str, Any],
+                 deployment: Any = None) -> None:
         self.path, self.name, self.estimator, self.bs_p, self.config = path, name, estimator, bs_p, config
+        self.deployment = deployment
         self.steps: list[tuple] = []  # (t, p, q, p̂, q̂, cov_p or None, terms, p_ref)
-        self.ranges: list[tuple] = []  # (t, bs_id, range, sigma, true range, gated)
+        self.ranges: list[tuple] = []  # (t, bs_id, range, sigma, true range, gated, line of sight)
         self.imu: list[tuple] = []  # (t, gyro, accel)
         self.events: list[tuple[float, str, str]] = []
 
@@ -106,7 +115,7 @@ class EpisodeRecorder:
             return None
         t, p, q, p_hat, q_hat, cov, terms, p_ref = zip(*self.steps, strict=True)
         cov_p = np.array([np.full((3, 3), np.nan) if c is None else c for c in cov])
-        r = list(zip(*self.ranges, strict=True)) if self.ranges else [np.zeros(0)] * 6
+        r = list(zip(*self.ranges, strict=True)) if self.ranges else [np.zeros(0)] * 7
         imu = list(zip(*self.imu, strict=True)) if self.imu else None
         self.events.append((float(t[-1]), "INFO" if reason in ("", "time limit") else "WARN",
                             f"episode ended: {reason or 'time limit'}"))
@@ -114,7 +123,8 @@ class EpisodeRecorder:
                      truth_q=np.array(q), est_p=np.array(p_hat), est_q=np.array(q_hat), est_cov_p=cov_p,
                      range_t=np.array(r[0], float), range_bs=np.array(r[1], int), range_m=np.array(r[2], float),
                      range_sigma=np.array(r[3], float), range_true_m=np.array(r[4], float),
-                     range_gated=np.array(r[5], bool), imu_t=None if imu is None else np.array(imu[0]),
+                     range_gated=np.array(r[5], bool), range_los=np.array(r[6], bool),
+                     deployment=self.deployment, imu_t=None if imu is None else np.array(imu[0]),
                      gyro=None if imu is None else np.array(imu[1]), accel=None if imu is None else np.array(imu[2]),
                      reward={k: np.array([x[k] for x in terms]) for k in terms[0]}, events=self.events,
                      reference_p=np.array(p_ref), config=self.config,
@@ -177,14 +187,38 @@ def _xyzw(q_wxyz: np.ndarray) -> np.ndarray:
 
 def _scene(rec, rr, log: RunLog) -> None:
     rec.log("world", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
-    half = np.array(ROOM_HALF_SIZE_M)
-    rec.log("world/room", rr.Boxes3D(centers=[(0.0, 0.0, half[2])], half_sizes=[half], colors=[(160, 160, 160)],
+    if log.deployment is None:
+        center, half = np.array([0.0, 0.0, ROOM_HALF_SIZE_M[2]]), np.array(ROOM_HALF_SIZE_M)
+        labels = [f"BS{k + 1}" for k in range(len(log.bs_p))]
+    else:
+        center, half = log.deployment.room.center, log.deployment.room.half_size
+        labels = [b.id for b in log.deployment.bs][:len(log.bs_p)]
+    rec.log("world/room", rr.Boxes3D(centers=[center], half_sizes=[half], colors=[(160, 160, 160)],
                                      labels=["flight volume"]), static=True)
-    rec.log("world/room/floor", rr.Boxes3D(centers=[(0.0, 0.0, -0.005)], half_sizes=[(half[0], half[1], 0.005)],
+    floor = (center[0], center[1], center[2] - half[2] - 0.005)
+    rec.log("world/room/floor", rr.Boxes3D(centers=[floor], half_sizes=[(half[0], half[1], 0.005)],
                                            colors=[(90, 90, 90)], fill_mode="solid"), static=True)
-    labels = [f"BS{k + 1}" for k in range(len(log.bs_p))]
     rec.log("world/bs", rr.Points3D(log.bs_p, radii=0.08, colors=[(230, 30, 30)], labels=labels, show_labels=True),
             static=True)
+    obstacles = () if log.deployment is None else log.deployment.obstacles
+    boxes = [ob for ob in obstacles if ob.kind == "box"]
+    cylinders = [ob for ob in obstacles if ob.kind == "cylinder"]
+    def label(ob) -> str:
+        loss = "opaque" if np.isinf(ob.penetration_loss_db) else f"{ob.penetration_loss_db:.0f} dB"
+        return f"{ob.name or ob.kind} ({loss})"
+
+    if boxes:
+        rec.log("world/obstacles/boxes", rr.Boxes3D(centers=[ob.center for ob in boxes],
+                                                    half_sizes=[ob.half_size for ob in boxes],
+                                                    colors=[_OBSTACLE_COLOR] * len(boxes), fill_mode="solid",
+                                                    labels=[label(ob) for ob in boxes]), static=True)
+    if cylinders:
+        rec.log("world/obstacles/cylinders", rr.Cylinders3D(centers=[ob.center for ob in cylinders],
+                                                            radii=[ob.radius for ob in cylinders],
+                                                            lengths=[2 * ob.half_height for ob in cylinders],
+                                                            colors=[_OBSTACLE_COLOR] * len(cylinders),
+                                                            fill_mode="solid",
+                                                            labels=[label(ob) for ob in cylinders]), static=True)
 
 
 def _trajectories(rec, rr, log: RunLog) -> None:
@@ -222,6 +256,14 @@ def _ranges(rec, rr, log: RunLog) -> None:
     rec.send_columns(f"world/{log.estimator}/ranges", indexes=_time(rr, epochs),
                      columns=rr.LineStrips3D.columns(strips=list(strips), colors=colors, labels=labels.tolist())
                      .partition(counts))
+    if log.range_los is not None and obstacles_in(log):  # truth → BS, coloured line of sight / obstructed
+        p_true = log.truth_p[i_est]
+        links = np.stack([log.bs_p[log.range_bs], p_true], axis=1).astype(np.float32)
+        link_colors = np.array([LOS_COLORS[bool(x)] for x in log.range_los], np.uint8)
+        rec.send_columns("world/links", indexes=_time(rr, epochs),
+                         columns=rr.LineStrips3D.columns(strips=list(links), colors=link_colors,
+                                                         labels=np.where(log.range_los, "", "NLOS").tolist())
+                         .partition(counts))
     if log.est_cov_p is not None:
         keep = np.all(np.isfinite(log.est_cov_p[i_est[first]]), axis=(1, 2))
         cov = log.est_cov_p[i_est[first]][keep]
@@ -236,6 +278,10 @@ def _ranges(rec, rr, log: RunLog) -> None:
         sel = log.range_bs == k
         _scalars(rec, rr, f"plots/range/bs{k + 1}", log.range_t[sel], log.range_m[sel])
         _scalars(rec, rr, f"plots/residual/{log.estimator}/bs{k + 1}", log.range_t[sel], residual[sel])
+
+
+def obstacles_in(log: RunLog) -> bool:
+    return log.deployment is not None and bool(log.deployment.obstacles)
 
 
 def _scalars(rec, rr, path: str, t: np.ndarray, values: np.ndarray) -> None:

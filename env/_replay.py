@@ -8,9 +8,10 @@ from __future__ import annotations
 import dataclasses
 import functools
 import json
+import math
 import os
 import time
-from dataclasses import dataclass, field
+from dataclasses import InitVar, dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -40,23 +41,27 @@ from toa5g.radio import (
     BsLayout,
     ChannelFileError,
     ChannelModel,
+    Deployment,
     MultipathChannels,
     RangeMeasurement,
     RangeModel,
     SignalRadio,
     Snr,
     epoch_times,
+    get_deployment,
     get_detector,
     get_scenario,
     load_quadriga,
     simulate_ranges,
+    unknown_name,
 )
 
 from ._builtin import builtin_motion
-from ._datasets import load_euroc, save_tum
+from ._datasets import load_euroc, load_trajectory_file, save_tum
 from ._imu import ImuData, ImuNoiseModel, VibrationModel
 from ._physics import QuadrotorPhysics
 from ._recording import RunLog, write_recording
+from ._scene import SceneLineOfSight, scene_model
 from ._trajectory import Kinematics, Motion, SplineMotion, Trajectory
 
 IMU_MODES = ("sim", "real")
@@ -68,16 +73,20 @@ class ReplayConfig:
     """One replay run (the fields are the ``toa5g replay`` flags).
 
     Args:
-        sequence: ``builtin:NAME`` or a EuRoC ASL folder.
+        sequence: ``builtin:NAME``, a EuRoC ASL folder, or one trajectory file (TUM ``.txt`` or ASL ``.csv``;
+            with ``imu="sim"``).
         ground_truth: ground-truth file overriding the folder's (ASL csv or TUM txt).
         imu: ``sim`` (MuJoCo replay + IMU model) or ``real`` (the dataset's IMU, the paper's setting).
         vibration: add rotor vibration to the simulated IMU.
-        scenario: radio scenario name. bs: number of the paper's BS (2..5).
-        radio: ``gaussian``/``quantized`` (statistical range models) or ``signal`` (PRS + channel +
-            receiver). rate_hz: ToA rate [Hz] (``signal`` with a stored channel uses the file's epochs).
-        detector: ToA detector of the signal radio (``paper``, ``refined``, ``tapered``).
-        channel: ``model`` (our generator, drawn from ``seed``) or a stored-channel .npz for this sequence.
-        snr_db: per-RE SNR of the signal radio [dB]; None: link budget (0 dBm, 7 dB noise figure).
+        deployment: the site (``toa5g.radio.Deployment``, a built-in name such as ``paper:3`` or ``factory``, or a
+            deployment file): room, base stations, obstacles, scenario and the radio chain (range model or
+            signal chain, detector, SNR, ToA rate).
+        scenario, bs, radio, detector, snr_db, rate_hz: shorthands applied to the deployment (None keeps its own;
+            they are not stored: ``config.deployment`` holds the result, see ``Deployment.with_radio``): the
+            scenario of every BS, its first ``bs`` BS, the radio model (``gaussian``, ``quantized``, ``signal``),
+            the signal chain's detector and per-RE SNR [dB] (``"link_budget"``: from the path loss), the ToA rate.
+        channel: ``signal`` radio channels: ``model`` (our generator, drawn from ``seed``) or a stored-channel .npz
+            for this sequence (the paper's BS positions).
         estimator: registered estimator name.
         seed: seed of the one Generator every random draw comes from.
         duration_s: crop the run to its first ``duration_s`` seconds (None: all).
@@ -88,38 +97,65 @@ class ReplayConfig:
     ground_truth: str | None = None
     imu: str = "sim"
     vibration: bool = True
-    scenario: str = "mmmagic"
-    bs: int = 5
-    radio: str = "quantized"
-    rate_hz: float = 5.0
-    detector: str = "paper"
+    deployment: Deployment | str = "paper"
     channel: str = "model"
-    snr_db: float | None = 10.0
     estimator: str = "eskf"
     seed: int = 0
     duration_s: float | None = None
     rpe_delta: int = 1
+    scenario: InitVar[str | None] = None
+    bs: InitVar[int | None] = None
+    radio: InitVar[str | None] = None
+    detector: InitVar[str | None] = None
+    snr_db: InitVar[float | str | None] = None
+    rate_hz: InitVar[float | None] = None
 
-    def __post_init__(self) -> None:
+    def __post_init__(self, scenario, bs, radio, detector, snr_db, rate_hz) -> None:
         if self.imu not in IMU_MODES:
             raise ValueError(f"imu must be one of {IMU_MODES}, got {self.imu!r}")
-        get_scenario(self.scenario)
-        BsLayout.paper(self.bs)
-        if self.radio not in RADIOS:
-            raise ValueError(f"radio must be one of {RADIOS}, got {self.radio!r}")
-        if self.radio != "signal":
-            RangeModel(kind=self.radio, rate_hz=self.rate_hz)
-        get_detector(self.detector)
-        if self.snr_db is not None:
-            Snr(snr_db=self.snr_db)
+        deployment = site_for(self.deployment, scenario, bs, radio, detector, snr_db, rate_hz)
+        object.__setattr__(self, "deployment", deployment)
+        radio = deployment.radio
+        if radio.model == "signal" and len(set(deployment.scenarios)) > 1:
+            raise ValueError(f"deployment {deployment.name}: the signal radio runs one scenario for every BS; "
+                             f"per-BS scenarios ({', '.join(sorted(set(deployment.scenarios)))}) work with the "
+                             "gaussian and quantized radios")
         if self.channel != "model" and not Path(self.channel).is_file():
             raise ChannelFileError(f"channel {self.channel!r}: no such file; pass 'model' or a stored-channel "
                                    ".npz (e.g. <SEQUENCE>/mmMAGIC_Indoor_LOS.npz)")
-        if self.duration_s is not None and not self.duration_s > 0:
-            raise ValueError(f"duration_s must be > 0 s or None, got {self.duration_s!r}")
-        if self.sequence.startswith("builtin:") and self.imu == "real":
-            raise ValueError("imu='real' needs a EuRoC sequence (a built-in trajectory has no real IMU); "
+        if self.duration_s is not None and not (self.duration_s > 0 and math.isfinite(self.duration_s)):
+            raise ValueError(f"duration_s must be a finite number > 0 s or None, got {self.duration_s!r}")
+        if self.imu == "real" and (self.sequence.startswith("builtin:") or Path(self.sequence).is_file()):
+            raise ValueError(f"imu='real' needs a EuRoC sequence folder ({self.sequence!r} has no real IMU); "
                              "use imu='sim' or pass a EuRoC folder")
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready fields, the deployment as its file layout."""
+        out = {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
+        out["deployment"] = self.deployment.to_dict()
+        return out
+
+    def label(self) -> dict[str, Any]:
+        """The fields with the deployment as ``name#hash``: names a run in recordings."""
+        return {**self.to_dict(), "deployment": f"{self.deployment.name}#{self.deployment.content_hash}"}
+
+
+def site_for(deployment: Deployment | str, scenario: str | None = None, bs: int | None = None,
+             radio: str | None = None, detector: str | None = None, snr_db: float | str | None = None,
+             rate_hz: float | None = None) -> Deployment:
+    """``deployment`` (a Deployment, built-in name or file) with the configs' shorthand overrides applied."""
+    site = get_deployment(deployment)
+    if bs is not None and site.name.startswith("paper") and not 2 <= bs <= 5:
+        raise ValueError(f"the paper's layout has 2..5 BS, got bs={bs!r}")
+    if radio is not None and radio not in RADIOS:
+        raise unknown_name("radio", radio, RADIOS)
+    if detector is not None:
+        get_detector(detector)
+    if snr_db is not None and snr_db != "link_budget":
+        Snr(snr_db=snr_db)
+    if rate_hz is not None:
+        RangeModel(rate_hz=rate_hz)
+    return site.with_radio(scenario=scenario, bs=bs, model=radio, detector=detector, snr_db=snr_db, rate_hz=rate_hz)
 
 
 @dataclass
@@ -147,9 +183,9 @@ def _crop(traj: Trajectory, duration_s: float | None) -> Trajectory:
 def load_motion(config: ReplayConfig) -> tuple[Motion, Trajectory, ImuData | None, str]:
     """(motion, reference trajectory, real IMU or None, sequence name) for a config.
 
-    A EuRoC sequence is read and its spline fitted once per process (the fit takes about a second): later
-    calls with the same folder, ground truth and duration get the same objects, with read-only arrays, as
-    long as the files read are unchanged (their sizes and modification times are part of the key).
+    A EuRoC sequence (or trajectory file) is read and its spline fitted once per process (the fit takes about a
+    second): later calls with the same files and duration get the same objects, with read-only arrays, as long as
+    the files read are unchanged (their sizes and modification times are part of the key).
     """
     if config.sequence.startswith("builtin:"):
         motion = builtin_motion(config.sequence.removeprefix("builtin:"), config.duration_s)
@@ -162,23 +198,26 @@ def load_motion(config: ReplayConfig) -> tuple[Motion, Trajectory, ImuData | Non
 @functools.lru_cache(maxsize=8)
 def _euroc_motion(sequence: str, ground_truth: str | None, duration_s: float | None,
                   _stamp: tuple) -> tuple[Motion, Trajectory, ImuData | None, str]:
-    seq = load_euroc(sequence, ground_truth)
-    reference = _crop(seq.ground_truth, duration_s)
-    imu = seq.imu
+    if Path(sequence).is_file():  # a flight as one trajectory file: no IMU
+        traj = load_trajectory_file(sequence)
+        reference, imu, name = _crop(traj, duration_s), None, traj.name
+    else:
+        seq = load_euroc(sequence, ground_truth)
+        reference, imu, name = _crop(seq.ground_truth, duration_s), seq.imu, seq.name
     if imu is not None:
         imu = imu.select((imu.t >= reference.t[0]) & (imu.t <= reference.t[-1]))
     for array in (reference.t, reference.p_WB, reference.q_WB, reference.v_WB,
                   *(() if imu is None else (imu.t, imu.w_WB_B, imu.aproper_WB_B))):
         if array is not None:
             array.flags.writeable = False  # shared by every later call: nobody may change them
-    return SplineMotion(reference), reference, imu, seq.name
+    return SplineMotion(reference), reference, imu, name
 
 
 def _euroc_files_stamp(sequence: str, ground_truth: str | None) -> tuple:
     """(path, size, mtime) of the files a EuRoC load can read (IMU, ground truth, sensor.yaml): the cache key's
     part that changes when the data does. Missing folders give an empty stamp (the load then says what is wrong)."""
     mav0 = Path(sequence) if Path(sequence).name == "mav0" else Path(sequence) / "mav0"
-    files = [Path(ground_truth)] if ground_truth is not None else []
+    files = [Path(p) for p in (ground_truth, sequence) if p is not None and Path(p).is_file()]
     for sub in ("imu0", "state_groundtruth_estimate0"):
         if (mav0 / sub).is_dir():
             files += sorted(p for p in (mav0 / sub).iterdir() if p.is_file())
@@ -192,44 +231,45 @@ def _euroc_files_stamp(sequence: str, ground_truth: str | None) -> tuple:
     return tuple(stamp)
 
 
-def run_replay(config: ReplayConfig = ReplayConfig(), estimator: Estimator | None = None,
-               estimator_options: dict[str, Any] | None = None,
-               record_path: str | os.PathLike | None = None) -> ReplayResult:
-    """Run one replay and score it against the reference trajectory.
+@functools.lru_cache(maxsize=4)
+def line_of_sight(deployment: Deployment) -> SceneLineOfSight | None:
+    """The ray caster of a deployment's MuJoCo scene (None for a site without obstacles: every link is clear)."""
+    if not deployment.obstacles:
+        return None
+    return SceneLineOfSight(scene_model(deployment), deployment)
 
-    Args:
-        config: what to run.
-        estimator: an estimator object to use instead of ``config.estimator`` (built from the
-            same initial state by the caller).
-        estimator_options: keyword options for the registered estimator's factory.
-        record_path: also write the run as a Rerun recording (``.rrd``) there, after it is scored (also when
-            the estimator diverged: the recording then ends at the last finite estimate).
-    """
-    wall0 = time.perf_counter()
-    rng = np.random.default_rng(config.seed)
-    imu_rng, radio_rng = rng.spawn(2)
-    motion, reference, real_imu, name = load_motion(config)
 
+# -- the replay's stages: load → synthesize sensors → simulate ranges → run the estimator → score → write ------
+def synthesize_imu(config: ReplayConfig, motion: Motion, real_imu: ImuData | None,
+                   rng: np.random.Generator) -> tuple[ImuData, Kinematics]:
+    """(the IMU stream, the true state at every IMU tick): the dataset's IMU or MuJoCo's ideal one plus noise."""
     if config.imu == "real" and real_imu is None:
         raise FileNotFoundError(f"{config.sequence}: no mav0/imu0/data.csv[.gz]; imu='real' needs it")
     t_imu = real_imu.t if real_imu is not None else np.arange(motion.t_start, motion.t_end + 1e-9, 1.0 / 200.0)
     truth = motion.evaluate(t_imu)  # the true state at every IMU tick: ideal IMU, prior, GroundTruth messages
     if config.imu == "real":
-        imu = real_imu
-    else:
-        ideal = QuadrotorPhysics().ideal_imu(truth)
-        noise = ImuNoiseModel(vibration=VibrationModel() if config.vibration else None)
-        imu, _ = noise.apply(ideal, imu_rng)
+        return real_imu, truth
+    ideal = QuadrotorPhysics().ideal_imu(truth)
+    noise = ImuNoiseModel(vibration=VibrationModel() if config.vibration else None)
+    return noise.apply(ideal, rng)[0], truth
 
-    layout = BsLayout.paper(config.bs)
-    ranges, range_sigma = simulate_replay_ranges(config, motion, imu.t[0], imu.t[-1], layout, reference.t0_ns,
-                                                 radio_rng)
 
-    initial = InitialState(t=float(imu.t[0]), p_WB=truth.p_WB[0], q_WB=truth.q_WB[0], v_WB=truth.v_WB[0])
-    estimator_name = config.estimator if estimator is None else type(estimator).__name__
-    if estimator is None:
-        estimator = make_estimator(config.estimator, initial, **(estimator_options or {}))
+@dataclass
+class EstimatorRun:
+    """What an estimator gave over a message stream: its pose at every truth tick, covariances, per-call timings."""
 
+    t: np.ndarray
+    p_WB: np.ndarray
+    q_WB: np.ndarray
+    cov: list
+    predict_s: list[float]
+    update_s: list[float]
+    gated: list[bool]
+
+
+def run_estimator(estimator: Estimator, imu: ImuData, truth: Kinematics,
+                  ranges: list[RangeMeasurement]) -> EstimatorRun:
+    """Feed the time-ordered IMU samples, ground truth (for estimators that ask) and ranges to ``estimator``."""
     stream: list[tuple[float, int, Any]] = [(s.t, 0, s) for s in imu.samples()]
     stream += [(float(t), 1, GroundTruth(float(t), p, q, v))
                for t, p, q, v in zip(truth.t, truth.p_WB, truth.q_WB, truth.v_WB, strict=True)]
@@ -256,13 +296,44 @@ def run_replay(config: ReplayConfig = ReplayConfig(), estimator: Estimator | Non
             est_p.append(s.p_WB)
             est_q.append(s.q_WB)
             est_cov.append(s.cov)
-    est_t, est_p, est_q = np.array(est_t), np.array(est_p), np.array(est_q)
+    return EstimatorRun(np.array(est_t), np.array(est_p), np.array(est_q), est_cov, predict_s, update_s, gated)
+
+
+def run_replay(config: ReplayConfig = ReplayConfig(), estimator: Estimator | None = None,
+               estimator_options: dict[str, Any] | None = None,
+               record_path: str | os.PathLike | None = None) -> ReplayResult:
+    """Run one replay and score it against the reference trajectory.
+
+    Args:
+        config: what to run.
+        estimator: an estimator object to use instead of ``config.estimator`` (built from the
+            same initial state by the caller).
+        estimator_options: keyword options for the registered estimator's factory.
+        record_path: also write the run as a Rerun recording (``.rrd``) there, after it is scored (also when
+            the estimator diverged: the recording then ends at the last finite estimate).
+    """
+    wall0 = time.perf_counter()
+    rng = np.random.default_rng(config.seed)
+    imu_rng, radio_rng = rng.spawn(2)
+    motion, reference, real_imu, name = load_motion(config)
+    imu, truth = synthesize_imu(config, motion, real_imu, imu_rng)
+    ranges, range_sigma, los_s = simulate_replay_ranges(config, motion, imu.t[0], imu.t[-1], reference.t0_ns,
+                                                        radio_rng)
+    deployment = config.deployment
+    layout = deployment.layout
+
+    initial = InitialState(t=float(imu.t[0]), p_WB=truth.p_WB[0], q_WB=truth.q_WB[0], v_WB=truth.v_WB[0])
+    estimator_name = config.estimator if estimator is None else type(estimator).__name__
+    if estimator is None:
+        estimator = make_estimator(config.estimator, initial, **(estimator_options or {}))
+    run = run_estimator(estimator, imu, truth, ranges)
+    est_t, est_p, est_q, est_cov, gated = run.t, run.p_WB, run.q_WB, run.cov, run.gated
     bad = ~np.all(np.isfinite(est_p), axis=1) | ~np.all(np.isfinite(est_q), axis=1)
     if np.any(bad):
         if record_path is not None:
             n = int(np.argmax(bad))
-            log = _run_log(name, estimator_name, layout, truth, est_t[:n], est_p[:n], est_q[:n], est_cov[:n], ranges,
-                           gated, motion, imu, config)
+            log = _run_log(name, estimator_name, deployment, truth, est_t[:n], est_p[:n], est_q[:n], est_cov[:n],
+                           ranges, gated, motion, imu, config)
             log.events.append((float(est_t[n]), "ERROR", f"estimator {estimator_name!r} diverged (non-finite pose)"))
             write_recording(record_path, log)
         raise FloatingPointError(f"estimator {estimator_name!r} produced a non-finite pose at t={est_t[bad][0]:.3f} s "
@@ -290,18 +361,21 @@ def run_replay(config: ReplayConfig = ReplayConfig(), estimator: Estimator | Non
                                np.array([z.sigma for z in ranges]),
                                imu_model if isinstance(imu_model, EskfConfig) else None)
 
+    radio = deployment.radio
     summary: dict[str, Any] = {
         "sequence": name,
         "imu": config.imu,
-        "scenario": config.scenario,
-        "bs": config.bs,
-        "radio": config.radio,
-        "detector": config.detector if config.radio == "signal" else None,
-        "channel": config.channel if config.radio == "signal" else None,
+        "deployment": deployment_summary(deployment),
+        "scenario": deployment.scenario,
+        "bs": len(deployment.bs),
+        "radio": radio.model,
+        "detector": radio.detector if radio.model == "signal" else None,
+        "channel": config.channel if radio.model == "signal" else None,
         "estimator": estimator_name,
         "seed": config.seed,
         "duration_s": float(reference.t[i_ref[-1]] - reference.t[i_ref[0]]),
         "wall_s": time.perf_counter() - wall0,
+        "los_s": los_s,
         "ate_m": ate(p_e, p_r),
         "ate_se3_m": ate_se3(p_e, p_r),
         "rmse_xyz_m": rmse_xyz(p_e, p_r).tolist(),
@@ -319,15 +393,15 @@ def run_replay(config: ReplayConfig = ReplayConfig(), estimator: Estimator | Non
         "n_poses": len(i_est),
         "n_ranges": len(ranges),
         "range_sigma_m": range_sigma,
-        "range_error": range_error_stats(ranges, motion),
-        "timing": {"predict": timing_stats(np.array(predict_s)), "update": timing_stats(np.array(update_s)),
+        **link_summary(ranges, true_ranges_m(ranges, motion), len(layout)),
+        "timing": {"predict": timing_stats(np.array(run.predict_s)), "update": timing_stats(np.array(run.update_s)),
                    "solve": timing_stats(np.array(getattr(estimator, "update_s", [])))},
-        "config": dataclasses.asdict(config),
+        "config": config.to_dict(),
         "version": __version__,
     }
     if record_path is not None:
-        log = _run_log(name, estimator_name, layout, truth, est_t, est_p, est_q, est_cov, ranges, gated, motion, imu,
-                       config)
+        log = _run_log(name, estimator_name, deployment, truth, est_t, est_p, est_q, est_cov, ranges, gated, motion,
+                       imu, config)
         log.smoothed = None if smoothed is None else smoothed[:2]
         log.summary = {k: v for k, v in summary.items() if k != "config"}
         log.events.append((float(est_t[-1]), "INFO", f"replay finished: ATE {summary['ate_m']:.3f} m"
@@ -337,43 +411,80 @@ def run_replay(config: ReplayConfig = ReplayConfig(), estimator: Estimator | Non
     return ReplayResult(summary, est_t, est_p, est_q, reference, ranges, smoothed)
 
 
-def _run_log(name: str, estimator_name: str, layout: BsLayout, truth: Kinematics, t: np.ndarray, p: np.ndarray,
-             q: np.ndarray, cov: list, ranges: list[RangeMeasurement], gated: list[bool], motion: Motion,
-             imu: ImuData, config: ReplayConfig) -> RunLog:
+def deployment_summary(deployment: Deployment) -> dict[str, Any]:
+    """The ``deployment`` entry of a result: name, content hash, BS ids, obstacle count."""
+    return {"name": deployment.name, "hash": deployment.content_hash, "bs_ids": [b.id for b in deployment.bs],
+            "obstacles": len(deployment.obstacles), "scenario": deployment.scenario}
+
+
+def _run_log(name: str, estimator_name: str, deployment: Deployment, truth: Kinematics, t: np.ndarray,
+             p: np.ndarray, q: np.ndarray, cov: list, ranges: list[RangeMeasurement], gated: list[bool],
+             motion: Motion, imu: ImuData, config: ReplayConfig) -> RunLog:
     """The replay's arrays for its recording (estimates on the truth's ticks; ranges with their true distance)."""
     n = len(t)
     cov_p = np.full((n, 3, 3), np.nan)
     for i, c in enumerate(cov[:n]):
         if c is not None:
             cov_p[i] = c[12:15, 12:15]
-    return RunLog(name=name, estimator=estimator_name, bs_p=layout.p_WA, t=t, truth_p=truth.p_WB[:n],
+    label = config.label()
+    return RunLog(name=name, estimator=estimator_name, bs_p=deployment.p_WA, t=t, truth_p=truth.p_WB[:n],
                   truth_q=truth.q_WB[:n], est_p=p, est_q=q, est_cov_p=cov_p, range_t=np.array([z.t for z in ranges]),
                   range_bs=np.array([z.bs_id for z in ranges], int), range_m=np.array([z.range for z in ranges]),
                   range_sigma=np.array([z.sigma for z in ranges]), range_true_m=true_ranges_m(ranges, motion),
-                  range_gated=np.array(gated, bool), imu_t=imu.t, gyro=imu.w_WB_B, accel=imu.aproper_WB_B,
-                  config=dataclasses.asdict(config),
-                  recording_id="/".join(f"{k}={v}" for k, v in dataclasses.asdict(config).items() if k != "estimator"))
+                  range_gated=np.array(gated, bool), range_los=np.array([z.los is not False for z in ranges], bool),
+                  imu_t=imu.t, gyro=imu.w_WB_B, accel=imu.aproper_WB_B, config=config.to_dict(),
+                  deployment=deployment,
+                  recording_id="/".join(f"{k}={v}" for k, v in label.items() if k != "estimator"))
 
 
-def simulate_replay_ranges(config: ReplayConfig, motion: Motion, t_start: float, t_end: float, layout: BsLayout,
-                           t0_ns: int, rng: np.random.Generator) -> tuple[list[RangeMeasurement], float]:
-    """The run's ranges (time, then BS order) and the sigma estimators are told."""
-    scenario = get_scenario(config.scenario)
-    if config.radio != "signal":
-        model = RangeModel(kind=config.radio, rate_hz=config.rate_hz)
-        t_toa = epoch_times(t_start, t_end, config.rate_hz)
-        ranges = simulate_ranges(t_toa, motion.evaluate(t_toa).p_WB, layout, scenario, model, rng)
-        return ranges, model.sigma_m(scenario)
-    snr = Snr(mode="link_budget") if config.snr_db is None else Snr(snr_db=config.snr_db)
-    radio = SignalRadio(scenario=scenario, detector=config.detector, snr=snr)
+def simulate_replay_ranges(config: ReplayConfig, motion: Motion, t_start: float, t_end: float, t0_ns: int,
+                           rng: np.random.Generator) -> tuple[list[RangeMeasurement], float, float]:
+    """The run's ranges (time, then BS order), the sigma estimators are told, and the line-of-sight test's wall
+    time [s] (ray casting in the deployment's MuJoCo scene; 0 for a site without obstacles)."""
+    deployment = config.deployment
+    layout, radio, scenario = deployment.layout, deployment.radio, get_scenario(deployment.scenario)
+    caster = line_of_sight(deployment)
+    t_toa = epoch_times(t_start, t_end, radio.rate_hz)
+    loss, los_s = None, 0.0
+    if caster is not None and (radio.model != "signal" or config.channel == "model"):
+        start = time.perf_counter()
+        loss = caster.loss_db(motion.evaluate(t_toa).p_WB)
+        los_s = time.perf_counter() - start
+    if radio.model != "signal":
+        model = RangeModel(kind=radio.model, rate_hz=radio.rate_hz)
+        ranges = simulate_ranges(t_toa, motion.evaluate(t_toa).p_WB, layout, deployment.scenarios, model, rng, loss,
+                                 deployment.nlos)
+        return ranges, model.sigma_m(scenario), los_s
+    snr = Snr(mode="link_budget") if radio.snr_db is None else Snr(snr_db=radio.snr_db)
+    signal = SignalRadio(scenario=scenario, detector=radio.detector, snr=snr)
     if config.channel == "model":
-        t_toa = epoch_times(t_start, t_end, config.rate_hz)
-        channels = ChannelModel(scenario=scenario.name).generate(t_toa, motion.evaluate(t_toa).p_WB, layout.p_WA, rng)
+        channels = ChannelModel(scenario=scenario.name).generate(t_toa, motion.evaluate(t_toa).p_WB, layout.p_WA, rng,
+                                                                 loss)
     else:
         channels = stored_channels_for(config.channel, scenario.channel_model, motion, t_start, t_end, len(layout),
                                        t0_ns)
-        layout = BsLayout(p_WA=channels.p_bs_W)
-    return radio.simulate(channels, rng).measurements(layout), radio.range_sigma_m
+        if not np.allclose(channels.p_bs_W, layout.p_WA, atol=0.05):
+            raise ChannelFileError(f"{config.channel}: its base stations are not those of deployment "
+                                   f"{deployment.name}; stored channels hold the paper's BS (use --deployment "
+                                   "paper:K, or channel 'model' for another site)")
+        if caster is not None:
+            start = time.perf_counter()
+            loss = caster.loss_db(channels.p_rx_W)
+            los_s = time.perf_counter() - start
+            channels = attenuate_direct_path(channels, loss)
+        layout = BsLayout(p_WA=channels.p_bs_W, names=layout.names)
+    toa = signal.simulate(channels, rng)
+    ranges = toa.measurements(layout)
+    if loss is not None:
+        ranges = [dataclasses.replace(z, los=bool(loss[i // len(layout), z.bs_id] == 0)) for i, z in enumerate(ranges)]
+    return ranges, signal.range_sigma_m, los_s
+
+
+def attenuate_direct_path(channels: MultipathChannels, loss_db: np.ndarray) -> MultipathChannels:
+    """Stored channels with each link's path 0 (the direct path) attenuated by the obstacles' loss (N, K) [dB]."""
+    gains = channels.gains.copy()
+    gains[:, :, 0] *= 10.0 ** (-np.asarray(loss_db, float).T / 20.0)
+    return dataclasses.replace(channels, gains=gains)
 
 
 def stored_channels_for(path: str | os.PathLike, channel_model: str, motion: Motion, t_start: float, t_end: float,
@@ -433,12 +544,12 @@ def true_ranges_m(ranges: list[RangeMeasurement], motion: Motion) -> np.ndarray:
     return np.linalg.norm(motion.evaluate(t).p_WB - np.array([z.p_WA for z in ranges]), axis=1)
 
 
-def range_error_stats(ranges: list[RangeMeasurement], motion: Motion) -> dict[str, Any]:
-    """Range error (measured - true distance) per BS: mean, std, RMS [m] and the count beyond 3 sigma."""
+def range_error_stats(ranges: list[RangeMeasurement], true_m: np.ndarray) -> dict[str, Any]:
+    """Range error (measured - true distance ``true_m``) per BS: mean, std, RMS [m] and the count beyond 3 sigma."""
     if not ranges:
         return {}
     bs = np.array([z.bs_id for z in ranges])
-    err = np.array([z.range for z in ranges]) - true_ranges_m(ranges, motion)
+    err = np.array([z.range for z in ranges]) - true_m
     sigma = np.array([z.sigma for z in ranges])
     ids = np.unique(bs)
     return {
@@ -446,13 +557,46 @@ def range_error_stats(ranges: list[RangeMeasurement], motion: Motion) -> dict[st
         "mean_m": [float(err[bs == k].mean()) for k in ids],
         "std_m": [float(err[bs == k].std()) for k in ids],
         "beyond_3_sigma": int(np.sum(np.abs(err) > 3 * sigma)),
+        "n": len(ranges),
     }
+
+
+def link_summary(ranges: list[RangeMeasurement], true_m: np.ndarray, n_bs: int) -> dict[str, Any]:
+    """``nlos_fraction`` (of all ranges), ``nlos_fraction_per_bs`` and ``range_error`` (all of them, plus ``los``
+    and ``nlos`` splits) of a run's ranges; a range without a LOS flag counts as line of sight."""
+    nlos = np.array([z.los is False for z in ranges], bool)
+    bs = np.array([z.bs_id for z in ranges], int)
+    per_bs = [float(nlos[bs == k].mean()) if np.any(bs == k) else 0.0 for k in range(n_bs)]
+    error = range_error_stats(ranges, true_m)
+    if ranges:
+        for key, keep in (("los", ~nlos), ("nlos", nlos)):
+            error[key] = range_error_stats([z for z, k in zip(ranges, keep, strict=True) if k], true_m[keep]) or None
+    return {"nlos_fraction": float(nlos.mean()) if ranges else 0.0, "nlos_fraction_per_bs": per_bs,
+            "range_error": error}
+
+
+def write_json(path: str | os.PathLike, data: dict[str, Any]) -> None:
+    """Write a result as JSON (NaN/inf as null: strict JSON)."""
+    Path(path).write_text(json.dumps(json_safe(data), indent=2) + "\n")
+
+
+def json_safe(value: Any) -> Any:
+    """NaN/inf → None and numpy scalars → Python, so that a result is strict JSON."""
+    if isinstance(value, dict):
+        return {k: json_safe(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [json_safe(v) for v in value]
+    if isinstance(value, np.generic):
+        value = value.item()
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    return value
 
 
 def write_outputs(result: ReplayResult, json_path: str | os.PathLike | None = None,
                   traj_path: str | os.PathLike | None = None) -> None:
     """Write the JSON summary and/or the estimated trajectory (TUM, dataset clock)."""
     if json_path is not None:
-        Path(json_path).write_text(json.dumps(result.summary, indent=2) + "\n")
+        write_json(json_path, result.summary)
     if traj_path is not None:
         save_tum(Path(traj_path), result.t, result.p_WB, result.q_WB, result.reference.t0_ns)

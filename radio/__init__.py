@@ -14,6 +14,18 @@ from ._channel import (
     MultipathChannels,
     load_quadriga,
 )
+from ._deployment import (
+    BUILTIN_DEPLOYMENTS,
+    MATERIALS,
+    BaseStation,
+    Deployment,
+    DeploymentError,
+    NlosModel,
+    Obstacle,
+    RadioSetup,
+    Room,
+    get_deployment,
+)
 from ._errors import UnknownNameError, unknown_name
 from ._layout import PAPER_BS_POSITIONS, BsLayout
 from ._measurement import RangeMeasurement, ToaDiagnostics
@@ -34,25 +46,34 @@ from ._scenario import SCENARIOS, SPEED_OF_LIGHT, Scenario, get_scenario
 from ._signal import SignalRadio, SignalSampler, Snr, ToaResult, simulate_toa
 
 __all__ = [
+    "BUILTIN_DEPLOYMENTS",
     "CHANNEL_PARAMETERS",
     "DETECTORS",
+    "MATERIALS",
     "PAPER_BS_POSITIONS",
     "RANGE_MODELS",
     "SCENARIOS",
     "SPEED_OF_LIGHT",
+    "BaseStation",
     "Blockage",
     "BsLayout",
     "ChannelFileError",
     "ChannelModel",
     "ChannelParameters",
+    "Deployment",
+    "DeploymentError",
     "Detection",
     "Detector",
     "MultipathChannels",
+    "NlosModel",
     "Numerology",
+    "Obstacle",
     "PrsConfig",
+    "RadioSetup",
     "RangeMeasurement",
     "RangeModel",
     "RangeSampler",
+    "Room",
     "Scenario",
     "SidelobeWarning",
     "SignalRadio",
@@ -64,6 +85,7 @@ __all__ = [
     "crlb_range_m",
     "detect",
     "epoch_times",
+    "get_deployment",
     "get_detector",
     "get_scenario",
     "gold_sequence",

@@ -236,6 +236,26 @@ CHANNEL_PARAMETERS: dict[str, ChannelParameters] = {
 """Parameters per scenario short name. Shadow-fading stds of the industrial and mmMAGIC sets are not in
 our tables; they take the 3 dB of TR 38.901 InH-LOS (it only matters in link-budget SNR mode)."""
 
+NLOS_DELAY_SPREAD = {
+    "3gpp": ((-7.173, -0.28, 0.0), (0.055, 0.10)),
+    "mmmagic": ((-7.173, -0.28, 0.0), (0.055, 0.10)),
+}
+"""The lg-delay-spread (µ, σ) of an obstructed link, TR 38.901 Table 7.5-6 InH-NLOS (the 3gpp set is InH; mmMAGIC
+publishes no NLOS set in our references and takes InH-NLOS at its carrier). ``industrial`` keeps its QuaDRiGa LOS
+set shifted by the InF NLOS − LOS median difference of 38.901 (+0.065 decades at V/S = 4 m: 55.2 vs 52.7 ns)."""
+INF_NLOS_LGDS_SHIFT = 0.065
+
+
+def nlos_parameters(params: ChannelParameters) -> ChannelParameters:
+    """The parameter set an obstructed link of this scenario is drawn from (see ``NLOS_DELAY_SPREAD``)."""
+    from dataclasses import replace
+
+    if params.name in NLOS_DELAY_SPREAD:
+        lgds, sigma = NLOS_DELAY_SPREAD[params.name]
+        return replace(params, name=f"{params.name}-nlos", lgds=lgds, lgds_sigma=sigma)
+    a, b, c = params.lgds
+    return replace(params, name=f"{params.name}-nlos", lgds=(a + INF_NLOS_LGDS_SHIFT, b, c))
+
 
 @dataclass(frozen=True, kw_only=True)
 class Blockage:
@@ -315,19 +335,26 @@ class ChannelModel:
         return self._params
 
     def generate(self, t: np.ndarray, p_rx_W: np.ndarray, p_bs_W: np.ndarray,
-                 rng: np.random.Generator) -> MultipathChannels:
-        """Channels from every BS to the receiver positions ``p_rx_W`` (N, 3) at times ``t`` (N,)."""
+                 rng: np.random.Generator, loss_db: np.ndarray | None = None) -> MultipathChannels:
+        """Channels from every BS to the receiver positions ``p_rx_W`` (N, 3) at times ``t`` (N,).
+
+        ``loss_db`` (N, K): the obstacles' penetration loss of each link (see ``ChannelRealization.channels``).
+        """
         t = np.asarray(t, dtype=float)
         p_rx_W = np.asarray(p_rx_W, dtype=float)
         if p_rx_W.shape != (len(t), 3) or len(t) == 0:
             raise ValueError(f"p_rx_W must have shape ({len(t)}, 3) with N >= 1, got {p_rx_W.shape}")
-        return self.realize(p_bs_W, p_rx_W[0], rng, t).channels(t, p_rx_W)
+        return self.realize(p_bs_W, p_rx_W[0], rng, t, nlos=loss_db is not None).channels(t, p_rx_W, loss_db)
 
     def realize(self, p_bs_W: np.ndarray, p0_W: np.ndarray, rng: np.random.Generator,
-                t_grid: np.ndarray | None = None) -> ChannelRealization:
+                t_grid: np.ndarray | None = None, nlos: bool = False) -> ChannelRealization:
         """Draw one run's links (large-scale parameters, clusters, scatterers placed for a receiver at
         ``p0_W``) and, with a blockage model, its episodes on the epochs ``t_grid``; evaluate them later at
         any receiver position with ``ChannelRealization.channels`` (a closed loop learns its track as it flies).
+
+        ``nlos``: also draw each link's obstructed counterpart from the scenario's NLOS set (``nlos_parameters``),
+        used at the epochs where an obstacle blocks the link (drawn after everything else, so a site without
+        obstacles gets the same channels as before).
         """
         p_bs_W = np.asarray(p_bs_W, dtype=float).reshape(-1, 3)
         p0_W = np.asarray(p0_W, dtype=float)
@@ -338,10 +365,16 @@ class ChannelModel:
                 raise ValueError("a channel model with blockage needs the epochs (t_grid) to sample the episodes on")
             t_grid = np.asarray(t_grid, dtype=float)
             blocked = self.blockage.sample(t_grid, len(p_bs_W), rng)
-        return ChannelRealization(self, p_bs_W.copy(), links, None if blocked is None else t_grid, blocked)
+        obstructed = None
+        if nlos:
+            prm = nlos_parameters(self.params)
+            obstructed = [self._draw_link(p_bs, p0_W, rng, prm) for p_bs in p_bs_W]
+        return ChannelRealization(self, p_bs_W.copy(), links, None if blocked is None else t_grid, blocked,
+                                  obstructed)
 
-    def _draw_link(self, p_bs: np.ndarray, p0: np.ndarray, rng: np.random.Generator) -> _Link:
-        prm = self.params
+    def _draw_link(self, p_bs: np.ndarray, p0: np.ndarray, rng: np.random.Generator,
+                   prm: ChannelParameters | None = None) -> _Link:
+        prm = prm or self.params
         fc, h_bs = float(self.carrier_hz), float(p_bs[2])
         lf = prm._lf(fc)
         x_ds, x_2 = rng.standard_normal(2)
@@ -399,10 +432,15 @@ class ChannelRealization:
     links: list
     t_grid: np.ndarray | None
     blocked: np.ndarray | None  # (n_links, len(t_grid)) LOS blocked, or None
+    obstructed: list | None = None  # each link's NLOS counterpart (realize(nlos=True)), or None
 
-    def channels(self, t: np.ndarray, p_rx_W: np.ndarray) -> MultipathChannels:
+    def channels(self, t: np.ndarray, p_rx_W: np.ndarray, loss_db: np.ndarray | None = None) -> MultipathChannels:
         """Channels from every BS to ``p_rx_W`` (N, 3) at times ``t`` (N,); with blockage, ``t`` must lie on
-        the realization's epochs."""
+        the realization's epochs.
+
+        ``loss_db`` (N, K): the obstacles' penetration loss of each link [dB] (``Deployment.loss_db``). Where it
+        is > 0 the link's NLOS counterpart is used and its direct path is attenuated by it (removed where inf).
+        """
         m, p_bs_W, links = self.model, self.p_bs_W, self.links
         t = np.atleast_1d(np.asarray(t, dtype=float))
         p_rx_W = np.asarray(p_rx_W, dtype=float).reshape(-1, 3)
@@ -415,27 +453,49 @@ class ChannelRealization:
                 raise ValueError(f"blockage was sampled on the realization's epochs ({self.t_grid[0]:.3f}.."
                                  f"{self.t_grid[-1]:.3f} s): evaluate it there, got t={t}")
             blocked = self.blocked[:, idx]
-        n_paths = 1 + max(len(link.groups) for link in links)
+        obstructed = None
+        if loss_db is not None:
+            loss_db = np.asarray(loss_db, float).reshape(len(t), len(p_bs_W))
+            obstructed = loss_db.T > 0  # (K, N)
+            if obstructed.any() and self.obstructed is None:
+                raise ValueError("obstructed links need a realization drawn with nlos=True")
+        sets = links if obstructed is None or not obstructed.any() else links + self.obstructed
+        n_paths = 1 + max(len(link.groups) for link in sets)
         delays = np.zeros((len(p_bs_W), len(t), n_paths))
         gains = np.zeros((len(p_bs_W), len(t), n_paths), dtype=complex)
-        k = 2j * np.pi * m.carrier_hz / SPEED_OF_LIGHT
         for b, link in enumerate(links):
-            d_los = np.linalg.norm(p_rx_W - p_bs_W[b], axis=1)  # (N,)
-            ray_len = (np.linalg.norm(link.scatterers - p_bs_W[b], axis=1)[None, :]
-                       + np.linalg.norm(p_rx_W[:, None, :] - link.scatterers[None, :, :], axis=2))  # (N, R)
-            ray_g = link.ray_amp[None, :] * np.exp(-k * ray_len)
-            loss = 10.0 ** (-(m.params.pathloss_db(d_los, m.carrier_hz) - link.sf_db) / 20.0)  # (N,)
             los_amp = np.full(len(t), link.los_amp)
             if blocked is not None:
                 los_amp[blocked[b]] *= 10.0 ** (-m.blockage.attenuation_db / 20.0)
-            delays[b, :, :] = (d_los / SPEED_OF_LIGHT)[:, None]
-            gains[b, :, 0] = loss * los_amp * np.exp(-k * d_los)
-            for p, members in enumerate(link.groups, start=1):
-                w = np.abs(link.ray_amp[members]) ** 2
-                delays[b, :, p] = (ray_len[:, members] @ (w / w.sum())) / SPEED_OF_LIGHT
-                gains[b, :, p] = loss * ray_g[:, members].sum(axis=1)
+            if obstructed is None or not obstructed[b].any():
+                self._paths(link, p_bs_W[b], p_rx_W, los_amp, delays[b], gains[b])
+                continue
+            hit = obstructed[b]
+            amp = self.obstructed[b].los_amp * 10.0 ** (-loss_db[hit, b] / 20.0)  # inf dB → 0: no direct path
+            for which, source, a in ((~hit, link, los_amp[~hit]), (hit, self.obstructed[b], amp)):
+                if which.any():  # boolean indexing copies: fill the copies, then write them back
+                    d, g = delays[b, which], gains[b, which]
+                    self._paths(source, p_bs_W[b], p_rx_W[which], a, d, g)
+                    delays[b, which], gains[b, which] = d, g
         return MultipathChannels(t, p_bs_W.copy(), p_rx_W.copy(), delays, gains, float(m.carrier_hz),
                                  f"generated/{m.params.name}")
+
+    def _paths(self, link: _Link, p_bs: np.ndarray, p_rx_W: np.ndarray, los_amp: np.ndarray, delays: np.ndarray,
+               gains: np.ndarray) -> None:
+        """Fill delays/gains (N, P) of one link at the receiver positions (N, 3) (unused paths stay at g = 0)."""
+        m = self.model
+        k = 2j * np.pi * m.carrier_hz / SPEED_OF_LIGHT
+        d_los = np.linalg.norm(p_rx_W - p_bs, axis=1)  # (N,)
+        ray_len = (np.linalg.norm(link.scatterers - p_bs, axis=1)[None, :]
+                   + np.linalg.norm(p_rx_W[:, None, :] - link.scatterers[None, :, :], axis=2))  # (N, R)
+        ray_g = link.ray_amp[None, :] * np.exp(-k * ray_len)
+        loss = 10.0 ** (-(m.params.pathloss_db(d_los, m.carrier_hz) - link.sf_db) / 20.0)  # (N,)
+        delays[:, :] = (d_los / SPEED_OF_LIGHT)[:, None]
+        gains[:, 0] = loss * los_amp * np.exp(-k * d_los)
+        for p, members in enumerate(link.groups, start=1):
+            w = np.abs(link.ray_amp[members]) ** 2
+            delays[:, p] = (ray_len[:, members] @ (w / w.sum())) / SPEED_OF_LIGHT
+            gains[:, p] = loss * ray_g[:, members].sum(axis=1)
 
 
 @dataclass(frozen=True)

@@ -39,6 +39,8 @@ class RangeMeasurement:
             blurred by the remaining noise sqrt(sigma² − quantization_m²/12). The signal-level radio leaves
             it at 0: multipath moves its errors out of the cell (a cell likelihood made an ESKF diverge on
             the industrial channels).
+        los: whether the link was in line of sight (truth from the deployment's geometry, for scoring; None: not
+            modelled, a site without obstacles). Estimators must not read it (unless an option makes them an oracle).
     """
 
     t: float
@@ -48,3 +50,4 @@ class RangeMeasurement:
     sigma: float
     diagnostics: ToaDiagnostics | None = None
     quantization_m: float = 0.0
+    los: bool | None = None

@@ -7,7 +7,7 @@
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -225,16 +225,22 @@ class SignalSampler:
     """Signal-level ToA epoch by epoch for a closed loop (the signal counterpart of ``RangeSampler``).
 
     The run's channels are drawn once, at construction, for a receiver at ``p0_W`` (scatterers, cluster
-    powers, phases; blockage episodes on ``t_grid``). ``measure(t, p_WU)`` evaluates them at the true antenna
-    position and runs the receiver: one RangeMeasurement per BS, with its diagnostics.
+    powers, phases; blockage episodes on ``t_grid``; with ``nlos``, each link's obstructed counterpart too).
+    ``measure(t, p_WU, loss_db)`` evaluates them at the true antenna position (obstructed links, ``loss_db`` (K,)
+    > 0, with their direct path attenuated) and runs the receiver: one RangeMeasurement per BS, with its
+    diagnostics and, given ``loss_db``, its line-of-sight flag.
     """
 
     def __init__(self, layout: BsLayout, radio: SignalRadio, channel: ChannelModel, p0_W: np.ndarray,
-                 rng: np.random.Generator, t_grid: np.ndarray | None = None) -> None:
+                 rng: np.random.Generator, t_grid: np.ndarray | None = None, nlos: bool = False) -> None:
         self.layout, self.radio, self._rng = layout, radio, rng
-        self._channels = channel.realize(layout.p_WA, p0_W, rng, t_grid)
+        self._channels = channel.realize(layout.p_WA, p0_W, rng, t_grid, nlos=nlos)
         self.sigma_m = radio.range_sigma_m
 
-    def measure(self, t: float, p_WU: np.ndarray) -> list[RangeMeasurement]:
-        channels = self._channels.channels(np.array([float(t)]), np.asarray(p_WU, float)[None, :])
-        return simulate_toa(channels, self.radio, self._rng).measurements(self.layout)
+    def measure(self, t: float, p_WU: np.ndarray, loss_db: np.ndarray | None = None) -> list[RangeMeasurement]:
+        loss = None if loss_db is None else np.asarray(loss_db, float)[None, :]
+        channels = self._channels.channels(np.array([float(t)]), np.asarray(p_WU, float)[None, :], loss)
+        out = simulate_toa(channels, self.radio, self._rng).measurements(self.layout)
+        if loss is None:
+            return out
+        return [replace(z, los=bool(loss[0, z.bs_id] == 0)) for z in out]

@@ -32,7 +32,7 @@ def test_cli_default_run_writes_json_and_tum(tmp_path, capsys):
 def test_no_arguments_runs_the_builtin_default():
     proc = subprocess.run([sys.executable, "-m", "toa5g.cli"], capture_output=True, text=True, timeout=300)
     assert proc.returncode == 0, proc.stderr
-    assert "imu=sim | mmmagic | 5 BS | radio=quantized" in proc.stdout and "estimator=eskf" in proc.stdout
+    assert "imu=sim | paper:5 | mmmagic | 5 BS | radio=quantized" in proc.stdout and "estimator=eskf" in proc.stdout
 
 
 @pytest.mark.parametrize(("argv", "message"), [

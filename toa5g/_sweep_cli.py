@@ -11,8 +11,8 @@ from typing import Any
 
 from toa5g._backends import BACKENDS  # standard library only: cheap for every toa5g command
 
-GRID_KEYS = ("sequences", "euroc", "imu", "scenarios", "bs", "estimators", "radio", "detectors", "channel",
-             "quadriga", "seeds", "option", "duration_s")
+GRID_KEYS = ("sequences", "euroc", "imu", "deployments", "scenarios", "bs", "estimators", "radio", "detectors",
+             "channel", "quadriga", "seeds", "option", "duration_s")
 RUN_KEYS = ("out", "backend", "workers", "address")
 CONFIG_KEYS = (*GRID_KEYS, *RUN_KEYS, "paper", "options")
 
@@ -52,12 +52,16 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
     g.add_argument("--sequences", nargs="+", type=_items(), default=None, metavar="PATH|NAME",
                    help="EuRoC ASL folders, names inside --euroc, or builtin:NAME (with --imu sim)")
     g.add_argument("--imu", nargs="+", type=_items(), default=None, help="real and/or sim [default: real]")
+    g.add_argument("--deployments", nargs="+", type=_items(), default=None, metavar="NAME|FILE",
+                   help="sites: built-in names (paper, factory) or deployment files; the report groups rows by "
+                        "deployment [default: paper]")
     g.add_argument("--scenarios", nargs="+", type=_items(), default=None,
-                   help="industrial, 3gpp, mmmagic [default: all]")
-    g.add_argument("--bs", nargs="+", type=_items(int), default=None, help="BS counts [default: 2,3,4,5]")
+                   help="industrial, 3gpp, mmmagic [default: the deployment's; paper: all three]")
+    g.add_argument("--bs", nargs="+", type=_items(int), default=None,
+                   help="BS counts (the first K of each deployment) [default: all; paper: 2,3,4,5]")
     g.add_argument("--estimators", nargs="+", type=_items(), default=None, help="[default: graph,eskf]")
     g.add_argument("--radio", nargs="+", type=_items(), default=None,
-                   help="gaussian, quantized, signal [default: quantized]")
+                   help="gaussian, quantized, signal [default: the deployment's; paper: quantized]")
     g.add_argument("--detectors", nargs="+", type=_items(), default=None, help="ToA detectors of --radio signal")
     g.add_argument("--channel", choices=("model", "quadriga"), default=None,
                    help="--radio signal channels: generated, or stored files under --quadriga")
@@ -130,7 +134,7 @@ def load_config(path: Path) -> dict[str, Any]:
         from toa5g.radio._errors import unknown_name
 
         raise unknown_name(f"key in {path.name}:", unknown[0], CONFIG_KEYS)
-    for key in ("sequences", "imu", "scenarios", "estimators", "radio", "detectors", "bs", "seeds"):
+    for key in ("sequences", "imu", "deployments", "scenarios", "estimators", "radio", "detectors", "bs", "seeds"):
         if isinstance(data.get(key), str | int):
             data[key] = [data[key]]
     return data
@@ -150,7 +154,8 @@ def _grid(args: argparse.Namespace, config: dict[str, Any]):
         "euroc": pick("euroc") or os.environ.get("TOA5G_EUROC_DIR"),
         "quadriga": pick("quadriga") or os.environ.get("TOA5G_QUADRIGA_DIR"),
         "options": options, "duration_s": pick("duration_s"), "channel": pick("channel")}
-    for name, key, kind in (("sequences", "sequences", str), ("imu", "imu", str), ("scenarios", "scenarios", str),
+    for name, key, kind in (("sequences", "sequences", str), ("imu", "imu", str),
+                            ("deployments", "deployments", str), ("scenarios", "scenarios", str),
                             ("bs", "bs", int), ("estimators", "estimators", str), ("radio", "radios", str),
                             ("detectors", "detectors", str), ("seeds", "seeds", int)):
         value = pick(name)

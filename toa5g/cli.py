@@ -9,22 +9,27 @@ from collections.abc import Sequence
 
 from toa5g import __version__
 from toa5g import _sweep_cli as sweep_cli
+from toa5g._options import parse_options
 
 
 def _run_arguments(p: argparse.ArgumentParser, what: str) -> None:
     """The flags replay, hover and track share (``what`` names the run in the help texts)."""
     from toa5g.estimators import estimator_names
-    from toa5g.radio import DETECTORS, RANGE_MODELS, SCENARIOS
+    from toa5g.radio import BUILTIN_DEPLOYMENTS, DETECTORS, RANGE_MODELS, SCENARIOS
 
     p.add_argument("--estimator", default="eskf", help=f"one of {', '.join(estimator_names())} [default: %(default)s]")
-    p.add_argument("--scenario", choices=sorted(SCENARIOS), default="mmmagic", help="[default: %(default)s]")
-    p.add_argument("--bs", type=int, choices=(2, 3, 4, 5), default=5,
-                   help="number of the paper's base stations [default: %(default)s]")
-    p.add_argument("--radio", choices=(*RANGE_MODELS, "signal"), default="quantized",
+    p.add_argument("--deployment", default="paper", metavar="NAME|FILE",
+                   help=f"the site: built-in {', '.join(BUILTIN_DEPLOYMENTS)} (NAME:K = its first K BS) or a "
+                        "TOML/YAML/JSON deployment file (room, base stations, obstacles, radio) [default: %(default)s]")
+    p.add_argument("--scenario", choices=sorted(SCENARIOS), default=None,
+                   help="radio scenario of every BS [default: the deployment's; paper: mmmagic]")
+    p.add_argument("--bs", type=int, default=None, metavar="K",
+                   help="use the deployment's first K base stations (paper: 2..5) [default: all]")
+    p.add_argument("--radio", choices=(*RANGE_MODELS, "signal"), default=None,
                    help="gaussian/quantized: statistical range models; signal: PRS waveform through a multipath "
-                        "channel, noise and a ToA detector [default: %(default)s]")
-    p.add_argument("--detector", choices=sorted(DETECTORS), default="paper",
-                   help="ToA detector of --radio signal [default: %(default)s]")
+                        "channel, noise and a ToA detector [default: the deployment's; paper: quantized]")
+    p.add_argument("--detector", choices=sorted(DETECTORS), default=None,
+                   help="ToA detector of --radio signal [default: the deployment's; paper: paper]")
     p.add_argument("--option", action="append", default=[], metavar="KEY=VALUE",
                    help="estimator option, repeatable (e.g. lag_s=2.0, robust=huber, policy=paper, gate_chi2=9, "
                         "quantization_aware=true)")
@@ -43,8 +48,9 @@ def _replay_parser(sub: argparse._SubParsersAction) -> None:
                        description="Replay a EuRoC sequence or a built-in trajectory: simulated or real IMU, "
                                    "simulated 5G ToA ranges, an estimator, ATE/RPE against ground truth.")
     p.add_argument("--sequence", default="builtin:lissajous",
-                   help="EuRoC ASL folder (holding mav0/) or builtin:NAME "
-                        "(hover, circle, figure8, lissajous) [default: %(default)s]")
+                   help="EuRoC ASL folder (holding mav0/), a trajectory file (TUM .txt or ASL ground-truth .csv, "
+                        "with --imu sim) or builtin:NAME (hover, circle, figure8, lissajous, factory-aisle, "
+                        "factory-loop) [default: %(default)s]")
     _ground_truth_argument(p)
     p.add_argument("--imu", choices=("sim", "real"), default="sim",
                    help="sim: MuJoCo replay + IMU model; real: the dataset's IMU [default: %(default)s]")
@@ -53,10 +59,11 @@ def _replay_parser(sub: argparse._SubParsersAction) -> None:
                    help="--radio signal channels: 'model' (generated, spatially consistent) or a stored-channel "
                         ".npz for this sequence and scenario [default: %(default)s]")
     snr = p.add_mutually_exclusive_group()
-    snr.add_argument("--snr-db", type=float, default=10.0, help="per-RE SNR of --radio signal [default: %(default)s]")
+    snr.add_argument("--snr-db", type=float, default=None,
+                     help="per-RE SNR of --radio signal [default: the deployment's; paper: 10]")
     snr.add_argument("--link-budget", action="store_true",
                      help="--radio signal SNR from the channel's path loss, 0 dBm, 7 dB noise figure")
-    p.add_argument("--rate-hz", type=float, default=5.0, help="ToA rate [Hz] [default: %(default)s]")
+    p.add_argument("--rate-hz", type=float, default=None, help="ToA rate [Hz] [default: the deployment's; paper: 5]")
     p.add_argument("--duration-s", type=float, default=None, help="use only the first seconds of the run")
     p.add_argument("--rpe-delta", type=int, default=1, help="RPE delta [frames at 200 Hz] [default: %(default)s]")
     p.add_argument("--traj-out", default=None, metavar="PATH", help="write the estimate as a TUM file")
@@ -67,37 +74,25 @@ def _run_replay(args: argparse.Namespace) -> int:
     from toa5g.env import ReplayConfig, run_replay, write_outputs
 
     config = ReplayConfig(sequence=args.sequence, ground_truth=args.ground_truth, imu=args.imu,
-                          vibration=not args.no_vibration, scenario=args.scenario, bs=args.bs,
-                          radio=args.radio, rate_hz=args.rate_hz, detector=args.detector, channel=args.channel,
-                          snr_db=None if args.link_budget else args.snr_db, estimator=args.estimator, seed=args.seed,
-                          duration_s=args.duration_s, rpe_delta=args.rpe_delta)
+                          vibration=not args.no_vibration, deployment=_deployment(args), channel=args.channel,
+                          estimator=args.estimator, seed=args.seed, duration_s=args.duration_s,
+                          rpe_delta=args.rpe_delta)
     result = run_replay(config, estimator_options=parse_options(args.option), record_path=args.rrd)
     write_outputs(result, args.json, args.traj_out)
     print(format_summary(result.summary) + _recording_line(args.rrd))
     return 0
 
 
-def parse_options(items: Sequence[str]) -> dict[str, object]:
-    """``KEY=VALUE`` strings to keyword options: numbers, true/false/none, else the string."""
-    out: dict[str, object] = {}
-    for item in items:
-        key, sep, raw = item.partition("=")
-        if not sep or not key.isidentifier():
-            raise ValueError(f"--option expects KEY=VALUE with a Python name as KEY, got {item!r}")
-        low = raw.lower()
-        if low in ("true", "false"):
-            out[key] = low == "true"
-        elif low == "none":
-            out[key] = None
-        else:
-            try:
-                out[key] = int(raw)
-            except ValueError:
-                try:
-                    out[key] = float(raw)
-                except ValueError:
-                    out[key] = raw
-    return out
+def _deployment(args: argparse.Namespace):
+    """The run's deployment: ``--deployment`` with the shorthand flags applied over it."""
+    from toa5g.radio import get_deployment
+
+    deployment = get_deployment(args.deployment)
+    if args.bs is not None and deployment.name.startswith("paper") and not 2 <= args.bs <= 5:
+        raise ValueError(f"--bs {args.bs}: the paper's layout has 2..5 BS")
+    snr = "link_budget" if getattr(args, "link_budget", False) else getattr(args, "snr_db", None)
+    return deployment.with_radio(scenario=args.scenario, bs=args.bs, model=args.radio, detector=args.detector,
+                                 snr_db=snr, rate_hz=getattr(args, "rate_hz", None))
 
 
 def format_summary(s: dict) -> str:
@@ -106,10 +101,11 @@ def format_summary(s: dict) -> str:
     tp, tu, ts = s["timing"]["predict"], s["timing"]["update"], s["timing"]["solve"]
     radio_detail = f"/{s['detector']} on {s['channel']}" if s["radio"] == "signal" else ""
     return "\n".join([
-        f"toa5g {s['version']} replay: {s['sequence']} | imu={s['imu']} | {s['scenario']} | {s['bs']} BS | "
-        f"radio={s['radio']}{radio_detail} (σ={s['range_sigma_m']:.3f} m) | estimator={s['estimator']} | "
-        f"seed={s['seed']}",
-        f"  range error RMS {s['range_error']['rms_m']:.3f} m, {s['range_error']['beyond_3_sigma']} beyond 3σ",
+        f"toa5g {s['version']} replay: {s['sequence']} | imu={s['imu']} | {s['deployment']['name']} | "
+        f"{s['scenario']} | {s['bs']} BS | radio={s['radio']}{radio_detail} (σ={s['range_sigma_m']:.3f} m) | "
+        f"estimator={s['estimator']} | seed={s['seed']}",
+        f"  range error RMS {s['range_error']['rms_m']:.3f} m, {s['range_error']['beyond_3_sigma']} beyond 3σ"
+        + _nlos_text(s),
         f"  duration {s['duration_s']:.1f} s, {s['n_poses']} poses, {s['n_ranges']} ranges, wall {s['wall_s']:.2f} s",
         f"  ATE {s['ate_m']:.3f} m (SE(3)-aligned {s['ate_se3_m']:.3f} m)   E_x {ex:.3f}  E_y {ey:.3f}  E_z {ez:.3f} m",
         f"  RPE {s['rpe_t_m']:.4f} m, {s['rpe_r_deg']:.3f} deg (delta {s['rpe_delta']['value']} "
@@ -122,6 +118,15 @@ def format_summary(s: dict) -> str:
         f"{s['gated_ranges'] if s['gated_ranges'] is not None else '–'}"
         + (f" | zero-velocity updates {s['zero_velocity_updates']}" if s.get("zero_velocity_updates") else ""),
     ])
+
+
+def _nlos_text(s: dict) -> str:
+    """`` | NLOS 35 % of ranges (LOS RMS 0.01 m, NLOS RMS 9.8 m)`` for a run with obstructed links, else ""."""
+    if not s.get("nlos_fraction"):
+        return ""
+    los, nlos = s["range_error"].get("los"), s["range_error"].get("nlos")
+    return (f" | NLOS {100 * s['nlos_fraction']:.0f} % of ranges (LOS RMS {_num(los and los['rms_m'])} m, "
+            f"NLOS RMS {_num(nlos and nlos['rms_m'])} m)")
 
 
 def _num(value: float | None, digits: int = 3) -> str:
@@ -147,13 +152,9 @@ def _closed_loop_parser(sub: argparse._SubParsersAction, name: str) -> None:
 
 
 def _run_closed_loop(args: argparse.Namespace) -> int:
-    import json
-    from pathlib import Path
+    from toa5g.env import HoverConfig, TrackConfig, fly_hover, fly_track, write_json
 
-    from toa5g.env import HoverConfig, TrackConfig, fly_hover, fly_track
-
-    common = dict(estimator=args.estimator, scenario=args.scenario, bs=args.bs, radio=args.radio,
-                  detector=args.detector if args.radio == "signal" else "paper", duration_s=args.seconds,
+    common = dict(estimator=args.estimator, deployment=_deployment(args), duration_s=args.seconds,
                   seed=args.seed, estimator_options=parse_options(args.option))
     if args.command == "hover":
         r = fly_hover(HoverConfig(**common), record_path=args.rrd)
@@ -163,11 +164,12 @@ def _run_closed_loop(args: argparse.Namespace) -> int:
                       record_path=args.rrd)
         what = f" {r['reference']} |"
     if args.json:
-        Path(args.json).write_text(json.dumps(r, indent=2) + "\n")
+        write_json(args.json, r)
     settled = _num(r["rms_pos_err_settled_m"])
     radio = r["radio"] + (f"/{r['detector']}" if r["detector"] else "")
-    print(f"toa5g {__version__} {args.command}:{what} {r['estimator']} | {r['scenario']} | {r['bs']} BS | "
-          f"radio={radio} | seed={r['seed']}\n  {r['sim_s']:.1f} s flown in {r['wall_s']:.2f} s wall | "
+    print(f"toa5g {__version__} {args.command}:{what} {r['estimator']} | {r['deployment']['name']} | "
+          f"{r['scenario']} | {r['bs']} BS | radio={radio} | seed={r['seed']}{_nlos_text(r)}\n"
+          f"  {r['sim_s']:.1f} s flown in {r['wall_s']:.2f} s wall | "
           f"RMS error {r['rms_pos_err_m']:.3f} m "
           f"(after 5 s: {settled} m), max {r['max_pos_err_m']:.3f} m | estimator ATE {_num(r['ate_m'])} m"
           + (f"\n  terminated: {r['reason']}" if r["terminated"] else "") + _recording_line(args.rrd))

@@ -61,11 +61,19 @@ def _evaluated(estimator: str, evaluate: str, summary: dict[str, Any]) -> str:
     return want if want == "online" or summary.get("smoothed") else "online"
 
 
+def deployment_label(spec: dict[str, Any]) -> str:
+    """The deployment of a run spec as the report names it (a file by its stem); "paper" for the paper's site."""
+    dep = spec.get("deployment", "paper")
+    return Path(dep).stem if Path(dep).suffix else dep.split(":")[0]
+
+
 def setup_label(spec: dict[str, Any]) -> str:
-    """What a run shares with its row's other runs besides the grid position: IMU, radio, options."""
+    """What a run shares with its row's other runs besides the grid position: deployment, IMU, radio, options."""
+    site = deployment_label(spec)
+    prefix = "" if site == "paper" else f"{site}: "
     radio = spec["radio"] + (f"/{spec['detector']}/{Path(spec['channel']).stem}" if spec["radio"] == "signal" else "")
     opts = " ".join(f"{k}={v}" for k, v in sorted(spec["options"].items()))
-    return f"{spec['imu']} IMU, {radio}" + (f", {opts}" if opts else "") + (
+    return f"{prefix}{spec['imu']} IMU, {radio}" + (f", {opts}" if opts else "") + (
         f", first {spec['duration_s']:g} s" if spec.get("duration_s") else "")
 
 
@@ -141,6 +149,8 @@ def build_rows(records: Iterable[dict[str, Any]], evaluate: str = "paper",
         row.run_ids.append(rec["run_id"])
         row.seeds.append(spec["seed"])
         approach = PAPER_APPROACH.get(spec["estimator"])
+        if deployment_label(spec) != "paper":  # another site: the paper has no number to compare with
+            continue
         row.paper = paper.get((row.dataset, PAPER_SCENARIO_NAMES.get(row.scenario, ""), approach or "", row.bs))
     order = {n: i for i, n in enumerate(PAPER_NAMES)}
     scen = {n: i for i, n in enumerate(PAPER_SCENARIO_NAMES)}

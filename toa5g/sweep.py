@@ -1,4 +1,4 @@
-"""Sweeps: a grid of replay runs (sequences × scenarios × BS counts × estimators × radio models × seeds),
+"""Sweeps: a grid of replay runs (deployments × sequences × scenarios × BS counts × estimators × radio models × seeds),
 one task function that any backend runs, and its record format.
 
     from toa5g.sweep import SweepGrid, run_sweep
@@ -15,7 +15,6 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import json
-import math
 import os
 import socket
 import time
@@ -67,6 +66,7 @@ class RunSpec:
     sequence: str
     ground_truth: str | None = None
     imu: str = "real"
+    deployment: str = "paper"
     scenario: str = "mmmagic"
     bs: int = 5
     radio: str = "quantized"
@@ -79,10 +79,17 @@ class RunSpec:
 
     @property
     def run_id(self) -> str:
-        """16 hex digits naming what the run computes (paths reduced to file names)."""
+        """16 hex digits naming what the run computes (paths reduced to file names; a deployment other than the
+        paper's by its content hash, so an edited file is a new run and a moved one is not)."""
         identity = {**dataclasses.asdict(self), "sequence": sequence_name(self.sequence),
                     "ground_truth": self.ground_truth and Path(self.ground_truth).name,
                     "channel": Path(self.channel).name}
+        if self.deployment == "paper":
+            del identity["deployment"]  # the ids of runs from before deployments existed stay valid
+        else:
+            from toa5g.radio import get_deployment
+
+            identity["deployment"] = get_deployment(self.deployment).content_hash
         text = json.dumps(identity, sort_keys=True, separators=(",", ":"))
         return hashlib.sha256(text.encode()).hexdigest()[:16]
 
@@ -90,16 +97,26 @@ class RunSpec:
     def label(self) -> str:
         radio = self.radio + (f"/{self.detector}" if self.radio == "signal" else "")
         opts = " ".join(f"{k}={v}" for k, v in sorted(self.options.items()))
-        return (f"{sequence_name(self.sequence)} {self.imu} {self.scenario} {self.bs}BS {radio} {self.estimator}"
+        site = "" if self.deployment == "paper" else f"{Path(self.deployment).stem} "
+        return (f"{site}{sequence_name(self.sequence)} {self.imu} {self.scenario} {self.bs}BS {radio} {self.estimator}"
                 + (f" [{opts}]" if opts else "") + f" seed{self.seed}")
 
     def replay_config(self):  # -> toa5g.env.ReplayConfig (imported lazily: workers pay MuJoCo once)
         from toa5g.env import ReplayConfig
 
         return ReplayConfig(sequence=self.sequence, ground_truth=self.ground_truth, imu=self.imu,
-                            scenario=self.scenario, bs=self.bs, radio=self.radio, detector=self.detector,
-                            channel=self.channel, estimator=self.estimator, seed=self.seed,
+                            deployment=self.site(), channel=self.channel, estimator=self.estimator, seed=self.seed,
                             duration_s=self.duration_s)
+
+    def site(self):  # -> toa5g.radio.Deployment
+        """The run's deployment with the grid's scenario, BS count, radio and detector applied."""
+        from toa5g.radio import get_deployment
+
+        base = get_deployment(self.deployment)
+        if self.deployment == "paper" and not 2 <= self.bs <= 5:
+            raise ValueError(f"the paper's layout has 2..5 BS, got n_bs={self.bs}")
+        return base.with_radio(scenario=None if self.scenario == base.scenario else self.scenario, bs=self.bs,
+                               model=self.radio, detector=self.detector)
 
     @classmethod
     def from_dict(cls, data: Mapping[str, Any]) -> RunSpec:
@@ -108,7 +125,7 @@ class RunSpec:
 
 def split_options(items: Iterable[str]) -> dict[str, dict[str, Any]]:
     """``KEY=VALUE`` (every estimator) or ``NAME:KEY=VALUE`` (one estimator) → {"*" or NAME: options}."""
-    from toa5g.cli import parse_options
+    from toa5g._options import parse_options
 
     out: dict[str, dict[str, Any]] = {}
     for item in items:
@@ -125,6 +142,9 @@ class SweepGrid:
 
     Args:
         sequences: EuRoC ASL folders, or names inside ``euroc``, or ``builtin:NAME`` (with ``imu=("sim",)``).
+        deployments: sites (built-in names or deployment files); default the paper's. The scenarios, bs, radios
+            and detectors axes apply to each; None takes the deployment's own (the paper: all three scenarios,
+            2..5 BS, quantized).
         euroc: folder holding the sequences given by name.
         imu: ``real`` (the dataset's IMU, the paper's setting) and/or ``sim``.
         scenarios, bs, estimators, radios, seeds: the grid's other axes.
@@ -139,11 +159,12 @@ class SweepGrid:
     sequences: tuple[str, ...]
     euroc: str | None = None
     imu: tuple[str, ...] = ("real",)
-    scenarios: tuple[str, ...] = PAPER_SCENARIOS
-    bs: tuple[int, ...] = PAPER_BS
+    deployments: tuple[str, ...] = ("paper",)
+    scenarios: tuple[str, ...] | None = None
+    bs: tuple[int, ...] | None = None
     estimators: tuple[str, ...] = PAPER_ESTIMATORS
-    radios: tuple[str, ...] = ("quantized",)
-    detectors: tuple[str, ...] = ("paper",)
+    radios: tuple[str, ...] | None = None
+    detectors: tuple[str, ...] | None = None
     channel: str = "model"
     quadriga: str | None = None
     seeds: tuple[int, ...] = (0,)
@@ -173,7 +194,7 @@ class SweepGrid:
     def runs(self) -> list[RunSpec]:
         """Every run of the grid, in a stable order; raises :class:`SweepError` on anything it cannot run."""
         from toa5g.estimators import estimator_names
-        from toa5g.radio import SCENARIOS, get_scenario
+        from toa5g.radio import SCENARIOS, get_deployment, get_scenario
         from toa5g.radio._errors import unknown_name
 
         found, missing = self.resolved_sequences()
@@ -184,7 +205,7 @@ class SweepGrid:
             raise SweepError(f"none of the sequences {', '.join(self.sequences)} found under --euroc {self.euroc}; "
                              "download EuRoC MAV (ASL format) and pass its folder")
         for names, valid, kind in ((self.estimators, estimator_names(), "estimator"),
-                                   (self.scenarios, SCENARIOS, "scenario")):
+                                   (self.scenarios or (), SCENARIOS, "scenario")):
             for name in names:
                 if name not in valid:
                     raise unknown_name(kind, name, valid)
@@ -192,25 +213,38 @@ class SweepGrid:
             if scope != "*" and scope not in self.estimators:
                 raise SweepError(f"--option {scope}:...: {scope!r} is not among the sweep's estimators "
                                  f"({', '.join(self.estimators)})")
-        for axis in ("imu", "scenarios", "bs", "estimators", "radios", "seeds"):
-            if not getattr(self, axis):
+        for axis in ("imu", "deployments", "scenarios", "bs", "estimators", "radios", "detectors", "seeds"):
+            if getattr(self, axis) is not None and not getattr(self, axis):
                 raise SweepError(f"the sweep's {axis} list is empty; give at least one value")
+        sites = {}
+        for name in self.deployments:
+            try:
+                sites[name] = get_deployment(name)
+            except (ValueError, KeyError) as exc:
+                raise SweepError(f"--deployments {name}: {exc}") from None
         specs = []
-        for sequence in found:
-            ground_truth = None if sequence.startswith("builtin:") else ground_truth_override(Path(sequence))
-            for imu, scenario, radio in ((i, s, r) for i in self.imu for s in self.scenarios for r in self.radios):
-                channel = "model"
-                if radio == "signal" and self.channel == "quadriga":
-                    channel = str(Path(self.quadriga or ".") / sequence_name(sequence)
-                                  / f"{get_scenario(scenario).channel_model}.npz")
-                for bs in self.bs:
-                    for detector in self.detectors if radio == "signal" else ("paper",):
-                        for estimator in self.estimators:
-                            options = {**self.options.get("*", {}), **self.options.get(estimator, {})}
-                            specs += [RunSpec(sequence=sequence, ground_truth=ground_truth, imu=imu,
-                                              scenario=scenario, bs=bs, radio=radio, detector=detector,
-                                              channel=channel, estimator=estimator, options=options, seed=seed,
-                                              duration_s=self.duration_s) for seed in self.seeds]
+        for name, site in sites.items():
+            paper = name == "paper"
+            scenarios = self.scenarios or (PAPER_SCENARIOS if paper else (site.scenario,))
+            counts = self.bs or (PAPER_BS if paper else (len(site.bs),))
+            radios = self.radios or (site.radio.model,)
+            for sequence in found:
+                ground_truth = None if sequence.startswith("builtin:") else ground_truth_override(Path(sequence))
+                for imu, scenario, radio in ((i, s, r) for i in self.imu for s in scenarios for r in radios):
+                    channel = "model"
+                    if radio == "signal" and self.channel == "quadriga":
+                        channel = str(Path(self.quadriga or ".") / sequence_name(sequence)
+                                      / f"{get_scenario(scenario).channel_model}.npz")
+                    detectors = (self.detectors or (site.radio.detector,)) if radio == "signal" else ("paper",)
+                    for bs in counts:
+                        for detector in detectors:
+                            for estimator in self.estimators:
+                                options = {**self.options.get("*", {}), **self.options.get(estimator, {})}
+                                specs += [RunSpec(sequence=sequence, ground_truth=ground_truth, imu=imu,
+                                                  deployment=name, scenario=scenario, bs=bs, radio=radio,
+                                                  detector=detector, channel=channel, estimator=estimator,
+                                                  options=options, seed=seed, duration_s=self.duration_s)
+                                          for seed in self.seeds]
         self._check(specs)
         return specs
 
@@ -222,7 +256,8 @@ class SweepGrid:
         seen_configs, seen_estimators = set(), set()
         prior = InitialState(t=0.0, p_WB=np.zeros(3), q_WB=np.array([1.0, 0.0, 0.0, 0.0]))
         for spec in specs:
-            key = (spec.sequence, spec.imu, spec.scenario, spec.bs, spec.radio, spec.detector, spec.channel)
+            key = (spec.sequence, spec.imu, spec.deployment, spec.scenario, spec.bs, spec.radio, spec.detector,
+                   spec.channel)
             if key not in seen_configs:
                 seen_configs.add(key)
                 try:
@@ -236,19 +271,6 @@ class SweepGrid:
                     make_estimator(spec.estimator, prior, **spec.options)
                 except (TypeError, ValueError) as exc:
                     raise SweepError(f"estimator {spec.estimator!r} with options {spec.options}: {exc}") from None
-
-
-def _json_safe(value: Any) -> Any:
-    """NaN/inf → None and numpy scalars → Python, so every record is strict JSON."""
-    if isinstance(value, dict):
-        return {k: _json_safe(v) for k, v in value.items()}
-    if isinstance(value, list | tuple):
-        return [_json_safe(v) for v in value]
-    if isinstance(value, np.generic):
-        value = value.item()
-    if isinstance(value, float) and not math.isfinite(value):
-        return None
-    return value
 
 
 def _decimate(t: np.ndarray, rate_hz: float) -> np.ndarray:
@@ -286,7 +308,7 @@ def run_task(spec: Mapping[str, Any]) -> tuple[dict[str, Any], dict[str, np.ndar
         ``summary`` or the ``error`` (type, message, traceback), ``wall_s`` and where it ran; ``arrays`` are
         the decimated tracks and errors for the plots (None for a failed run).
     """
-    from toa5g.env import run_replay
+    from toa5g.env import json_safe, run_replay
 
     run = RunSpec.from_dict(spec)
     start = time.perf_counter()
@@ -295,7 +317,7 @@ def run_task(spec: Mapping[str, Any]) -> tuple[dict[str, Any], dict[str, np.ndar
     arrays = None
     try:
         result = run_replay(run.replay_config(), estimator_options=dict(run.options))
-        record["summary"] = _json_safe(result.summary)
+        record["summary"] = json_safe(result.summary)
         arrays = _run_arrays(result)
     except Exception as exc:  # a failing run is a record, not the end of the sweep
         record["status"] = "error"

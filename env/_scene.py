@@ -1,0 +1,96 @@
+"""The MuJoCo scene of a deployment, and line of sight by ray casting in it.
+
+``scene_model(deployment)`` compiles the quadrotor scene with the deployment's flight volume, a marker per base
+station and one static body per obstacle (geom group ``OBSTACLE_GROUP``; the vehicle collides with them in
+dynamic flight, and they show in renders). ``SceneLineOfSight`` casts every UE → BS segment against those geoms
+only (``mj_ray`` with a geom-group mask, so the vehicle's own geoms never block its links) and sums the
+penetration loss of each obstacle it passes through: the MuJoCo answer to ``Deployment.loss_db``.
+"""
+
+from __future__ import annotations
+
+import mujoco
+import numpy as np
+
+from toa5g.assets import SCENE_XML
+from toa5g.radio import Deployment
+
+OBSTACLE_GROUP = 3
+_GROUP_MASK = np.array([int(g == OBSTACLE_GROUP) for g in range(6)], np.uint8)
+BS_MARKER_PREFIX = "bs_"
+OBSTACLE_PREFIX = "obstacle_"
+_OBSTACLE_RGBA = (0.55, 0.5, 0.45, 0.85)
+_OPAQUE_RGBA = (0.35, 0.3, 0.3, 1.0)
+
+
+def scene_model(deployment: Deployment | None = None) -> mujoco.MjModel:
+    """The compiled scene (``assets/quadrotor/scene.xml``) laid out for ``deployment`` (None: the file as it is)."""
+    if deployment is None:
+        return mujoco.MjModel.from_xml_path(str(SCENE_XML))
+    spec = mujoco.MjSpec.from_file(str(SCENE_XML))
+    room = deployment.room
+    geom = spec.geom("room")
+    geom.pos, geom.size = room.center.tolist(), room.half_size.tolist()
+    spec.stat.center = room.center.tolist()
+    spec.stat.extent = float(np.linalg.norm(room.half_size) * 1.2)
+    markers = sum(1 for s in spec.sites if s.name.startswith(BS_MARKER_PREFIX))
+    for k in range(markers, len(deployment.bs)):
+        spec.worldbody.add_site(name=f"{BS_MARKER_PREFIX}{k}", pos=[0, 0, 0], size=[0.25, 0, 0], rgba=[1, 0.2, 0.2, 0])
+    for i, ob in enumerate(deployment.obstacles):
+        body = spec.worldbody.add_body(name=f"{OBSTACLE_PREFIX}{i}", pos=list(ob.center))
+        if ob.kind == "box":
+            kind, size = mujoco.mjtGeom.mjGEOM_BOX, list(ob.half_size)
+        else:
+            kind, size = mujoco.mjtGeom.mjGEOM_CYLINDER, [ob.radius, ob.half_height, 0.0]
+        rgba = _OPAQUE_RGBA if np.isinf(ob.penetration_loss_db) else _OBSTACLE_RGBA
+        body.add_geom(name=f"{OBSTACLE_PREFIX}{i}", type=kind, size=size, group=OBSTACLE_GROUP, rgba=list(rgba),
+                      contype=1, conaffinity=1)
+    return spec.compile()
+
+
+class SceneLineOfSight:
+    """Penetration loss of every UE → BS link by ray casting in a scene built by ``scene_model``.
+
+    ``loss_db(p_WU)`` takes (3,) or (N, 3) UE positions and returns (K,) or (N, K) losses [dB] (0: line of sight,
+    inf: through an opaque obstacle). A segment that passes through several obstacles pays each one's loss once.
+    """
+
+    def __init__(self, model: mujoco.MjModel, deployment: Deployment) -> None:
+        self.model, self.deployment = model, deployment
+        self.data = mujoco.MjData(model)
+        mujoco.mj_kinematics(model, self.data)  # static bodies: their geom poses are all a ray needs
+        self.p_WA = np.array(deployment.p_WA, float)
+        n_body = model.nbody
+        self._loss = np.zeros(n_body)
+        for i, ob in enumerate(deployment.obstacles):
+            self._loss[model.body(f"{OBSTACLE_PREFIX}{i}").id] = ob.penetration_loss_db
+        self._bodies = model.geom_bodyid
+        self._geom = np.zeros(1, np.int32)
+        self.enabled = bool(deployment.obstacles)
+        self._max_hits = 2 * len(deployment.obstacles) + 2
+
+    def loss_db(self, p_WU: np.ndarray) -> np.ndarray:
+        p = np.asarray(p_WU, float)
+        if p.ndim == 1:
+            return self._epoch(p)
+        return np.array([self._epoch(row) for row in p]).reshape(len(p), len(self.p_WA))
+
+    def _epoch(self, p_WU: np.ndarray) -> np.ndarray:
+        out = np.zeros(len(self.p_WA))
+        if not self.enabled:
+            return out
+        m, d, geom, ray = self.model, self.data, self._geom, mujoco.mj_ray
+        for k, p_WA in enumerate(self.p_WA):
+            start, exclude, seen, total = p_WU, -1, set(), 0.0
+            for _ in range(self._max_hits):
+                vec = p_WA - start
+                x = ray(m, d, start, vec, _GROUP_MASK, 1, exclude, geom)
+                if x < 0 or x >= 1.0:
+                    break
+                body = int(self._bodies[geom[0]])
+                if body not in seen:
+                    seen.add(body)
+                    total += self._loss[body]
+                start, exclude = start + x * vec, body
+            out[k] = total
+        return out

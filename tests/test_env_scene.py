@@ -1,0 +1,151 @@
+"""A deployment's MuJoCo scene: obstacles as geoms, line of sight by ray casting, and every entry point on it."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import mujoco
+import numpy as np
+import pytest
+
+from toa5g.env import (
+    HoverConfig,
+    ReplayConfig,
+    SceneLineOfSight,
+    ToA5GHoverEnv,
+    fly_hover,
+    run_replay,
+    scene_model,
+)
+from toa5g.env._scene import OBSTACLE_GROUP
+from toa5g.radio import Deployment, get_deployment
+
+LAB = {"name": "lab", "scenario": "3gpp", "room": {"min": [-4, -4, 0], "max": [4, 4, 3.5]},
+       "bs": [{"id": "north", "position": [0, 4.5, 3]}, {"id": "east", "position": [4.5, 0, 2.5]},
+              {"id": "south", "position": [0, -4.5, 2.8]}, {"id": "west", "position": [-4.5, 0.5, 2.0]}],
+       "obstacle": [{"kind": "box", "center": [0, 3, 1.5], "half_size": [2, 0.1, 1.5], "penetration_loss_db": 20},
+                    {"kind": "cylinder", "center": [2, -1, 1.5], "radius": 0.4, "half_height": 1.5,
+                     "penetration_loss_db": "opaque"},
+                    {"kind": "box", "center": [-3, 0, 1], "half_size": [0.3, 2, 1], "material": "wood"}]}
+
+
+@pytest.fixture(scope="module")
+def lab() -> Deployment:
+    return Deployment.from_dict(LAB, "lab")
+
+
+@pytest.mark.parametrize("name", ["lab", "factory"])
+def test_ray_casting_in_mujoco_equals_the_numpy_segment_test(name, lab):
+    d = lab if name == "lab" else get_deployment("factory")
+    caster = SceneLineOfSight(scene_model(d), d)
+    p = np.random.default_rng(0).uniform(d.room.min, d.room.max, (600, 3))
+    mj, ref = caster.loss_db(p), d.loss_db(p)
+    assert np.array_equal(mj, ref)
+    assert 0.1 < np.mean(ref > 0) < 0.9 and (name == "factory" or np.isinf(ref).any())
+    assert np.array_equal(caster.loss_db(p[3]), ref[3])  # one epoch at a time, as the env asks
+
+
+def test_the_scene_holds_the_obstacles_markers_and_room_and_compiles_without_warnings():
+    d = get_deployment("factory")
+    m = scene_model(d)
+    data = mujoco.MjData(m)
+    mujoco.mj_step(m, data)
+    assert all(w.number == 0 for w in data.warning)
+    geoms = [m.geom(i) for i in range(m.ngeom) if m.geom_group[i] == OBSTACLE_GROUP]
+    assert len(geoms) == len(d.obstacles)
+    assert sum(m.site(i).name.startswith("bs_") for i in range(m.nsite)) >= len(d.bs)
+    room = m.geom("room")
+    assert np.allclose(room.size, d.room.half_size) and np.allclose(room.pos, d.room.center)
+
+
+def test_the_vehicle_own_geoms_never_block_its_links(lab):
+    caster = SceneLineOfSight(scene_model(lab), lab)
+    assert np.all(caster.loss_db(np.array([0.0, 0.0, 0.0]))[[1, 2]] == 0)  # the quadrotor sits at the origin
+
+
+def test_paper_deployment_replay_is_the_bs_shorthand_bit_for_bit():
+    a = run_replay(ReplayConfig(duration_s=8, bs=4, scenario="3gpp")).summary
+    b = run_replay(ReplayConfig(duration_s=8, deployment="paper:4", scenario="3gpp")).summary
+    keep = lambda s: {k: v for k, v in s.items() if k not in ("wall_s", "timing", "los_s")}  # noqa: E731
+    assert keep(a) == keep(b) and a["deployment"]["name"] == "paper:4" and a["nlos_fraction"] == 0.0
+
+
+@pytest.mark.parametrize("radio", ["quantized", "gaussian", "signal"])
+def test_factory_replay_reports_nlos_per_bs_and_split_range_errors(radio):
+    s = run_replay(ReplayConfig(sequence="builtin:factory-aisle", deployment="factory", radio=radio,
+                                duration_s=6 if radio == "signal" else 20)).summary
+    assert s["deployment"]["name"] == "factory" and len(s["deployment"]["hash"]) == 12
+    assert 0.2 < s["nlos_fraction"] < 0.9 and len(s["nlos_fraction_per_bs"]) == 10
+    assert max(s["nlos_fraction_per_bs"]) == 1.0 and min(s["nlos_fraction_per_bs"]) == 0.0
+    los, nlos = s["range_error"]["los"], s["range_error"]["nlos"]
+    assert los["n"] + nlos["n"] == s["n_ranges"]
+    assert nlos["rms_m"] > 3 * los["rms_m"]
+    assert s["los_s"] < 0.5 * s["wall_s"]
+
+
+def test_factory_replay_is_reproducible_and_the_flags_never_reach_an_estimator():
+    config = ReplayConfig(sequence="builtin:factory-aisle", deployment="factory", duration_s=10, seed=3)
+    a, b = run_replay(config), run_replay(config)
+    assert a.summary["ate_m"] == b.summary["ate_m"] and np.array_equal(a.p_WB, b.p_WB)
+    assert any(z.los is False for z in a.measurements)
+
+
+def test_obstacles_are_solid_in_dynamic_flight(lab):
+    env = ToA5GHoverEnv(estimator="truth", deployment=lab, target=(0.0, 2.3, 1.5), start_offset_m=0.0,
+                        episode_s=15.0)
+    env.reset(seed=0)
+    behind_the_wall = np.array([0.0, 1.0, 0.0, 0.0], np.float32)  # setpoint 1 m past the wall at y = 2.9..3.1
+    while True:
+        *_, terminated, truncated, info = env.step(behind_the_wall)
+        if terminated or truncated:
+            break
+    assert terminated and info["reason"] == "crashed" and info["truth"]["p_WB"][1] < 2.95
+
+
+def test_env_ranges_carry_the_geometry_flags_and_the_room_is_the_deployments():
+    d = get_deployment("factory")
+    env = ToA5GHoverEnv(estimator="truth", deployment=d, target=(0.0, 0.0, 1.5), episode_s=2.0)
+    env.reset(seed=1)
+    flags = []
+    for _ in range(40):
+        *_, info = env.step(np.zeros(4, np.float32))
+        if len(info["ranges"]["los"]):
+            expected = d.loss_db(info["truth"]["p_WB"])[0] == 0
+            flags.append(np.array_equal(info["ranges"]["los"], expected))
+    assert flags and all(flags)
+    assert env._room == (*d.room.min, *d.room.max)
+
+
+def test_hover_and_track_results_name_the_deployment_and_its_nlos():
+    r = fly_hover(HoverConfig(estimator="truth", deployment="factory", duration_s=3.0, target=(0.0, 0.0, 1.5)))
+    assert r["deployment"]["name"] == "factory" and 0 < r["nlos_fraction"] < 1 and r["range_error"]["nlos"]["n"] > 0
+
+
+def test_cli_deployment_flag_on_replay_hover_track(tmp_path):
+    path = tmp_path / "lab.json"
+    path.write_text(json.dumps(LAB))
+    for command in (["replay", "--sequence", "builtin:hover", "--duration-s", "4"], ["hover", "--seconds", "2"],
+                    ["track", "--reference", "builtin:hover", "--seconds", "2"]):
+        out = tmp_path / "out.json"
+        proc = subprocess.run([sys.executable, "-m", "toa5g.cli", *command, "--deployment", str(path),
+                               "--estimator", "truth", "--json", str(out)], capture_output=True, text=True,
+                              timeout=300)
+        assert proc.returncode == 0, proc.stderr
+        assert "lab" in proc.stdout
+        assert json.loads(out.read_text())["deployment"]["name"] == "lab"
+    bad = tmp_path / "bad.toml"
+    bad.write_text("name = 'x'\n[room]\nmin = [0, 0, 0]\nmax = [1, 1, 1]\n")
+    proc = subprocess.run([sys.executable, "-m", "toa5g.cli", "replay", "--deployment", str(bad)],
+                          capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 2 and "missing key 'bs'" in proc.stderr and "Traceback" not in proc.stderr
+
+
+def test_the_recording_shows_obstacles_and_colours_links(tmp_path, lab):
+    from rerun.chunk import RrdReader
+
+    path = tmp_path / "lab.rrd"
+    run_replay(ReplayConfig(sequence="builtin:circle", deployment=lab, duration_s=6), record_path=path)
+    entities = {c.entity_path for c in RrdReader(path).store().stream()}
+    assert {"/world/obstacles/boxes", "/world/obstacles/cylinders", "/world/links"} <= entities
