@@ -14,8 +14,8 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from toa5g._kernels import geometric_thrusts
 from toa5g.estimators import G_W, quat_to_rot_single
+from toa5g.estimators._kernels import geometric_thrusts
 
 if TYPE_CHECKING:
     from ._dynamics import QuadrotorDynamics
@@ -70,8 +70,9 @@ class GeometricController:
     def rotor_thrusts(self, dynamics: QuadrotorDynamics, p_WB: np.ndarray, v_WB: np.ndarray, q_WB: np.ndarray,
                       w_WB_B: np.ndarray, p_ref: np.ndarray, v_ref: np.ndarray, a_ref: np.ndarray,
                       yaw_ref: float) -> np.ndarray:
-        """``dynamics.thrusts_for(*self(...))`` in one compiled call (``toa5g/_kernels.c``): the (4,) rotor thrusts [N]
-        of the law above through the mixer, clipped to the actuator range. All vectors are float64 arrays."""
+        """``dynamics.thrusts_for(*self(...))`` in one compiled call (``estimators/_kernels.c``): the (4,) rotor
+        thrusts [N] of the law above through the mixer, clipped to the actuator range. All vectors are float64
+        arrays."""
         out = np.empty(4)
         geometric_thrusts(out, p_WB, v_WB, q_WB, w_WB_B, p_ref, v_ref, a_ref, yaw_ref, self._params,
                           dynamics.unmix, dynamics.thrust_max_n)

@@ -36,18 +36,21 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from toa5g._kernels import observation
 from toa5g.estimators import Estimator, GroundTruth, ImuSample, InitialState, make_estimator
+from toa5g.estimators._kernels import observation
 from toa5g.radio import (
     BaseStation,
+    BsLayout,
     ChannelModel,
     Deployment,
+    GroupedSignalSampler,
     RangeModel,
     RangeSampler,
     SignalRadio,
     SignalSampler,
     Snr,
     get_deployment,
+    scenario_groups,
     unknown_name,
 )
 
@@ -148,12 +151,14 @@ class ToA5GHoverEnv(gym.Env):
         self.radio = setup.model
         scenario = self.deployment.scenario
         if setup.model == "signal":  # PRS waveform through a spatially consistent multipath channel, then a detector
-            if len(set(self.deployment.scenarios)) > 1:
-                raise ValueError(f"deployment {self.deployment.name}: the signal radio runs one scenario for every BS")
-            self._signal_radio = SignalRadio(scenario=scenario, detector=setup.detector,
-                                             snr=Snr(snr_db=setup.snr_db) if setup.snr_db is not None
-                                             else Snr(mode="link_budget"))
-            self._channel_model = channel_model or ChannelModel(scenario=scenario)
+            self._groups = scenario_groups(self.deployment.scenarios)  # one chain per scenario among the BS
+            if channel_model is not None and len(self._groups) > 1:
+                raise ValueError(f"deployment {self.deployment.name}: its BS use several scenarios; channel_model "
+                                 "sets one channel for all of them")
+            snr = Snr(snr_db=setup.snr_db) if setup.snr_db is not None else Snr(mode="link_budget")
+            self._signal_radios = {name: SignalRadio(scenario=name, detector=setup.detector, snr=snr)
+                                   for name, _ in self._groups}
+            self._channel_models = {name: channel_model or ChannelModel(scenario=name) for name, _ in self._groups}
             self._range_model = RangeModel(rate_hz=setup.rate_hz)  # checks the rate
         elif channel_model is not None or detector not in (None, "paper"):
             raise ValueError(f"detector and channel_model apply to radio='signal', not radio={setup.model!r}")
@@ -225,8 +230,11 @@ class ToA5GHoverEnv(gym.Env):
         self._noise = np.hstack([noise.w_WB_B, noise.aproper_WB_B])  # (n, 6): gyro, accelerometer
         if self.radio == "signal":
             epochs = np.arange(self.episode_s * self._range_model.rate_hz + 1) / self._range_model.rate_hz
-            self._ranges = SignalSampler(self.layout, self._signal_radio, self._channel_model, p0, radio_rng, epochs,
-                                         nlos=self._line_of_sight is not None)
+            nlos = self._line_of_sight is not None
+            self._ranges = GroupedSignalSampler(self.layout, [
+                (rows, SignalSampler(BsLayout(p_WA=self.layout.p_WA[rows]), self._signal_radios[name],
+                                     self._channel_models[name], p0, radio_rng, epochs, nlos=nlos))
+                for name, rows in self._groups])
         else:
             self._ranges = RangeSampler(self.layout, self.deployment.scenarios, self._range_model, radio_rng,
                                         self.deployment.nlos if self._line_of_sight is not None else None)
@@ -372,7 +380,8 @@ class ToA5GHoverEnv(gym.Env):
 
     def _observe(self):
         """(observation, estimate): the module docstring's layout, from the estimate or (``truth``) the physics;
-        a non-finite entry (a diverged estimate) becomes 0, then the box clips it (compiled, ``toa5g/_kernels.c``)."""
+        a non-finite entry (a diverged estimate) becomes 0, then the box clips it (compiled,
+        ``estimators/_kernels.c``)."""
         s = self._estimator.estimate()
         if self.observation_type == "truth":
             p, q, v, w = self._dyn.state()

@@ -52,6 +52,8 @@ from toa5g.radio import (
     get_detector,
     get_scenario,
     load_quadriga,
+    merge_links,
+    scenario_groups,
     simulate_ranges,
     unknown_name,
 )
@@ -116,10 +118,9 @@ class ReplayConfig:
         deployment = site_for(self.deployment, scenario, bs, radio, detector, snr_db, rate_hz)
         object.__setattr__(self, "deployment", deployment)
         radio = deployment.radio
-        if radio.model == "signal" and len(set(deployment.scenarios)) > 1:
-            raise ValueError(f"deployment {deployment.name}: the signal radio runs one scenario for every BS; "
-                             f"per-BS scenarios ({', '.join(sorted(set(deployment.scenarios)))}) work with the "
-                             "gaussian and quantized radios")
+        if radio.model == "signal" and len(set(deployment.scenarios)) > 1 and self.channel != "model":
+            raise ValueError(f"deployment {deployment.name}: stored channels hold one scenario, but its BS use "
+                             f"{', '.join(sorted(set(deployment.scenarios)))}; use channel 'model'")
         if self.channel != "model" and not Path(self.channel).is_file():
             raise ChannelFileError(f"channel {self.channel!r}: no such file; pass 'model' or a stored-channel "
                                    ".npz (e.g. <SEQUENCE>/mmMAGIC_Indoor_LOS.npz)")
@@ -446,7 +447,7 @@ def simulate_replay_ranges(config: ReplayConfig, motion: Motion, t_start: float,
     caster = line_of_sight(deployment)
     t_toa = epoch_times(t_start, t_end, radio.rate_hz)
     loss, los_s = None, 0.0
-    if caster is not None and (radio.model != "signal" or config.channel == "model"):
+    if caster is not None and (radio.model != "signal" or config.channel == "model"):  # (stored: on its own track)
         start = time.perf_counter()
         loss = caster.loss_db(motion.evaluate(t_toa).p_WB)
         los_s = time.perf_counter() - start
@@ -457,27 +458,36 @@ def simulate_replay_ranges(config: ReplayConfig, motion: Motion, t_start: float,
         return ranges, model.sigma_m(scenario), los_s
     snr = Snr(mode="link_budget") if radio.snr_db is None else Snr(snr_db=radio.snr_db)
     signal = SignalRadio(scenario=scenario, detector=radio.detector, snr=snr)
-    if config.channel == "model":
-        channels = ChannelModel(scenario=scenario.name).generate(t_toa, motion.evaluate(t_toa).p_WB, layout.p_WA, rng,
-                                                                 loss)
-    else:
-        channels = stored_channels_for(config.channel, scenario.channel_model, motion, t_start, t_end, len(layout),
-                                       t0_ns)
-        if not np.allclose(channels.p_bs_W, layout.p_WA, atol=0.05):
-            raise ChannelFileError(f"{config.channel}: its base stations are not those of deployment "
-                                   f"{deployment.name}; stored channels hold the paper's BS (use --deployment "
-                                   "paper:K, or channel 'model' for another site)")
-        if caster is not None:
-            start = time.perf_counter()
-            loss = caster.loss_db(channels.p_rx_W)
-            los_s = time.perf_counter() - start
-            channels = attenuate_direct_path(channels, loss)
-        layout = BsLayout(p_WA=channels.p_bs_W, names=layout.names)
-    toa = signal.simulate(channels, rng)
-    ranges = toa.measurements(layout)
-    if loss is not None:
-        ranges = [dataclasses.replace(z, los=bool(loss[i // len(layout), z.bs_id] == 0)) for i, z in enumerate(ranges)]
-    return ranges, signal.range_sigma_m, los_s
+    if config.channel == "model":  # the BS of each scenario among them (one, as a rule) through its own chain
+        p_WU, parts = motion.evaluate(t_toa).p_WB, []
+        for name, rows in scenario_groups(deployment.scenarios):
+            sub = BsLayout(p_WA=layout.p_WA[rows])
+            group_loss = None if loss is None else loss[:, rows]
+            channels = ChannelModel(scenario=name).generate(t_toa, p_WU, sub.p_WA, rng, group_loss)
+            chain = SignalRadio(scenario=name, detector=radio.detector, snr=snr)
+            parts.append((rows, _flag_los(chain.simulate(channels, rng).measurements(sub), group_loss)))
+        return merge_links(parts, layout.p_WA), signal.range_sigma_m, los_s
+    channels = stored_channels_for(config.channel, scenario.channel_model, motion, t_start, t_end, len(layout),
+                                   t0_ns)
+    if not np.allclose(channels.p_bs_W, layout.p_WA, atol=0.05):
+        raise ChannelFileError(f"{config.channel}: its base stations are not those of deployment "
+                               f"{deployment.name}; stored channels hold the paper's BS (use --deployment "
+                               "paper:K, or channel 'model' for another site)")
+    if caster is not None:  # the file's direct paths, attenuated where the deployment's obstacles block them
+        start = time.perf_counter()
+        loss = caster.loss_db(channels.p_rx_W)
+        los_s = time.perf_counter() - start
+        channels = attenuate_direct_path(channels, loss)
+    layout = BsLayout(p_WA=channels.p_bs_W, names=layout.names)
+    return _flag_los(signal.simulate(channels, rng).measurements(layout), loss), signal.range_sigma_m, los_s
+
+
+def _flag_los(ranges: list[RangeMeasurement], loss: np.ndarray | None) -> list[RangeMeasurement]:
+    """Ranges (time, then BS order) with the line-of-sight flag of their link's loss (N, K); as they are without."""
+    if loss is None:
+        return ranges
+    k = loss.shape[1]
+    return [dataclasses.replace(z, los=bool(loss[i // k, z.bs_id] == 0)) for i, z in enumerate(ranges)]
 
 
 def attenuate_direct_path(channels: MultipathChannels, loss_db: np.ndarray) -> MultipathChannels:

@@ -13,9 +13,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from toa5g._kernels import eskf_propagate_covariance, eskf_range_update
-
 from ._eskf import EskfConfig, P, prior_covariance, process_noise_diagonal
+from ._kernels import eskf_propagate_covariance, eskf_range_update
 from ._so3 import quat_to_rot
 
 

@@ -35,9 +35,9 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from toa5g._kernels import eskf_inject, eskf_propagate, eskf_propagate_covariance, eskf_range_update
 from toa5g.radio import RangeMeasurement
 
+from ._kernels import eskf_inject, eskf_propagate, eskf_propagate_covariance, eskf_range_update
 from ._messages import GroundTruth, ImuSample, InitialState, Message, StateEstimate
 from ._quantized import QuantizedSites, cell_blur_m, cell_posterior, implied_site, range_marginals
 from ._registry import check_time, checked_imu, usable_range
@@ -451,7 +451,7 @@ class Eskf:
         else:
             cov, phi = self._P, self._phi_acc if self.config.smoother else None
         # Φ and P ← ΦPΦᵀ + Q_d (unless blocked), then the nominal state, exact for constant ω and a over the
-        # interval in the body frame: compiled (``toa5g/_kernels.c``; ``transition`` is its NumPy reference).
+        # interval in the body frame: compiled (``estimators/_kernels.c``; ``transition`` is its NumPy reference).
         eskf_propagate(self._x, self._R, cov, phi, w_m, a_m, dt, self._qc, _G_Z)
         self._t = t
 

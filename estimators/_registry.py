@@ -8,9 +8,9 @@ from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 
-from toa5g._kernels import all_finite
 from toa5g.radio import RangeMeasurement, unknown_name
 
+from ._kernels import all_finite
 from ._messages import ImuSample, InitialState, Message, StateEstimate
 
 

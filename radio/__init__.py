@@ -43,7 +43,16 @@ from ._receiver import (
     time_domain_cir,
 )
 from ._scenario import SCENARIOS, SPEED_OF_LIGHT, Scenario, get_scenario
-from ._signal import SignalRadio, SignalSampler, Snr, ToaResult, simulate_toa
+from ._signal import (
+    GroupedSignalSampler,
+    SignalRadio,
+    SignalSampler,
+    Snr,
+    ToaResult,
+    merge_links,
+    scenario_groups,
+    simulate_toa,
+)
 
 __all__ = [
     "BUILTIN_DEPLOYMENTS",
@@ -64,6 +73,7 @@ __all__ = [
     "DeploymentError",
     "Detection",
     "Detector",
+    "GroupedSignalSampler",
     "MultipathChannels",
     "NlosModel",
     "Numerology",
@@ -91,9 +101,11 @@ __all__ = [
     "gold_sequence",
     "legal_periodicities_slots",
     "load_quadriga",
+    "merge_links",
     "prs_c_init",
     "prs_occasions",
     "qpsk",
+    "scenario_groups",
     "simulate_ranges",
     "simulate_toa",
     "time_domain_cir",

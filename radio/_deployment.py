@@ -263,8 +263,9 @@ class Deployment:
                 d["penetration_loss_db"] = "opaque"
             obstacles.append(d)
         bs = [{k: v for k, v in asdict(b).items() if v is not None} for b in self.bs]
-        return {"name": self.name, "scenario": self.scenario, "room": asdict(self.room), "bs": bs,
+        data = {"name": self.name, "scenario": self.scenario, "room": asdict(self.room), "bs": bs,
                 "obstacle": obstacles, "radio": asdict(self.radio), "nlos": asdict(self.nlos)}
+        return json.loads(json.dumps(data))  # tuples become lists: the same value as after a JSON round trip
 
     # -- derived views --------------------------------------------------------------------------
     @property

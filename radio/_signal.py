@@ -7,6 +7,7 @@
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
 
 import numpy as np
@@ -244,3 +245,31 @@ class SignalSampler:
         if loss is None:
             return out
         return [replace(z, los=bool(loss[0, z.bs_id] == 0)) for z in out]
+
+
+def scenario_groups(scenarios: Sequence[str]) -> list[tuple[str, np.ndarray]]:
+    """The base stations of each scenario: (scenario, their rows), in the order the scenarios first appear."""
+    names = list(dict.fromkeys(scenarios))
+    rows = np.array(scenarios)
+    return [(name, np.flatnonzero(rows == name)) for name in names]
+
+
+def merge_links(parts: list[tuple[np.ndarray, list[RangeMeasurement]]], p_WA: np.ndarray) -> list[RangeMeasurement]:
+    """Ranges of BS subsets (each part: the subset's rows in the full layout, its measurements with bs_id local to
+    it) as one list over the full layout, ordered by time, then BS."""
+    out = [replace(z, bs_id=int(rows[z.bs_id]), p_WA=p_WA[rows[z.bs_id]]) for rows, zs in parts for z in zs]
+    return sorted(out, key=lambda z: (z.t, z.bs_id))
+
+
+class GroupedSignalSampler:
+    """Signal-level ToA epoch by epoch for a site whose BS run different scenarios: one ``SignalSampler`` per
+    scenario over its BS, merged into one list per epoch in BS order (``measure`` as ``SignalSampler``'s)."""
+
+    def __init__(self, layout: BsLayout, parts: list[tuple[np.ndarray, SignalSampler]]) -> None:
+        self.layout, self._parts = layout, parts
+        self.sigma_m = parts[0][1].sigma_m
+
+    def measure(self, t: float, p_WU: np.ndarray, loss_db: np.ndarray | None = None) -> list[RangeMeasurement]:
+        loss = None if loss_db is None else np.asarray(loss_db, float)
+        return merge_links([(rows, sampler.measure(t, p_WU, None if loss is None else loss[rows]))
+                            for rows, sampler in self._parts], self.layout.p_WA)

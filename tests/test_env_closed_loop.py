@@ -30,7 +30,7 @@ def test_mixer_hover_and_torque_signs():
 
 
 def test_compiled_control_law_matches_the_numpy_controller_and_mixer():
-    """``GeometricController.rotor_thrusts`` (``toa5g/_kernels.c``) against ``thrusts_for(*controller(...))``."""
+    """``GeometricController.rotor_thrusts`` (``estimators/_kernels.c``) against ``thrusts_for(*controller(...))``."""
     dyn = QuadrotorDynamics()
     c = GeometricController(dyn.mass, dyn.inertia)
     rng = np.random.default_rng(5)

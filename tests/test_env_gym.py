@@ -90,10 +90,10 @@ def test_a_user_estimator_class_plugs_in_and_truth_is_only_in_info():
 
 
 def test_compiled_observation_matches_its_numpy_definition():
-    """``toa5g/_kernels.c: observation`` against the documented layout written in NumPy, with the box clip and
+    """``estimators/_kernels.c: observation`` against the documented layout written in NumPy, with the box clip and
     non-finite entries zeroed (a diverged estimate); values beyond float32's range clip to the box."""
-    from toa5g._kernels import observation
     from toa5g.estimators import quat_to_rot_single
+    from toa5g.estimators._kernels import observation
 
     space = ToA5GHoverEnv().observation_space
     rng = np.random.default_rng(2)

@@ -286,16 +286,16 @@ def test_transition_matches_finite_differences_of_the_nominal_propagation():
 
 
 def test_compiled_propagation_matches_the_numpy_reference():
-    """The compiled ESKF steps (``toa5g._kernels``) against ``transition``, the held-sample nominal step, the range
-    update and ``_boxplus`` written in NumPy."""
-    from toa5g._kernels import (
+    """The compiled ESKF steps (``toa5g.estimators._kernels``) against ``transition``, the held-sample nominal step,
+    the range update and ``_boxplus`` written in NumPy."""
+    from toa5g.estimators._eskf import G_W, _boxplus, transition
+    from toa5g.estimators._kernels import (
         all_finite,
         eskf_inject,
         eskf_propagate,
         eskf_propagate_covariance,
         eskf_range_update,
     )
-    from toa5g.estimators._eskf import G_W, _boxplus, transition
     from toa5g.estimators._so3 import quat_mul_exp_single, quat_to_rot_single
 
     rng = np.random.default_rng(11)

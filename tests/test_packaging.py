@@ -45,4 +45,4 @@ def test_wheel_contains_only_the_toa5g_namespace(tmp_path):
                      "toa5g/paper/timing.csv"):
         assert required in names
     assert not any("tests/" in n or "euroc" in n.lower() for n in names)
-    assert any(n.startswith("toa5g/_kernels.") and n.endswith((".so", ".pyd")) for n in names)  # compiled
+    assert any(n.startswith("toa5g/estimators/_kernels.") and n.endswith((".so", ".pyd")) for n in names)  # compiled

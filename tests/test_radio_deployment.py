@@ -128,7 +128,7 @@ def test_unknown_names_and_files(tmp_path):
         get_deployment("fatcory")
     with pytest.raises(DeploymentError, match="no such deployment file"):
         get_deployment(tmp_path / "missing.toml")
-    with pytest.raises(DeploymentError, match="2..5 BS"):
+    with pytest.raises(DeploymentError, match=r"2\.\.5 BS"):
         get_deployment("paper:7")
     (tmp_path / "list.json").write_text("[1, 2]")
     with pytest.raises(DeploymentError, match="expected a table of keys"):
@@ -179,7 +179,7 @@ def test_nlos_excess_is_correlated_along_the_flight():
 
 
 def test_the_epoch_sampler_flags_and_biases_blocked_links_only():
-    d, t, p = _nlos_setup()
+    d, _, p = _nlos_setup()
     sampler = RangeSampler(d.layout, d.scenarios, RangeModel(), np.random.default_rng(2), d.nlos)
     loss = d.loss_db(p[0])[0]
     z = sampler.measure(0.0, p[0], loss)

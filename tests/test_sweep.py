@@ -274,3 +274,47 @@ def test_packaged_paper_tables_equal_the_reference_copy():
 
     for ours, theirs in (("results.csv", "paper_results.csv"), ("timing.csv", "paper_timing.csv")):
         assert (files("toa5g") / "paper" / ours).read_text() == (reference / theirs).read_text()
+
+
+def test_paper_run_ids_are_those_of_the_sweeps_before_deployments():
+    # the ids these specs had before the deployment axis existed: an existing results folder resumes
+    assert RunSpec(sequence="/x/V1_01_easy", scenario="3gpp", bs=3, estimator="graph", options={"zupt": True},
+                   seed=2).run_id == "21efc0c09e7404e0"
+    assert RunSpec(sequence="builtin:circle", imu="sim", radio="signal", detector="refined",
+                   channel="/q/V1_01_easy/mmMAGIC_Indoor_LOS.npz").run_id == "2c8b8903616b3ab9"
+
+
+def test_deployments_axis_takes_each_sites_own_defaults_and_names_runs_by_content(tmp_path):
+    site = tmp_path / "hall.json"
+    site.write_text(json.dumps({"name": "hall", "scenario": "3gpp", "room": {"min": [-4, -4, 0], "max": [4, 4, 3]},
+                                "bs": [{"id": f"g{k}", "position": [4.5 * (-1) ** k, k - 1.5, 2.5]}
+                                       for k in range(4)]}))
+    grid = SweepGrid(sequences=("builtin:circle",), imu=("sim",), deployments=("paper", "factory", str(site)),
+                     estimators=("eskf",), duration_s=4.0)
+    specs = grid.runs()
+    by_site = {d: [s for s in specs if s.deployment == d] for d in grid.deployments}
+    assert [(s.scenario, s.bs) for s in by_site["factory"]] == [("industrial", 10)]
+    assert [(s.scenario, s.bs) for s in by_site[str(site)]] == [("3gpp", 4)]
+    assert len(by_site["paper"]) == 3 * 4  # the paper's own axes: its three scenarios, 2..5 BS
+    moved = tmp_path / "moved.json"
+    moved.write_text(site.read_text())
+    assert RunSpec(sequence="builtin:circle", deployment=str(moved)).run_id == \
+        RunSpec(sequence="builtin:circle", deployment=str(site)).run_id
+    moved.write_text(site.read_text().replace("2.5", "2.6"))
+    assert RunSpec(sequence="builtin:circle", deployment=str(moved)).run_id != \
+        RunSpec(sequence="builtin:circle", deployment=str(site)).run_id
+    with pytest.raises(SweepError, match=r"--deployments nowhere\.toml"):
+        SweepGrid(sequences=("builtin:circle",), imu=("sim",), deployments=("nowhere.toml",)).runs()
+
+
+def test_sweep_over_deployments_reports_rows_grouped_by_deployment(tmp_path):
+    out = tmp_path / "sites"
+    assert main(["sweep", "--sequences", "builtin:factory-aisle", "--imu", "sim", "--deployments", "paper,factory",
+                 "--scenarios", "industrial", "--bs", "4", "--estimators", "eskf", "--duration-s", "5",
+                 "--out", str(out), "--no-progress", "--no-figures", "--backend", "serial"]) == 0
+    rows = build_rows(read_records(out / "records.jsonl"))
+    assert sorted(r.setup for r in rows) == ["factory: sim IMU, quantized, first 5 s", "sim IMU, quantized, first 5 s"]
+    factory = next(r for r in rows if r.setup.startswith("factory"))
+    assert factory.paper is None and factory.bs == 4  # no paper number for another site
+    report = (out / "report.md").read_text()
+    assert "## factory: sim IMU, quantized" in report
