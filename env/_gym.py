@@ -59,7 +59,7 @@ from ._dynamics import DynamicsConfig, QuadrotorDynamics
 from ._imu import ADIS16448, ImuData, ImuNoiseModel, ImuProfile, VibrationModel
 from ._recording import EpisodeRecorder
 from ._replay import RADIOS
-from ._scene import SceneLineOfSight
+from ._scene import SceneLineOfSight, visible_obstacles
 
 ACTIONS = ("setpoint", "ctbr", "motors")
 OBSERVATIONS = ("estimate", "truth")
@@ -330,7 +330,8 @@ class ToA5GHoverEnv(gym.Env):
 
         if self._renderer is None:
             self._renderer = mujoco.Renderer(self._dyn.model, 240, 320)
-        self._renderer.update_scene(self._dyn.data)
+            self._render_option = visible_obstacles()
+        self._renderer.update_scene(self._dyn.data, scene_option=self._render_option)
         return self._renderer.render()
 
     def close(self) -> None:

@@ -48,6 +48,13 @@ def scene_model(deployment: Deployment | None = None) -> mujoco.MjModel:
     return spec.compile()
 
 
+def visible_obstacles() -> mujoco.MjvOption:
+    """Render options that show the obstacle geoms too (MuJoCo draws geom groups 0-2 by default)."""
+    option = mujoco.MjvOption()
+    option.geomgroup[OBSTACLE_GROUP] = 1
+    return option
+
+
 class SceneLineOfSight:
     """Penetration loss of every UE → BS link by ray casting in a scene built by ``scene_model``.
 

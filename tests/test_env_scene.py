@@ -149,3 +149,68 @@ def test_the_recording_shows_obstacles_and_colours_links(tmp_path, lab):
     run_replay(ReplayConfig(sequence="builtin:circle", deployment=lab, duration_s=6), record_path=path)
     entities = {c.entity_path for c in RrdReader(path).store().stream()}
     assert {"/world/obstacles/boxes", "/world/obstacles/cylinders", "/world/links"} <= entities
+
+
+def test_base_stations_of_several_scenarios_each_get_their_own_grid_and_chain():
+    d = Deployment.from_dict({**LAB, "obstacle": [], "bs": [{**b, "scenario": s} for b, s in
+                                                          zip(LAB["bs"], ["industrial", "mmmagic", "3gpp", "mmmagic"],
+                                                              strict=True)]}, "mixed")
+    assert d.scenarios == ("industrial", "mmmagic", "3gpp", "mmmagic")
+    r = run_replay(ReplayConfig(sequence="builtin:circle", deployment=d, duration_s=5))
+    cells = {z.bs_id: z.quantization_m for z in r.measurements}
+    assert cells[0] == pytest.approx(2.44, abs=0.01) and cells[1] == cells[3] == pytest.approx(0.61, abs=0.01)
+    assert cells[2] == pytest.approx(1.22, abs=0.01)
+    sig = run_replay(ReplayConfig(sequence="builtin:circle", deployment=d, radio="signal", duration_s=2))
+    assert [z.bs_id for z in sig.measurements[:4]] == [0, 1, 2, 3]
+    assert np.all(np.abs(np.array([z.range for z in sig.measurements]) - np.linalg.norm(
+        np.array([z.p_WA for z in sig.measurements]) - sig.reference.p_WB[0], axis=1)) < 10.0)
+    env = ToA5GHoverEnv(estimator="truth", deployment=d, radio="signal", episode_s=1.0)
+    env.reset(seed=0)
+    *_, info = env.step(np.zeros(4, np.float32))
+    assert info["ranges"]["bs_id"].tolist() == [0, 1, 2, 3]
+
+
+def test_a_trajectory_file_is_a_flight_for_replay_and_track(tmp_path):
+    from toa5g.env import builtin_motion, save_tum
+
+    k = builtin_motion("circle", 12.0).sample(100.0)
+    path = tmp_path / "my_flight.txt"
+    save_tum(path, k.t, k.p_WB, k.q_WB)
+    s = run_replay(ReplayConfig(sequence=str(path), duration_s=8)).summary
+    assert s["sequence"] == "my_flight" and s["ate_m"] < 1.0
+    with pytest.raises(ValueError, match="imu='real' needs a EuRoC sequence folder"):
+        ReplayConfig(sequence=str(path), imu="real")
+    from toa5g.env import TrackConfig, fly_track
+
+    r = fly_track(TrackConfig(reference=str(path), estimator="truth", duration_s=4.0))
+    assert not r["terminated"] and r["rms_pos_err_m"] < 0.5 and r["reference"] == str(path)
+
+
+def test_gym_make_takes_a_deployment_and_passes_the_env_checker():
+    import gymnasium as gym
+    from gymnasium.utils.env_checker import check_env
+
+    import toa5g  # noqa: F401  (registers the ids)
+
+    env = gym.make("ToA5GTrack-v0", deployment="factory", reference="builtin:factory-aisle", estimator="truth",
+                   episode_s=2.0)
+    check_env(env.unwrapped, skip_render_check=True)
+    assert env.unwrapped.deployment.name == "factory"
+    env.close()
+
+
+def test_renders_show_the_obstacles():
+    import dataclasses
+
+    site = get_deployment("factory")
+    images = []
+    for d in (site, dataclasses.replace(site, obstacles=())):
+        env = ToA5GHoverEnv(estimator="truth", deployment=d, render_mode="rgb_array", target=(0.0, 0.0, 1.5))
+        env.reset(seed=0)
+        try:
+            images.append(env.render().astype(float))
+        except mujoco.FatalError as exc:  # as test_env_gym's render test: CI sets MUJOCO_GL=egl
+            pytest.skip(f"no GL for offscreen rendering: {exc}")
+        env.close()
+    changed = np.mean(np.abs(images[0] - images[1]).sum(axis=2) > 30)
+    assert changed > 0.2  # the racks and pillars fill a good part of the default view
