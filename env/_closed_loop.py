@@ -16,12 +16,12 @@ from typing import Any
 import numpy as np
 
 from toa5g.estimators import ate
-from toa5g.radio import Deployment, RangeMeasurement
+from toa5g.radio import Deployment, RangeMeasurement, get_deployment
 
 from ._control import GeometricGains
 from ._dynamics import DynamicsConfig
 from ._gym import ToA5GHoverEnv, ToA5GTrackEnv
-from ._replay import deployment_summary, link_summary, site_for
+from ._replay import deployment_summary, link_summary
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -55,7 +55,8 @@ class HoverConfig:
     detector: InitVar[str | None] = None
 
     def __post_init__(self, scenario, bs, radio, detector) -> None:
-        object.__setattr__(self, "deployment", site_for(self.deployment, scenario, bs, radio, detector))
+        site = get_deployment(self.deployment).with_radio(scenario=scenario, bs=bs, model=radio, detector=detector)
+        object.__setattr__(self, "deployment", site)
 
 
 @dataclass(frozen=True, kw_only=True)

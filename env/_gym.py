@@ -133,8 +133,6 @@ class ToA5GHoverEnv(gym.Env):
             stations = tuple(BaseStation(id=f"BS{k + 1}", position=tuple(x)) for k, x in enumerate(p.tolist()))
             site = dataclasses.replace(site, name=f"{site.name.split(':')[0]}+custom", bs=stations)
             bs = None
-        if bs is not None and site.name.startswith("paper") and not 2 <= bs <= 5:
-            raise ValueError(f"the paper's layout has 2..5 BS, got bs={bs!r}")
         self.deployment = site.with_radio(scenario=scenario, bs=bs, model=radio, rate_hz=range_rate_hz,
                                           detector=detector, snr_db=snr_db)
         setup = self.deployment.radio

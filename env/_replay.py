@@ -49,13 +49,11 @@ from toa5g.radio import (
     Snr,
     epoch_times,
     get_deployment,
-    get_detector,
     get_scenario,
     load_quadriga,
     merge_links,
     scenario_groups,
     simulate_ranges,
-    unknown_name,
 )
 
 from ._builtin import builtin_motion
@@ -115,7 +113,8 @@ class ReplayConfig:
     def __post_init__(self, scenario, bs, radio, detector, snr_db, rate_hz) -> None:
         if self.imu not in IMU_MODES:
             raise ValueError(f"imu must be one of {IMU_MODES}, got {self.imu!r}")
-        deployment = site_for(self.deployment, scenario, bs, radio, detector, snr_db, rate_hz)
+        deployment = get_deployment(self.deployment).with_radio(scenario=scenario, bs=bs, model=radio,
+                                                                detector=detector, snr_db=snr_db, rate_hz=rate_hz)
         object.__setattr__(self, "deployment", deployment)
         radio = deployment.radio
         if radio.model == "signal" and len(set(deployment.scenarios)) > 1 and self.channel != "model":
@@ -139,24 +138,6 @@ class ReplayConfig:
     def label(self) -> dict[str, Any]:
         """The fields with the deployment as ``name#hash``: names a run in recordings."""
         return {**self.to_dict(), "deployment": f"{self.deployment.name}#{self.deployment.content_hash}"}
-
-
-def site_for(deployment: Deployment | str, scenario: str | None = None, bs: int | None = None,
-             radio: str | None = None, detector: str | None = None, snr_db: float | str | None = None,
-             rate_hz: float | None = None) -> Deployment:
-    """``deployment`` (a Deployment, built-in name or file) with the configs' shorthand overrides applied."""
-    site = get_deployment(deployment)
-    if bs is not None and site.name.startswith("paper") and not 2 <= bs <= 5:
-        raise ValueError(f"the paper's layout has 2..5 BS, got bs={bs!r}")
-    if radio is not None and radio not in RADIOS:
-        raise unknown_name("radio", radio, RADIOS)
-    if detector is not None:
-        get_detector(detector)
-    if snr_db is not None and snr_db != "link_budget":
-        Snr(snr_db=snr_db)
-    if rate_hz is not None:
-        RangeModel(rate_hz=rate_hz)
-    return site.with_radio(scenario=scenario, bs=bs, model=radio, detector=detector, snr_db=snr_db, rate_hz=rate_hz)
 
 
 @dataclass

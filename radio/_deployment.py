@@ -301,7 +301,9 @@ class Deployment:
     def with_radio(self, *, scenario: str | None = None, bs: int | None = None, **radio: Any) -> Deployment:
         """This deployment with the shorthand overrides applied: ``scenario`` (every BS), the first ``bs`` BS, and
         ``RadioSetup`` fields (``model``, ``detector``, ``snr_db``, ``rate_hz``); None keeps a value (``snr_db``
-        takes ``"link_budget"`` for the link budget)."""
+        takes ``"link_budget"`` for the link budget). Each value is checked as a deployment file's would be."""
+        if bs is not None and self.name.startswith("paper:") and not 2 <= bs <= 5:
+            raise DeploymentError(f"the paper's layout has 2..5 BS, got n_bs={bs!r}")
         out = self if bs is None else self.first(bs)
         if scenario is not None:
             out = replace(out, scenario=scenario, bs=tuple(replace(b, scenario=None) for b in out.bs))

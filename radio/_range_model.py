@@ -15,6 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ._deployment import NlosModel
 from ._errors import unknown_name
 from ._layout import BsLayout
 from ._measurement import RangeMeasurement
@@ -81,7 +82,7 @@ class NlosExcess:
     Its white spread is the thermal term scaled by the loss (CRLB ∝ 1/√SNR: ×10^(L/20), L capped at 40 dB).
     """
 
-    def __init__(self, nlos, n_links: int, thermal_sigma_m: float, rng: np.random.Generator) -> None:
+    def __init__(self, nlos: NlosModel, n_links: int, thermal_sigma_m: float, rng: np.random.Generator) -> None:
         self.nlos, self.thermal_sigma_m, self._rng = nlos, thermal_sigma_m, rng
         self._x = rng.standard_normal(n_links)
         self._p: np.ndarray | None = None
@@ -116,7 +117,7 @@ def simulate_ranges(
     model: RangeModel,
     rng: np.random.Generator,
     loss_db: np.ndarray | None = None,
-    nlos=None,
+    nlos: NlosModel | None = None,
 ) -> list[RangeMeasurement]:
     """Ranges from every BS at every epoch.
 
@@ -151,7 +152,7 @@ def simulate_ranges(
         loss_db = np.asarray(loss_db, float)
         if loss_db.shape != d.shape:
             raise ValueError(f"loss_db must have shape {d.shape} (epochs, BS), got {loss_db.shape}")
-        excess = NlosExcess(nlos or _default_nlos(), len(layout), model.thermal_sigma_m, rng)
+        excess = NlosExcess(nlos or NlosModel(), len(layout), model.thermal_sigma_m, rng)
         extra = np.array([excess.step(p, loss) for p, loss in zip(p_WU, loss_db, strict=True)])
         blocked = loss_db > 0
         z = np.where(blocked, _ranges(d + extra, model, steps, phase, q_sigma, rng), z)
@@ -166,12 +167,6 @@ def simulate_ranges(
     ]
 
 
-def _default_nlos():
-    from ._deployment import NlosModel
-
-    return NlosModel()
-
-
 class RangeSampler:
     """Ranges epoch by epoch for a closed loop: the grid phase of each BS is drawn once, at construction.
 
@@ -180,7 +175,7 @@ class RangeSampler:
     """
 
     def __init__(self, layout: BsLayout, scenario: ScenarioSpec, model: RangeModel,
-                 rng: np.random.Generator, nlos=None) -> None:
+                 rng: np.random.Generator, nlos: NlosModel | None = None) -> None:
         scenarios = _per_bs(scenario, len(layout))
         self.layout, self.scenario, self.model, self._rng = layout, scenarios[0], model, rng
         self._steps = np.array([s.sample_spacing_m for s in scenarios])

@@ -214,3 +214,23 @@ def test_renders_show_the_obstacles():
         env.close()
     changed = np.mean(np.abs(images[0] - images[1]).sum(axis=2) > 30)
     assert changed > 0.2  # the racks and pillars fill a good part of the default view
+
+
+@pytest.mark.parametrize("name", ["eskf", "graph", "ekf", "multilat"])
+def test_estimators_never_read_the_line_of_sight_flags(name):
+    import dataclasses
+
+    from toa5g.env import load_motion, run_estimator, simulate_replay_ranges, synthesize_imu
+    from toa5g.estimators import InitialState, make_estimator
+
+    config = ReplayConfig(sequence="builtin:factory-aisle", deployment="factory", duration_s=6)
+    motion, reference, real_imu, _ = load_motion(config)
+    imu, truth = synthesize_imu(config, motion, real_imu, np.random.default_rng(0))
+    ranges, _, _ = simulate_replay_ranges(config, motion, imu.t[0], imu.t[-1], reference.t0_ns,
+                                          np.random.default_rng(1))
+    flipped = [dataclasses.replace(z, los=None if z.los else True) for z in ranges]
+    runs = []
+    for stream in (ranges, flipped):
+        initial = InitialState(t=float(imu.t[0]), p_WB=truth.p_WB[0], q_WB=truth.q_WB[0], v_WB=truth.v_WB[0])
+        runs.append(run_estimator(make_estimator(name, initial), imu, truth, stream))
+    assert np.array_equal(runs[0].p_WB, runs[1].p_WB) and np.array_equal(runs[0].q_WB, runs[1].q_WB)

@@ -113,8 +113,6 @@ class RunSpec:
         from toa5g.radio import get_deployment
 
         base = get_deployment(self.deployment)
-        if self.deployment == "paper" and not 2 <= self.bs <= 5:
-            raise ValueError(f"the paper's layout has 2..5 BS, got n_bs={self.bs}")
         return base.with_radio(scenario=None if self.scenario == base.scenario else self.scenario, bs=self.bs,
                                model=self.radio, detector=self.detector)
 
