@@ -16,6 +16,7 @@ from ._channel import (
 )
 from ._deployment import (
     BUILTIN_DEPLOYMENTS,
+    DEPLOYMENT_SUFFIXES,
     MATERIALS,
     BaseStation,
     Deployment,
@@ -57,6 +58,7 @@ from ._signal import (
 __all__ = [
     "BUILTIN_DEPLOYMENTS",
     "CHANNEL_PARAMETERS",
+    "DEPLOYMENT_SUFFIXES",
     "DETECTORS",
     "MATERIALS",
     "PAPER_BS_POSITIONS",

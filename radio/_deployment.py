@@ -292,7 +292,9 @@ class Deployment:
     def first(self, k: int) -> Deployment:
         """The same site with only its first ``k`` base stations (named ``NAME:k``)."""
         if not 1 <= k <= len(self.bs):
-            raise DeploymentError(f"{self.name}: has {len(self.bs)} base stations, asked for the first {k}")
+            where = self.name if not self.source or self.source.startswith("built-in") else self.source
+            raise DeploymentError(f"{where}: has {len(self.bs)} base stations, asked for the first {k} (--bs K takes "
+                                  f"1..{len(self.bs)})")
         if k == len(self.bs) and ":" in self.name:
             return self
         base = self.name.split(":")[0]

@@ -88,8 +88,6 @@ def _deployment(args: argparse.Namespace):
     from toa5g.radio import get_deployment
 
     deployment = get_deployment(args.deployment)
-    if args.bs is not None and deployment.name.startswith("paper") and not 2 <= args.bs <= 5:
-        raise ValueError(f"--bs {args.bs}: the paper's layout has 2..5 BS")
     snr = "link_budget" if getattr(args, "link_budget", False) else getattr(args, "snr_db", None)
     return deployment.with_radio(scenario=args.scenario, bs=args.bs, model=args.radio, detector=args.detector,
                                  snr_db=snr, rate_hz=getattr(args, "rate_hz", None))
@@ -184,6 +182,63 @@ def _recording_line(path: str | None) -> str:
     return f"\n  recording: {path} ({Path(path).stat().st_size / 1e6:.1f} MB; open with: rerun {path})"
 
 
+def _place_parser(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("place", help="choose base-station positions that minimize the posterior position bound",
+                       description="Pick N base-station positions among candidate mounting points (all subsets where "
+                                   "there are few, else greedy selection over a beam, plus swaps) that minimize the "
+                                   "filter RMS of the posterior position bound (IMU + ranges) along a reference "
+                                   "flight; print the bound for each N beside the deployment's own first N BS, and "
+                                   "write the deployment with the chosen BS.")
+    p.add_argument("--deployment", default="paper", metavar="NAME|FILE",
+                   help="the site (room, obstacles, scenario, radio, ToA rate): a built-in name or a deployment "
+                        "file; its own BS are the comparison [default: %(default)s]")
+    p.add_argument("--candidates", default="ceiling-grid", metavar="FILE|ceiling-grid[:SPACING]",
+                   help="mounting points: a CSV of x,y,z rows [m], a deployment file whose BS are the candidates, "
+                        "or ceiling-grid (a grid 0.2 m below the room's ceiling, ~2 m apart, plus mid-height wall "
+                        "points) [default: %(default)s]")
+    p.add_argument("--bs", type=int, required=True, metavar="N", help="the most base stations to place")
+    p.add_argument("--n-min", type=int, default=None, metavar="N",
+                   help="the fewest base stations reported [default: min(3, --bs)]")
+    p.add_argument("--sequence", default="builtin:lissajous",
+                   help="EuRoC ASL folder, a trajectory file (TUM .txt or ASL .csv) or builtin:NAME "
+                        "[default: %(default)s]")
+    _ground_truth_argument(p)
+    p.add_argument("--duration-s", type=float, default=None, help="use only the first seconds of the flight")
+    p.add_argument("--rate-hz", type=float, default=None, help="ToA rate [Hz] [default: the deployment's]")
+    p.add_argument("--nlos-sigma-m", type=float, default=None, metavar="SIGMA",
+                   help="range sigma of a link the obstacles block [m]; inf drops such links [default: the LOS "
+                        "sigma with the RMS of the deployment's NLOS excess delay]")
+    p.add_argument("--no-swap", action="store_true", help="greedy selection only, no swap pass")
+    p.add_argument("--beam-width", type=int, default=8, metavar="B",
+                   help="grow the B best sets of N-1 at each step (1: plain greedy) [default: %(default)s]")
+    p.add_argument("--refine", type=int, default=3, metavar="R",
+                   help="refine the R best sets of the beam by swap passes at each N [default: %(default)s]")
+    p.add_argument("--exhaustive-sets", type=int, default=20_000, metavar="S",
+                   help="score every N-subset of the candidates where there are at most S (about 3 ms each on a "
+                        "2-minute flight) [default: %(default)s]")
+    p.add_argument("--out", default=None, metavar="PATH",
+                   help="write the deployment with the chosen --bs base stations (TOML/YAML/JSON by suffix)")
+    p.add_argument("--json", default=None, metavar="PATH", help="write the placement result as JSON")
+
+
+def _run_place(args: argparse.Namespace) -> int:
+    from toa5g.env import format_placement, place_base_stations
+
+    result = place_base_stations(args.deployment, args.candidates, args.bs, args.sequence,
+                                 ground_truth=args.ground_truth, duration_s=args.duration_s, rate_hz=args.rate_hz,
+                                 n_min=args.n_min, swap=not args.no_swap, beam_width=args.beam_width,
+                                 refine=args.refine, exhaustive_sets=args.exhaustive_sets,
+                                 nlos_sigma_m=args.nlos_sigma_m)
+    if args.json:
+        result.write_json(args.json)
+    text = format_placement(result)
+    if args.out:
+        path = result.save(args.out)
+        text += f"\n  wrote {path} ({result.n_bs} BS)"
+    print(text)
+    return 0
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="toa5g", description="5G ToA + IMU MAV localization toolkit.")
     parser.add_argument("--version", action="version", version=f"toa5g {__version__}")
@@ -192,6 +247,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     _closed_loop_parser(sub, "hover")
     _closed_loop_parser(sub, "track")
     sweep_cli.add_parsers(sub)
+    _place_parser(sub)
     args = parser.parse_args(["replay"] if argv is None and len(sys.argv) == 1 else argv)
     if args.command is None:
         parser.print_help()
@@ -200,7 +256,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     from toa5g._store import ResultsStoreError
 
     commands = {"replay": _run_replay, "hover": _run_closed_loop, "track": _run_closed_loop,
-                "sweep": sweep_cli.run_sweep_command, "report": sweep_cli.run_report_command}
+                "sweep": sweep_cli.run_sweep_command, "report": sweep_cli.run_report_command,
+                "place": _run_place}
     try:
         return commands[args.command](args)
     except (ValueError, FileNotFoundError, KeyError, TypeError, FloatingPointError, BackendError,
