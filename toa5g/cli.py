@@ -1,5 +1,6 @@
 """The ``toa5g`` command line: ``toa5g replay ...`` (open loop), ``toa5g hover ...`` and ``toa5g track ...``
-(closed loop), ``toa5g sweep ...`` and ``toa5g report ...`` (experiments)."""
+(closed loop), ``toa5g sweep ...`` and ``toa5g report ...`` (experiments), ``toa5g place ...`` (base-station
+placement)."""
 
 from __future__ import annotations
 
