@@ -13,6 +13,8 @@ from pathlib import Path
 
 import numpy as np
 
+from toa5g.radio import atomic_output
+
 from ._imu import ADIS16448, ImuData, ImuProfile
 from ._trajectory import Trajectory
 
@@ -134,7 +136,8 @@ def save_tum(path: Path, t: np.ndarray, p_WB: np.ndarray, q_WB: np.ndarray, t0_n
     stamps = t0_ns * 1e-9 + np.asarray(t, float)
     q = np.asarray(q_WB, float)
     table = np.column_stack([stamps, p_WB, q[:, 1:4], q[:, 0]])
-    np.savetxt(path, table, fmt=["%.9f"] + ["%.9f"] * 7, header="timestamp tx ty tz qx qy qz qw")
+    with atomic_output(path) as tmp:
+        np.savetxt(tmp, table, fmt=["%.9f"] + ["%.9f"] * 7, header="timestamp tx ty tz qx qy qz qw")
 
 
 def load_asl_imu(path: Path, t0_ns: int) -> ImuData:

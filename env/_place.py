@@ -66,6 +66,7 @@ from toa5g.radio import (
     epoch_times,
     get_deployment,
     get_scenario,
+    write_text_atomic,
 )
 
 CEILING_GRID = "ceiling-grid"
@@ -463,7 +464,7 @@ class PlacementResult:
         }
 
     def write_json(self, path: str | os.PathLike) -> None:
-        Path(path).write_text(json.dumps(self.to_dict(), indent=2) + "\n", encoding="utf-8")
+        write_text_atomic(path, json.dumps(self.to_dict(), indent=2) + "\n")
 
 
 def format_placement(result: PlacementResult) -> str:

@@ -34,6 +34,7 @@ from typing import Any
 import numpy as np
 
 from toa5g.estimators import quat_conj, quat_log, quat_mul, rot_to_quat
+from toa5g.radio import atomic_output
 
 TIMELINE = "time"
 ROOM_HALF_SIZE_M = (4.0, 4.2, 2.0)  # the scene's Vicon-room volume, centred at (0, 0, 2)
@@ -161,18 +162,19 @@ def write_recording(path: str | os.PathLike, log: RunLog) -> Path:
     if path.suffix != ".rrd":
         raise ValueError(f"recording path {str(path)!r}: expected a file name ending in .rrd")
     path.parent.mkdir(parents=True, exist_ok=True)
-    rec = rr.RecordingStream("toa5g", recording_id=log.recording_id or log.name)
-    rec.save(path, default_blueprint=blueprint(log.estimator))
-    try:
-        _scene(rec, rr, log)
-        if len(log.t):  # a run that failed at its first estimate leaves only the scene and its events
-            _trajectories(rec, rr, log)
-            _ranges(rec, rr, log)
-            _series(rec, rr, log)
-        _text(rec, rr, log)
-    finally:
-        rec.flush()
-        rec.disconnect()
+    with atomic_output(path) as tmp:  # complete or not there: a failed write leaves no partial .rrd
+        rec = rr.RecordingStream("toa5g", recording_id=log.recording_id or log.name)
+        rec.save(tmp, default_blueprint=blueprint(log.estimator))
+        try:
+            _scene(rec, rr, log)
+            if len(log.t):  # a run that failed at its first estimate leaves only the scene and its events
+                _trajectories(rec, rr, log)
+                _ranges(rec, rr, log)
+                _series(rec, rr, log)
+            _text(rec, rr, log)
+        finally:
+            rec.flush()
+            rec.disconnect()
     return path
 
 

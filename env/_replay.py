@@ -54,6 +54,7 @@ from toa5g.radio import (
     merge_links,
     scenario_groups,
     simulate_ranges,
+    write_text_atomic,
 )
 
 from ._builtin import builtin_motion
@@ -568,7 +569,7 @@ def link_summary(ranges: list[RangeMeasurement], true_m: np.ndarray, n_bs: int) 
 
 def write_json(path: str | os.PathLike, data: dict[str, Any]) -> None:
     """Write a result as JSON (NaN/inf as null: strict JSON)."""
-    Path(path).write_text(json.dumps(json_safe(data), indent=2) + "\n")
+    write_text_atomic(path, json.dumps(json_safe(data), indent=2) + "\n")
 
 
 def json_safe(value: Any) -> Any:

@@ -28,6 +28,7 @@ from ._deployment import (
     get_deployment,
 )
 from ._errors import UnknownNameError, unknown_name
+from ._files import OutputPathError, atomic_output, check_output_path, write_text_atomic
 from ._layout import PAPER_BS_POSITIONS, BsLayout
 from ._measurement import RangeMeasurement, ToaDiagnostics
 from ._numerology import Numerology
@@ -80,6 +81,7 @@ __all__ = [
     "NlosModel",
     "Numerology",
     "Obstacle",
+    "OutputPathError",
     "PrsConfig",
     "RadioSetup",
     "RangeMeasurement",
@@ -94,6 +96,8 @@ __all__ = [
     "ToaDiagnostics",
     "ToaResult",
     "UnknownNameError",
+    "atomic_output",
+    "check_output_path",
     "crlb_range_m",
     "detect",
     "epoch_times",
@@ -112,4 +116,5 @@ __all__ = [
     "simulate_toa",
     "time_domain_cir",
     "unknown_name",
+    "write_text_atomic",
 ]

@@ -25,6 +25,7 @@ from typing import Any
 import numpy as np
 
 from ._errors import unknown_name
+from ._files import write_text_atomic
 from ._layout import PAPER_BS_POSITIONS, BsLayout
 from ._scenario import SCENARIOS, get_scenario
 
@@ -249,8 +250,7 @@ class Deployment:
             text = yaml.safe_dump(data, sort_keys=False)
         else:
             raise DeploymentError(f"{path}: expected a file name ending in {', '.join(DEPLOYMENT_SUFFIXES)}")
-        path.write_text(text, encoding="utf-8")
-        return path
+        return write_text_atomic(path, text)
 
     def to_dict(self) -> dict[str, Any]:
         """The file layout as plain JSON-ready values (opaque losses as the string ``"opaque"``)."""

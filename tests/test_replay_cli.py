@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import re
 import subprocess
 import sys
 
@@ -147,3 +148,39 @@ def test_a_diverged_estimate_is_a_clear_error_not_a_nan_summary():
 
     with pytest.raises(FloatingPointError, match="non-finite pose"):
         run_replay(ReplayConfig(duration_s=2), estimator=Broken())
+
+
+@pytest.mark.parametrize(("flag", "path", "message"), [
+    ("--json", "missing/run.json", "the folder .*missing does not exist"),
+    ("--json", ".", "is a directory"),
+    ("--rrd", "run.txt", "expected a file name ending in .rrd"),
+    ("--traj-out", "missing/est.txt", "does not exist; create it first"),
+])
+def test_output_paths_are_checked_before_the_run(tmp_path, capsys, flag, path, message):
+    with pytest.raises(SystemExit) as exit_info:
+        main(["replay", "--duration-s", "60", flag, str(tmp_path / path)])
+    assert exit_info.value.code == 2
+    err = capsys.readouterr().err
+    assert re.search(message, err) and "Traceback" not in err and "ATE" not in capsys.readouterr().out
+
+
+def test_outputs_are_renamed_into_place_complete(tmp_path):
+    from toa5g.radio import atomic_output, write_text_atomic
+
+    target = tmp_path / "r.json"
+    write_text_atomic(target, "{}\n")
+    with pytest.raises(RuntimeError), atomic_output(target) as tmp:
+        tmp.write_text('{"half": ')
+        raise RuntimeError("the run failed while writing")
+    assert target.read_text() == "{}\n" and sorted(p.name for p in tmp_path.iterdir()) == ["r.json"]
+
+
+def test_yes_no_on_off_options_are_booleans_and_a_closed_pipe_is_quiet():
+    from toa5g._options import parse_options
+
+    assert parse_options(["quantization_aware=no", "zupt=Yes", "a=off", "b=ON"]) == {
+        "quantization_aware": False, "zupt": True, "a": False, "b": True}
+    proc = subprocess.run(f"{sys.executable} -m toa5g.cli sweep --sequences builtin:circle --imu sim "
+                          f"--estimators eskf,graph --seeds 0,1,2,3 --out /nonexistent --dry-run | head -1",
+                          shell=True, capture_output=True, text=True, timeout=300)
+    assert proc.stdout.count("\n") == 1 and proc.stderr == ""

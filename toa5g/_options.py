@@ -4,17 +4,20 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 
+_BOOLEANS = {"true": True, "yes": True, "on": True, "false": False, "no": False, "off": False}
+"""The words read as booleans (``quantization_aware=no`` is False: before, any non-empty string was truthy)."""
+
 
 def parse_options(items: Sequence[str]) -> dict[str, object]:
-    """``KEY=VALUE`` strings to keyword options: numbers, true/false/none, else the string."""
+    """``KEY=VALUE`` strings to keyword options: numbers, true/false (also yes/no, on/off), none, else the string."""
     out: dict[str, object] = {}
     for item in items:
         key, sep, raw = item.partition("=")
         if not sep or not key.isidentifier():
             raise ValueError(f"--option expects KEY=VALUE with a Python name as KEY, got {item!r}")
         low = raw.lower()
-        if low in ("true", "false"):
-            out[key] = low == "true"
+        if low in _BOOLEANS:
+            out[key] = _BOOLEANS[low]
         elif low == "none":
             out[key] = None
         else:

@@ -5,6 +5,7 @@ placement)."""
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 from collections.abc import Sequence
 
@@ -74,6 +75,7 @@ def _replay_parser(sub: argparse._SubParsersAction) -> None:
 def _run_replay(args: argparse.Namespace) -> int:
     from toa5g.env import ReplayConfig, run_replay, write_outputs
 
+    _check_outputs(args, traj_out=args.traj_out)
     config = ReplayConfig(sequence=args.sequence, ground_truth=args.ground_truth, imu=args.imu,
                           vibration=not args.no_vibration, deployment=_deployment(args), channel=args.channel,
                           estimator=args.estimator, seed=args.seed, duration_s=args.duration_s,
@@ -82,6 +84,17 @@ def _run_replay(args: argparse.Namespace) -> int:
     write_outputs(result, args.json, args.traj_out)
     print(format_summary(result.summary) + _recording_line(args.rrd))
     return 0
+
+
+def _check_outputs(args: argparse.Namespace, **more: str | None) -> None:
+    """Every output path of the command writable before the run starts (``--json``, ``--rrd``, and ``more``)."""
+    from toa5g.radio import check_output_path
+
+    outputs = {"--json": (getattr(args, "json", None), None), "--rrd": (getattr(args, "rrd", None), ".rrd")}
+    outputs.update({f"--{k.replace('_', '-')}": (v, None) for k, v in more.items()})
+    for flag, (path, suffix) in outputs.items():
+        if path is not None:
+            check_output_path(path, flag, suffix)
 
 
 def _deployment(args: argparse.Namespace):
@@ -153,6 +166,7 @@ def _closed_loop_parser(sub: argparse._SubParsersAction, name: str) -> None:
 def _run_closed_loop(args: argparse.Namespace) -> int:
     from toa5g.env import HoverConfig, TrackConfig, fly_hover, fly_track, write_json
 
+    _check_outputs(args)
     common = dict(estimator=args.estimator, deployment=_deployment(args), duration_s=args.seconds,
                   seed=args.seed, estimator_options=parse_options(args.option))
     if args.command == "hover":
@@ -225,6 +239,7 @@ def _place_parser(sub: argparse._SubParsersAction) -> None:
 def _run_place(args: argparse.Namespace) -> int:
     from toa5g.env import format_placement, place_base_stations
 
+    _check_outputs(args, out=args.out)
     result = place_base_stations(args.deployment, args.candidates, args.bs, args.sequence,
                                  ground_truth=args.ground_truth, duration_s=args.duration_s, rate_hz=args.rate_hz,
                                  n_min=args.n_min, swap=not args.no_swap, beam_width=args.beam_width,
@@ -255,14 +270,18 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 2
     from toa5g._backends import BackendError
     from toa5g._store import ResultsStoreError
+    from toa5g.radio import OutputPathError
 
     commands = {"replay": _run_replay, "hover": _run_closed_loop, "track": _run_closed_loop,
                 "sweep": sweep_cli.run_sweep_command, "report": sweep_cli.run_report_command,
                 "place": _run_place}
     try:
         return commands[args.command](args)
+    except BrokenPipeError:  # `toa5g ... | head`: the reader left; nothing to say
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())  # the flush at exit would raise again
+        return 0
     except (ValueError, FileNotFoundError, KeyError, TypeError, FloatingPointError, BackendError,
-            ResultsStoreError) as exc:
+            ResultsStoreError, OutputPathError) as exc:
         parser.exit(2, f"toa5g: error: {exc}\n")
 
 
