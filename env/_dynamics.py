@@ -56,6 +56,8 @@ class QuadrotorDynamics(QuadrotorPhysics):
     def __init__(self, config: DynamicsConfig | None = None, deployment: Deployment | None = None) -> None:
         """``deployment``: fly in its scene (its obstacles are solid: touching one is a contact)."""
         super().__init__(deployment=deployment)
+        if not isinstance(config, DynamicsConfig | None):
+            raise TypeError(f"dynamics must be a DynamicsConfig (motor lag, drag, wind) or None, got {config!r}")
         self.config = config or DynamicsConfig()
         m = self.model
         # ground contact in flight: the frame (hub, arms, motors) collides with the floor; the rotor discs stay

@@ -195,6 +195,11 @@ class ToA5GHoverEnv(gym.Env):
         if not isinstance(vib, VibrationModel | None):
             raise TypeError(f"vibration must be True, False or a VibrationModel, got {vibration!r}")
         self._imu_model = ImuNoiseModel(profile=imu or ADIS16448, vibration=vib)
+        for name, value in (("setpoint_range_m", setpoint_range_m), ("max_rate_radps", max_rate_radps)):
+            if isinstance(value, bool) or not isinstance(value, int | float) or not 0 < value < math.inf:
+                raise ValueError(f"{name} must be a finite number > 0, got {value!r}")
+        if not isinstance(gains, GeometricGains | None):
+            raise TypeError(f"gains must be a GeometricGains or None, got {gains!r}")
         self.setpoint_range_m, self.max_rate_radps = float(setpoint_range_m), float(max_rate_radps)
         self._controller = GeometricController(self._dyn.mass, self._dyn.inertia, gains)
         self.render_mode = render_mode
@@ -204,6 +209,7 @@ class ToA5GHoverEnv(gym.Env):
         self.observation_space = spaces.Box(-high, high, dtype=np.float32)  # [m, m/s, -, rad/s, -]
         self._obs_low, self._obs_high = self.observation_space.low, self.observation_space.high
         self._estimator: Estimator | None = None
+        self._ended = ""
         self.last_step_s = 0.0
         self.last_ranges: list = []  # the last step's RangeMeasurements (with their LOS flags)
         self.last_true_ranges_m: list[float] = []  # and the true distances at their epochs [m]
@@ -241,6 +247,7 @@ class ToA5GHoverEnv(gym.Env):
         self._gyro = np.zeros(3)
         self._last_action = np.zeros(4, dtype=np.float32)
         self._k_imu = self._step = 0
+        self._ended = ""  # why the episode ended ("" while it runs): step() refuses to go on after it
         self._n_noise = len(self._noise)
         self._finish_recording("reset before the episode ended")
         self._episode += 1
@@ -257,6 +264,8 @@ class ToA5GHoverEnv(gym.Env):
     def step(self, action):
         if self._estimator is None:
             raise RuntimeError("call reset() before step()")
+        if self._ended:
+            raise RuntimeError(f"the episode has ended ({self._ended}); call reset() before step()")
         a = np.asarray(action, dtype=np.float64)
         if a.shape != (4,) or not (math.isfinite(sum(a.tolist())) or np.isfinite(a).all()):
             raise ValueError(f"action must be 4 finite numbers in [-1, 1], got {action!r}")
@@ -312,6 +321,7 @@ class ToA5GHoverEnv(gym.Env):
         reward = float(sum(terms.values()))
         reason = self._termination(p_t, q_t, s)
         truncated = not reason and t >= self.episode_s - 1e-9
+        self._ended = reason or ("time limit" if truncated else "")
         self.last_ranges, self.last_true_ranges_m = measured, true_m
         self.last_step_s = time.perf_counter() - start  # wall time, kept out of info so info stays deterministic
         if recorder is not None:

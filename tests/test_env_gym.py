@@ -272,3 +272,21 @@ def test_info_carries_the_estimator_covariance_and_health():
     truth.reset(seed=0)
     info = truth.step(np.zeros(4, np.float32))[4]
     assert info["estimate"]["position_cov"] is None and info["estimator_health"]["nis_last"] is None
+
+
+def test_bad_scales_and_configs_fail_at_construction_and_a_finished_episode_refuses_to_step():
+    for kwargs, message in (({"setpoint_range_m": float("nan")}, "setpoint_range_m must be a finite number > 0"),
+                            ({"max_rate_radps": 0.0}, "max_rate_radps must be a finite number > 0"),
+                            ({"dynamics": "bogus"}, "dynamics must be a DynamicsConfig"),
+                            ({"range_rate_hz": 0}, "rate_hz")):
+        with pytest.raises((ValueError, TypeError), match=message):
+            gym.make("ToA5GHover-v0", **kwargs)
+    env = gym.make("ToA5GHover-v0", estimator="truth", episode_s=0.05)
+    env.reset(seed=0)
+    truncated = False
+    while not truncated:
+        *_, truncated, _ = env.step(np.zeros(4, np.float32))
+    with pytest.raises(RuntimeError, match=r"the episode has ended \(time limit\); call reset\(\)"):
+        env.unwrapped.step(np.zeros(4, np.float32))
+    env.reset(seed=1)
+    env.step(np.zeros(4, np.float32))  # a new episode steps again
