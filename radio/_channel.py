@@ -136,6 +136,9 @@ def load_quadriga(path: str | os.PathLike, t0_ns: int | None = None) -> Multipat
     valid = np.arange(delays.shape[2])[None, None, :] < n_paths[:, :, None]
     if not (np.all(np.isfinite(delays[valid])) and np.all(np.isfinite(gains[valid]))):
         raise ChannelFileError(f"{path}: NaN/inf among the valid paths (n_paths)")
+    for key in ("p_rx_W", "p_bs_W"):
+        if not np.all(np.isfinite(np.asarray(data[key], float))):
+            raise ChannelFileError(f"{path}: NaN/inf in {key} (the receiver track / BS positions must be finite)")
     delays = np.where(valid, delays, delays[:, :, :1])
     gains = np.where(valid, gains, 0.0)
     if np.any(delays < delays[:, :, :1] - 1e-15):

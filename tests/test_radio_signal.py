@@ -181,6 +181,12 @@ def test_quadriga_reader_errors(tmp_path, quadriga_file):
     (tmp_path / "junk.npz").write_text("not a zip")
     with pytest.raises(ChannelFileError, match="not a readable"):
         load_quadriga(tmp_path / "junk.npz")
+    track = dict(np.load(quadriga_file("V1_01_easy", "mmmagic")))
+    track["p_rx_W"] = track["p_rx_W"].copy()
+    track["p_rx_W"][7, 1] = np.nan  # slipped past the wrong-sequence check before
+    np.savez(tmp_path / "nan_track.npz", **track)
+    with pytest.raises(ChannelFileError, match="NaN/inf in p_rx_W"):
+        load_quadriga(tmp_path / "nan_track.npz")
 
 
 # --- our channel generator --------------------------------------------------------------------------------------

@@ -318,3 +318,12 @@ def test_sweep_over_deployments_reports_rows_grouped_by_deployment(tmp_path):
     assert factory.paper is None and factory.bs == 4  # no paper number for another site
     report = (out / "report.md").read_text()
     assert "## factory: sim IMU, quantized" in report
+
+
+def test_a_relative_folder_is_named_by_the_folder_it_is(tmp_path, monkeypatch):
+    from toa5g.sweep import sequence_name
+
+    (tmp_path / "V9_99_odd").mkdir()
+    monkeypatch.chdir(tmp_path / "V9_99_odd")
+    assert sequence_name(".") == "V9_99_odd" and sequence_name("./") == "V9_99_odd"
+    assert RunSpec(sequence=".", imu="real").run_id == RunSpec(sequence=str(tmp_path / "V9_99_odd"), imu="real").run_id

@@ -55,8 +55,8 @@ def ground_truth_override(folder: Path) -> str | None:
 
 
 def sequence_name(sequence: str) -> str:
-    """``builtin:NAME`` as it is, a folder by its name (``V1_01_easy``)."""
-    return sequence if sequence.startswith("builtin:") else Path(sequence).name
+    """``builtin:NAME`` as it is, a folder by its name (``V1_01_easy``; ``.`` by the name of the folder it is)."""
+    return sequence if sequence.startswith("builtin:") else Path(os.path.abspath(os.path.expanduser(sequence))).name
 
 
 @dataclass(frozen=True, kw_only=True)
