@@ -21,7 +21,7 @@ from toa5g.radio import Deployment, RangeMeasurement, get_deployment
 from ._control import GeometricGains
 from ._dynamics import DynamicsConfig
 from ._gym import ToA5GHoverEnv, ToA5GTrackEnv
-from ._replay import deployment_summary, link_summary
+from ._replay import _shorthand_properties, deployment_summary, link_summary
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -57,6 +57,9 @@ class HoverConfig:
     def __post_init__(self, scenario, bs, radio, detector) -> None:
         site = get_deployment(self.deployment).with_radio(scenario=scenario, bs=bs, model=radio, detector=detector)
         object.__setattr__(self, "deployment", site)
+
+
+_shorthand_properties(HoverConfig, ("scenario", "bs", "radio", "detector"))
 
 
 @dataclass(frozen=True, kw_only=True)

@@ -164,6 +164,7 @@ class ToA5GHoverEnv(gym.Env):
             self._range_model = RangeModel(kind=setup.model, rate_hz=setup.rate_hz)
         self._scenario = scenario
         self._line_of_sight = SceneLineOfSight(self._dyn.model, self.deployment) if self.deployment.obstacles else None
+        self._dyn.show_base_stations(self.deployment.p_WA)  # markers in renders
         room = self.deployment.room
         self._room = (*room.min, *room.max)
         options = dict(estimator_options or {})
@@ -182,6 +183,14 @@ class ToA5GHoverEnv(gym.Env):
         self.control_hz, self.episode_s = float(control_hz), float(episode_s)
         self.target = np.array(target, dtype=float)
         self.target.flags.writeable = False  # reference() hands it out at every step
+        site = self.deployment
+        if self.target.shape != (3,) or not site.room.contains(self.target)[0]:
+            raise ValueError(f"target {target!r} must be 3 numbers inside the flight volume of deployment {site.name} "
+                             f"({list(site.room.min)} .. {list(site.room.max)} m)")
+        for ob in site.obstacles:
+            if ob.contains(self.target)[0]:
+                raise ValueError(f"target {target!r} is inside obstacle {ob.name or ob.kind} of deployment "
+                                 f"{site.name}; pick a point in free space")
         self.start_offset_m = np.broadcast_to(np.asarray(start_offset_m, float), (3,)).copy()
         if not np.all(self.start_offset_m >= 0):
             raise ValueError(f"start_offset_m must be >= 0 m (one number or x, y, z), got {start_offset_m!r}")
@@ -235,10 +244,15 @@ class ToA5GHoverEnv(gym.Env):
         if self.radio == "signal":
             epochs = np.arange(self.episode_s * self._range_model.rate_hz + 1) / self._range_model.rate_hz
             nlos = self._line_of_sight is not None
-            self._ranges = GroupedSignalSampler(self.layout, [
-                (rows, SignalSampler(BsLayout(p_WA=self.layout.p_WA[rows]), self._signal_radios[name],
-                                     self._channel_models[name], p0, radio_rng, epochs, nlos=nlos))
-                for name, rows in self._groups])
+            if len(self._groups) == 1:  # one scenario (as a rule): one sampler over the whole layout
+                name = self._groups[0][0]
+                self._ranges = SignalSampler(self.layout, self._signal_radios[name], self._channel_models[name], p0,
+                                             radio_rng, epochs, nlos=nlos)
+            else:
+                self._ranges = GroupedSignalSampler(self.layout, [
+                    (rows, SignalSampler(BsLayout(p_WA=self.layout.p_WA[rows]), self._signal_radios[name],
+                                         self._channel_models[name], p0, radio_rng, epochs, nlos=nlos))
+                    for name, rows in self._groups])
         else:
             self._ranges = RangeSampler(self.layout, self.deployment.scenarios, self._range_model, radio_rng,
                                         self.deployment.nlos if self._line_of_sight is not None else None)
@@ -284,14 +298,15 @@ class ToA5GHoverEnv(gym.Env):
                     zs = self._ranges.measure(dyn.t, p_now)
                 else:
                     zs = self._ranges.measure(dyn.t, p_now, self._line_of_sight.loss_db(p_now))
-                true_m += np.linalg.norm(p_now - self.layout.p_WA, axis=1).tolist()
+                distances = np.linalg.norm(p_now - self.layout.p_WA, axis=1).tolist()
+                true_m += distances
                 for z in zs:
                     rejected = getattr(self._estimator, "n_rejected", 0)
                     process(z)
                     if recorder is not None:
-                        recorder.ranges.append((z.t, z.bs_id, z.range, z.sigma, float(
-                            np.linalg.norm(p_now - z.p_WA)), getattr(self._estimator, "n_rejected", 0) > rejected,
-                            z.los is not False))
+                        recorder.ranges.append((z.t, z.bs_id, z.range, z.sigma, distances[z.bs_id],
+                                                getattr(self._estimator, "n_rejected", 0) > rejected,
+                                                z.los is not False))
                 measured += zs
             t_imu, ideal = dyn.advance(thrusts, self._steps_per_imu, self._dyn_rng)  # thrusts are in range
             self._step += self._steps_per_imu
@@ -478,6 +493,7 @@ class ToA5GTrackEnv(ToA5GHoverEnv):
 
         self.motion, *_ = load_motion(ReplayConfig(sequence=reference, ground_truth=ground_truth))
         length = self.motion.t_end - self.motion.t_start
+        kwargs["target"] = tuple(self.motion.evaluate(np.array([self.motion.t_start])).p_WB[0])  # (not flown to)
         super().__init__(episode_s=length if episode_s is None else min(episode_s, length), **kwargs)
         self.reference_name = reference
         # the reference on the control grid, evaluated once (the controller and the reward read it per step)

@@ -50,7 +50,7 @@ class QuadrotorPhysics:
         mujoco.mj_resetDataKeyframe(self.model, self.data, self.model.key(keyframe).id)
         mujoco.mj_forward(self.model, self.data)
 
-    def place_base_stations(self, p_WA: np.ndarray) -> None:
+    def show_base_stations(self, p_WA: np.ndarray) -> None:
         """Show markers at the BS positions (W) [m]; unused markers are hidden."""
         p_WA = np.asarray(p_WA, float).reshape(-1, 3)
         if len(p_WA) > len(self._bs_sites):

@@ -57,6 +57,7 @@ from toa5g.estimators._eskf import prior_covariance, process_noise_diagonal
 from toa5g.estimators._kernels import eskf_propagate_covariance
 from toa5g.radio import (
     DEPLOYMENT_SUFFIXES,
+    MAX_BS,
     SPEED_OF_LIGHT,
     BaseStation,
     Deployment,
@@ -516,12 +517,11 @@ def deployment_bound(deployment: Deployment | str, sequence: str | PlacementFlig
     ``sequence`` (or a ``PlacementFlight``), each BS with its own scenario's sigma and NLOS links as in
     ``place_base_stations``."""
     deployment = get_deployment(deployment)
-    n = len(deployment.bs) if n is None else n
-    if not 1 <= n <= len(deployment.bs):
-        raise ValueError(f"deployment {deployment.name}: has {len(deployment.bs)} base stations, asked for {n}")
+    if n is not None:
+        deployment = deployment.first(n)
     flight = _flight_for(sequence, ground_truth, duration_s, rate_hz, deployment.radio.rate_hz)
-    p_WA = deployment.p_WA[:n]
-    los = np.array([los_range_sigma_m(deployment, s) for s in deployment.scenarios[:n]])
+    p_WA = deployment.p_WA
+    los = np.array([los_range_sigma_m(deployment, s) for s in deployment.scenarios])
     sigma, _ = _link_sigmas(deployment, flight, p_WA, los, nlos_sigma_m)
     return _bound(flight, p_WA, sigma, config)
 
@@ -566,8 +566,8 @@ def place_base_stations(deployment: Deployment | str,
     deployment = get_deployment(deployment)
     if isinstance(n_bs, bool) or not isinstance(n_bs, int | np.integer) or n_bs < 1:
         raise ValueError(f"n_bs must be an integer >= 1, got {n_bs!r}")
-    if n_bs > 64:
-        raise ValueError(f"n_bs={n_bs}: a deployment holds at most 64 base stations")
+    if n_bs > MAX_BS:
+        raise ValueError(f"n_bs={n_bs}: a deployment holds at most {MAX_BS} base stations")
     n_min = min(3, n_bs) if n_min is None else n_min
     if not 1 <= n_min <= n_bs:
         raise ValueError(f"n_min must be in 1..n_bs={n_bs}, got {n_min!r}")
@@ -641,9 +641,9 @@ def _score(reduced: _ReducedBound, info: np.ndarray, sets: np.ndarray) -> np.nda
 
 
 def _search(reduced: _ReducedBound, info: np.ndarray, n_bs: int, n_min: int, swap: bool, beam_width: int,
-            refine: int, max_swaps: int, exhaustive_sets: int) -> list[tuple[int, tuple[int, ...], float]]:
+            refine: int, max_swaps: int, exhaustive_sets: int) -> list[tuple[int, tuple[int, ...], float, bool]]:
     """Greedy forward selection over a beam of sets, with swap passes (or every set, where there are at most
-    ``exhaustive_sets``): [(n, chosen indices, bound)] for n_min..n_bs."""
+    ``exhaustive_sets``): [(n, chosen indices, bound, exhaustive)] for n_min..n_bs."""
     n_cand = info.shape[1]
     beam: list[tuple[tuple[int, ...], float]] = [((), math.inf)]
     found = []

@@ -34,10 +34,9 @@ from typing import Any
 import numpy as np
 
 from toa5g.estimators import quat_conj, quat_log, quat_mul, rot_to_quat
-from toa5g.radio import atomic_output
+from toa5g.radio import atomic_output, get_deployment
 
 TIMELINE = "time"
-ROOM_HALF_SIZE_M = (4.0, 4.2, 2.0)  # the scene's Vicon-room volume, centred at (0, 0, 2)
 COLORS = {"truth": (40, 200, 80), "eskf": (30, 120, 255), "eskf-paper": (120, 80, 220), "graph": (255, 140, 0),
           "ekf": (0, 190, 200), "multilat": (200, 60, 160), "imu": (150, 150, 150), "smoothed": (255, 215, 0)}
 _FALLBACK = ((220, 60, 60), (60, 60, 220), (160, 110, 40), (90, 170, 90))
@@ -189,12 +188,10 @@ def _xyzw(q_wxyz: np.ndarray) -> np.ndarray:
 
 def _scene(rec, rr, log: RunLog) -> None:
     rec.log("world", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
-    if log.deployment is None:
-        center, half = np.array([0.0, 0.0, ROOM_HALF_SIZE_M[2]]), np.array(ROOM_HALF_SIZE_M)
-        labels = [f"BS{k + 1}" for k in range(len(log.bs_p))]
-    else:
-        center, half = log.deployment.room.center, log.deployment.room.half_size
-        labels = [b.id for b in log.deployment.bs][:len(log.bs_p)]
+    room = (log.deployment or get_deployment("paper")).room  # without one: the paper's Vicon room
+    center, half = room.center, room.half_size
+    labels = [f"BS{k + 1}" for k in range(len(log.bs_p))] if log.deployment is None else [
+        b.id for b in log.deployment.bs][:len(log.bs_p)]
     rec.log("world/room", rr.Boxes3D(centers=[center], half_sizes=[half], colors=[(160, 160, 160)],
                                      labels=["flight volume"]), static=True)
     floor = (center[0], center[1], center[2] - half[2] - 0.005)

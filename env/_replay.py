@@ -48,6 +48,7 @@ from toa5g.radio import (
     SignalRadio,
     Snr,
     epoch_times,
+    flag_los,
     get_deployment,
     get_scenario,
     load_quadriga,
@@ -139,6 +140,20 @@ class ReplayConfig:
     def label(self) -> dict[str, Any]:
         """The fields with the deployment as ``name#hash``: names a run in recordings."""
         return {**self.to_dict(), "deployment": f"{self.deployment.name}#{self.deployment.content_hash}"}
+
+
+def _shorthand_properties(cls: type, names: tuple[str, ...]) -> None:
+    """Read-only properties for a config's shorthand InitVars, derived from its deployment (``config.bs`` is the
+    number of BS it runs with, not the None the InitVar defaults to)."""
+    getters = {"scenario": lambda d: d.scenario, "bs": lambda d: len(d.bs), "radio": lambda d: d.radio.model,
+               "detector": lambda d: d.radio.detector, "snr_db": lambda d: d.radio.snr_db,
+               "rate_hz": lambda d: d.radio.rate_hz}
+    for name in names:
+        setattr(cls, name, property(lambda self, get=getters[name]: get(self.deployment),
+                                    doc=f"The deployment's {name} (a shorthand when constructing)."))
+
+
+_shorthand_properties(ReplayConfig, ("scenario", "bs", "radio", "detector", "snr_db", "rate_hz"))
 
 
 @dataclass
@@ -425,29 +440,30 @@ def simulate_replay_ranges(config: ReplayConfig, motion: Motion, t_start: float,
     """The run's ranges (time, then BS order), the sigma estimators are told, and the line-of-sight test's wall
     time [s] (ray casting in the deployment's MuJoCo scene; 0 for a site without obstacles)."""
     deployment = config.deployment
-    layout, radio, scenario = deployment.layout, deployment.radio, get_scenario(deployment.scenario)
+    layout, radio = deployment.layout, deployment.radio
+    scenario = get_scenario(deployment.scenarios[0])  # the sigma handed on is BS 1's (per BS in each range)
     caster = line_of_sight(deployment)
     t_toa = epoch_times(t_start, t_end, radio.rate_hz)
+    p_toa = motion.evaluate(t_toa).p_WB
     loss, los_s = None, 0.0
     if caster is not None and (radio.model != "signal" or config.channel == "model"):  # (stored: on its own track)
         start = time.perf_counter()
-        loss = caster.loss_db(motion.evaluate(t_toa).p_WB)
+        loss = caster.loss_db(p_toa)
         los_s = time.perf_counter() - start
     if radio.model != "signal":
         model = RangeModel(kind=radio.model, rate_hz=radio.rate_hz)
-        ranges = simulate_ranges(t_toa, motion.evaluate(t_toa).p_WB, layout, deployment.scenarios, model, rng, loss,
-                                 deployment.nlos)
+        ranges = simulate_ranges(t_toa, p_toa, layout, deployment.scenarios, model, rng, loss, deployment.nlos)
         return ranges, model.sigma_m(scenario), los_s
     snr = Snr(mode="link_budget") if radio.snr_db is None else Snr(snr_db=radio.snr_db)
     signal = SignalRadio(scenario=scenario, detector=radio.detector, snr=snr)
     if config.channel == "model":  # the BS of each scenario among them (one, as a rule) through its own chain
-        p_WU, parts = motion.evaluate(t_toa).p_WB, []
+        parts = []
         for name, rows in scenario_groups(deployment.scenarios):
             sub = BsLayout(p_WA=layout.p_WA[rows])
             group_loss = None if loss is None else loss[:, rows]
-            channels = ChannelModel(scenario=name).generate(t_toa, p_WU, sub.p_WA, rng, group_loss)
+            channels = ChannelModel(scenario=name).generate(t_toa, p_toa, sub.p_WA, rng, group_loss)
             chain = SignalRadio(scenario=name, detector=radio.detector, snr=snr)
-            parts.append((rows, _flag_los(chain.simulate(channels, rng).measurements(sub), group_loss)))
+            parts.append((rows, flag_los(chain.simulate(channels, rng).measurements(sub), group_loss)))
         return merge_links(parts, layout.p_WA), signal.range_sigma_m, los_s
     channels = stored_channels_for(config.channel, scenario.channel_model, motion, t_start, t_end, len(layout),
                                    t0_ns)
@@ -461,15 +477,7 @@ def simulate_replay_ranges(config: ReplayConfig, motion: Motion, t_start: float,
         los_s = time.perf_counter() - start
         channels = attenuate_direct_path(channels, loss)
     layout = BsLayout(p_WA=channels.p_bs_W, names=layout.names)
-    return _flag_los(signal.simulate(channels, rng).measurements(layout), loss), signal.range_sigma_m, los_s
-
-
-def _flag_los(ranges: list[RangeMeasurement], loss: np.ndarray | None) -> list[RangeMeasurement]:
-    """Ranges (time, then BS order) with the line-of-sight flag of their link's loss (N, K); as they are without."""
-    if loss is None:
-        return ranges
-    k = loss.shape[1]
-    return [dataclasses.replace(z, los=bool(loss[i // k, z.bs_id] == 0)) for i, z in enumerate(ranges)]
+    return flag_los(signal.simulate(channels, rng).measurements(layout), loss), signal.range_sigma_m, los_s
 
 
 def attenuate_direct_path(channels: MultipathChannels, loss_db: np.ndarray) -> MultipathChannels:

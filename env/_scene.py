@@ -59,22 +59,25 @@ class SceneLineOfSight:
     """Penetration loss of every UE → BS link by ray casting in a scene built by ``scene_model``.
 
     ``loss_db(p_WU)`` takes (3,) or (N, 3) UE positions and returns (K,) or (N, K) losses [dB] (0: line of sight,
-    inf: through an opaque obstacle). A segment that passes through several obstacles pays each one's loss once.
+    inf: through an opaque obstacle). Each link is first cast once against the obstacle geoms of the scene
+    (``mj_ray`` with a geom-group mask, so the vehicle's own geoms never block its links): no hit before the BS is a
+    clear link. A blocked one is then cast against each obstacle geom on its own (``mju_rayGeom`` at the geom's
+    pose), so a link through touching or overlapping obstacles pays each one's loss once. A ray that starts inside
+    a geom meets its exit face, so a UE inside an obstacle counts it too: the answer of ``Deployment.loss_db``,
+    which a test holds equal to this one.
     """
 
     def __init__(self, model: mujoco.MjModel, deployment: Deployment) -> None:
         self.model, self.deployment = model, deployment
-        self.data = mujoco.MjData(model)
-        mujoco.mj_kinematics(model, self.data)  # static bodies: their geom poses are all a ray needs
+        self.data = data = mujoco.MjData(model)
+        mujoco.mj_kinematics(model, data)  # static bodies: their geom poses are all a ray needs
         self.p_WA = np.array(deployment.p_WA, float)
-        n_body = model.nbody
-        self._loss = np.zeros(n_body)
+        self._geoms = []  # (pos, mat, size, type, loss) of each obstacle geom
         for i, ob in enumerate(deployment.obstacles):
-            self._loss[model.body(f"{OBSTACLE_PREFIX}{i}").id] = ob.penetration_loss_db
-        self._bodies = model.geom_bodyid
-        self._geom = np.zeros(1, np.int32)
-        self.enabled = bool(deployment.obstacles)
-        self._max_hits = 2 * len(deployment.obstacles) + 2
+            g = model.geom(f"{OBSTACLE_PREFIX}{i}").id
+            self._geoms.append((data.geom_xpos[g].copy(), data.geom_xmat[g].copy(), model.geom_size[g].copy(),
+                                int(model.geom_type[g]), ob.penetration_loss_db))
+        self._hit = np.zeros(1, np.int32)
 
     def loss_db(self, p_WU: np.ndarray) -> np.ndarray:
         p = np.asarray(p_WU, float)
@@ -84,20 +87,11 @@ class SceneLineOfSight:
 
     def _epoch(self, p_WU: np.ndarray) -> np.ndarray:
         out = np.zeros(len(self.p_WA))
-        if not self.enabled:
-            return out
-        m, d, geom, ray = self.model, self.data, self._geom, mujoco.mj_ray
+        m, d, hit, first, each = self.model, self.data, self._hit, mujoco.mj_ray, mujoco.mju_rayGeom
         for k, p_WA in enumerate(self.p_WA):
-            start, exclude, seen, total = p_WU, -1, set(), 0.0
-            for _ in range(self._max_hits):
-                vec = p_WA - start
-                x = ray(m, d, start, vec, _GROUP_MASK, 1, exclude, geom)
-                if x < 0 or x >= 1.0:
-                    break
-                body = int(self._bodies[geom[0]])
-                if body not in seen:
-                    seen.add(body)
-                    total += self._loss[body]
-                start, exclude = start + x * vec, body
-            out[k] = total
+            vec = p_WA - p_WU
+            if vec @ vec < 1e-18 or not 0.0 <= first(m, d, p_WU, vec, _GROUP_MASK, 1, -1, hit) < 1.0 - 1e-9:
+                continue  # the UE at the BS, or nothing between them
+            out[k] = sum(loss for pos, mat, size, kind, loss in self._geoms
+                         if 0.0 <= each(pos, mat, size, p_WU, vec, kind) < 1.0 - 1e-9)
         return out

@@ -18,6 +18,7 @@ from ._deployment import (
     BUILTIN_DEPLOYMENTS,
     DEPLOYMENT_SUFFIXES,
     MATERIALS,
+    MAX_BS,
     BaseStation,
     Deployment,
     DeploymentError,
@@ -30,7 +31,7 @@ from ._deployment import (
 from ._errors import UnknownNameError, unknown_name
 from ._files import OutputPathError, atomic_output, check_output_path, write_text_atomic
 from ._layout import PAPER_BS_POSITIONS, BsLayout
-from ._measurement import RangeMeasurement, ToaDiagnostics
+from ._measurement import RangeMeasurement, ToaDiagnostics, flag_los
 from ._numerology import Numerology
 from ._prs import PrsConfig, gold_sequence, legal_periodicities_slots, prs_c_init, prs_occasions, qpsk
 from ._range_model import RANGE_MODELS, RangeModel, RangeSampler, epoch_times, simulate_ranges
@@ -62,6 +63,7 @@ __all__ = [
     "DEPLOYMENT_SUFFIXES",
     "DETECTORS",
     "MATERIALS",
+    "MAX_BS",
     "PAPER_BS_POSITIONS",
     "RANGE_MODELS",
     "SCENARIOS",
@@ -101,6 +103,7 @@ __all__ = [
     "crlb_range_m",
     "detect",
     "epoch_times",
+    "flag_los",
     "get_deployment",
     "get_detector",
     "get_scenario",

@@ -3,7 +3,7 @@
 A ``Deployment`` is plain data (numpy only), loaded from TOML, YAML or JSON (``Deployment.load``), written back
 (``save``) and checked on the way in: every error names the file, the key, what was expected and what came.
 Built-ins by name (``get_deployment``): ``paper`` (the paper's room and its 5 BS; ``paper:K`` = the first K) and
-``factory`` (an industrial hall with racks and pillars). ``NAME:K`` keeps the first K BS of any deployment.
+``factory`` (an industrial hall with racks and pillars). ``NAME:K`` (or ``FILE:K``) keeps the first K BS.
 
 Line of sight is geometry: ``Deployment.loss_db(p_WU)`` is the summed penetration loss of the obstacles that
 each UE–BS segment crosses (0: line of sight; inf: an opaque obstacle). The MuJoCo scene of ``toa5g.env`` answers
@@ -12,7 +12,6 @@ the same question by ray casting, and a test holds the two equal.
 
 from __future__ import annotations
 
-import difflib
 import hashlib
 import json
 import math
@@ -30,6 +29,10 @@ from ._layout import PAPER_BS_POSITIONS, BsLayout
 from ._scenario import SCENARIOS, get_scenario
 
 DEPLOYMENT_SUFFIXES = (".toml", ".yaml", ".yml", ".json")
+MAX_BS = 64
+"""The most base stations a deployment holds."""
+MAX_COORDINATE_M = 1e4
+"""The largest |coordinate| a deployment accepts [m] (a site, not a map: 10 km)."""
 OBSTACLE_KINDS = ("box", "cylinder")
 RADIO_MODELS = ("gaussian", "quantized", "signal")
 
@@ -85,7 +88,8 @@ class Obstacle:
         kind: ``box`` (axis-aligned: ``center``, ``half_size``) or ``cylinder`` (vertical axis: ``center``,
             ``radius``, ``half_height``).
         penetration_loss_db: extra loss of a direct path through it [dB]; inf: opaque (the direct path is gone).
-        material: where the loss came from, if from TR 38.901 Table 7.4.3-1 (``concrete``, ``wood``, ...).
+        material: where the loss comes from, if from TR 38.901 Table 7.4.3-1 (``concrete``, ``wood``, ...): it sets
+            ``penetration_loss_db`` at the deployment's carrier (a loss given beside it is replaced).
         name: a label for renders and recordings.
     """
 
@@ -98,12 +102,13 @@ class Obstacle:
     material: str | None = None
     name: str = ""
 
-    def contains(self, p: np.ndarray) -> np.ndarray:
-        """(N,) bool: the points (N, 3) lie inside (or on) the obstacle."""
+    def contains(self, p: np.ndarray, strict: bool = False) -> np.ndarray:
+        """(N,) bool: the points (N, 3) lie inside the obstacle (on its surface too unless ``strict``)."""
         d = np.atleast_2d(p) - np.array(self.center)
+        inside = np.less if strict else np.less_equal
         if self.kind == "box":
-            return np.all(np.abs(d) <= np.array(self.half_size), axis=1)
-        return (d[:, 0] ** 2 + d[:, 1] ** 2 <= self.radius ** 2) & (np.abs(d[:, 2]) <= self.half_height)
+            return np.all(inside(np.abs(d), np.array(self.half_size)), axis=1)
+        return inside(d[:, 0] ** 2 + d[:, 1] ** 2, self.radius ** 2) & inside(np.abs(d[:, 2]), self.half_height)
 
     def crossed(self, a: np.ndarray, b: np.ndarray) -> np.ndarray:
         """(...) bool: the segments a → b (both (..., 3)) pass through the obstacle's interior."""
@@ -313,7 +318,11 @@ class Deployment:
         if changes.get("snr_db") == "link_budget":
             changes["snr_db"] = None
         if changes:
-            out = replace(out, radio=replace(out.radio, **changes))
+            try:
+                out = replace(out, radio=replace(out.radio, **changes))
+            except DeploymentError as exc:  # the value came from a flag or keyword, not from the file
+                given = ", ".join(f"{k}={v!r}" for k, v in changes.items())
+                raise DeploymentError(f"{exc} (given as an override: {given})") from None
         return out
 
     def loss_db(self, p_WU: np.ndarray, p_WA: np.ndarray | None = None) -> np.ndarray:
@@ -334,6 +343,8 @@ class Deployment:
 
 
 # -- validation ----------------------------------------------------------------------------------
+_NLOS_RANGES = {"lg_delay_mu": (-12.0, -5.0, ""), "lg_delay_sigma": (0.0, 2.0, ""),
+                "decorrelation_m": (0.0, MAX_COORDINATE_M, " m")}
 _TOP_KEYS = ("name", "scenario", "room", "bs", "obstacle", "obstacles", "radio", "nlos")
 _BS_KEYS = ("id", "position", "scenario")
 _OBSTACLE_KEYS = ("kind", "center", "half_size", "radius", "half_height", "penetration_loss_db", "material", "name")
@@ -357,9 +368,14 @@ def _fail(source: str, key: str, expected: str, got: Any) -> DeploymentError:
 def _unknown_keys(source: str, where: str, data: Mapping[str, Any], valid: tuple[str, ...]) -> None:
     for key in data:
         if key not in valid:
-            close = difflib.get_close_matches(str(key), valid, n=1, cutoff=0.5)
-            hint = f"; did you mean {close[0]!r}?" if close else ""
-            raise DeploymentError(f"{source}: unknown key {where}{key!r}; valid: {', '.join(valid)}{hint}")
+            raise unknown_name(f"key in {source}: {where}", str(key), valid)
+
+
+def _name(source: str, key: str, value: Any, kind: str, valid) -> str:
+    """``value`` if it is one of the names ``valid``, else an error naming the file and key (with a did-you-mean)."""
+    if not isinstance(value, str) or value not in valid:
+        raise unknown_name(f"{kind} in {source}: {key}:", str(value), valid)
+    return value
 
 
 def _table(source: str, key: str, value: Any) -> Mapping[str, Any]:
@@ -378,8 +394,8 @@ def _number(source: str, key: str, value: Any, low: float = -math.inf, low_open:
 
 def _vec3(source: str, key: str, value: Any, positive: bool = False) -> tuple[float, float, float]:
     if not isinstance(value, list | tuple) or len(value) != 3 or any(
-            isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v) for v in value):
-        raise _fail(source, key, "3 finite numbers [m]", value)
+            isinstance(v, bool) or not isinstance(v, int | float) or not abs(v) <= MAX_COORDINATE_M for v in value):
+        raise _fail(source, key, f"3 finite numbers within ±{MAX_COORDINATE_M:g} [m]", value)
     if positive and min(value) <= 0:
         raise _fail(source, key, "3 numbers > 0 [m]", value)
     return (float(value[0]), float(value[1]), float(value[2]))
@@ -425,11 +441,7 @@ def _check(data: Mapping[str, Any], source: str) -> _Checked:
         where = f"obstacle[{i}]"
         ob = _table(source, where, raw)
         _unknown_keys(source, f"{where}.", ob, _OBSTACLE_KEYS)
-        kind = ob.get("kind")
-        if kind not in OBSTACLE_KINDS:
-            close = difflib.get_close_matches(str(kind), OBSTACLE_KINDS, n=1)
-            raise DeploymentError(f"{source}: {where}.kind: expected one of {', '.join(OBSTACLE_KINDS)}, got "
-                                  f"{kind!r}" + (f"; did you mean {close[0]!r}?" if close else ""))
+        kind = _name(source, f"{where}.kind", ob.get("kind"), "obstacle kind", OBSTACLE_KINDS)
         if "center" not in ob:
             raise DeploymentError(f"{source}: {where}: missing key 'center' (3 numbers [m])")
         center = _vec3(source, f"{where}.center", ob["center"])
@@ -451,14 +463,13 @@ def _check(data: Mapping[str, Any], source: str) -> _Checked:
         material = ob.get("material")
         loss = ob.get("penetration_loss_db")
         if material is not None:
-            if material not in MATERIALS:
-                raise unknown_name(f"material in {source}: {where}.material:", str(material), MATERIALS)
+            _name(source, f"{where}.material", material, "material", MATERIALS)
             if loss is not None:
                 raise DeploymentError(f"{source}: {where}: give penetration_loss_db or material, not both")
             a, b = MATERIALS[material]
             loss = a + b * get_scenario(scenario).carrier_hz / 1e9
         elif loss is None:
-            loss = 20.0
+            loss = Obstacle.penetration_loss_db
         if loss == "opaque":
             loss = math.inf
         elif not (isinstance(loss, int | float) and not isinstance(loss, bool) and (math.isinf(loss) or
@@ -475,8 +486,8 @@ def _check(data: Mapping[str, Any], source: str) -> _Checked:
     bs_raw = data.get("bs")
     if bs_raw is None:
         raise DeploymentError(f"{source}: missing key 'bs' (a list of [[bs]] tables with id and position)")
-    if not isinstance(bs_raw, list) or not 1 <= len(bs_raw) <= 64:
-        raise _fail(source, "bs", "a list of 1 to 64 base-station tables ([[bs]])", bs_raw)
+    if not isinstance(bs_raw, list) or not 1 <= len(bs_raw) <= MAX_BS:
+        raise _fail(source, "bs", f"a list of 1 to {MAX_BS} base-station tables ([[bs]])", bs_raw)
     stations, ids = [], set()
     for i, raw in enumerate(bs_raw):
         where = f"bs[{i}]"
@@ -494,32 +505,33 @@ def _check(data: Mapping[str, Any], source: str) -> _Checked:
         ids.add(bs_id)
         own = None if b.get("scenario") is None else _scenario(source, f"{where}.scenario", b["scenario"])
         for j, ob in enumerate(obstacles):
-            if ob.contains(np.array(position))[0]:
+            if ob.contains(np.array(position), strict=True)[0]:  # on its face (mounted there) is fine
                 raise DeploymentError(f"{source}: {where} ({bs_id!r}) at {list(position)} is inside obstacle[{j}] "
                                       f"({ob.kind} at {list(ob.center)}); move the BS or the obstacle")
         stations.append(BaseStation(id=bs_id, position=position, scenario=own))
 
     radio_d = _table(source, "radio", data.get("radio", {}))
     _unknown_keys(source, "radio.", radio_d, ("model", "detector", "snr_db", "rate_hz"))
-    model = radio_d.get("model", "quantized")
-    if model not in RADIO_MODELS:
-        raise unknown_name(f"radio model in {source}: radio.model:", str(model), RADIO_MODELS)
-    detector = radio_d.get("detector", "paper")
-    if detector not in DETECTORS:
-        raise unknown_name(f"detector in {source}: radio.detector:", str(detector), DETECTORS)
-    snr = radio_d.get("snr_db", 10.0)
-    snr = None if snr in (None, "link_budget") else _number(source, "radio.snr_db", snr)
-    rate = _number(source, "radio.rate_hz", radio_d.get("rate_hz", 5.0), 0.0, low_open=True)
-    if rate > 1000:
-        raise _fail(source, "radio.rate_hz", "a rate in (0, 1000] Hz", rate)
+    model = _name(source, "radio.model", radio_d.get("model", RadioSetup.model), "radio model", RADIO_MODELS)
+    detector = _name(source, "radio.detector", radio_d.get("detector", RadioSetup.detector), "detector", DETECTORS)
+    snr = radio_d.get("snr_db", RadioSetup.snr_db)
+    snr = None if snr is None or snr == "link_budget" else _number(source, "radio.snr_db", snr)
+    rate = _number(source, "radio.rate_hz", radio_d.get("rate_hz", RadioSetup.rate_hz))
+    if not 0.01 <= rate <= 1000:
+        raise _fail(source, "radio.rate_hz", "a rate in [0.01, 1000] Hz", rate)
     radio = RadioSetup(model=model, detector=detector, snr_db=snr, rate_hz=rate)
 
     nlos_d = _table(source, "nlos", data.get("nlos", {}))
     _unknown_keys(source, "nlos.", nlos_d, ("lg_delay_mu", "lg_delay_sigma", "decorrelation_m"))
-    nlos = NlosModel(lg_delay_mu=_number(source, "nlos.lg_delay_mu", nlos_d.get("lg_delay_mu", -7.5)),
-                     lg_delay_sigma=_number(source, "nlos.lg_delay_sigma", nlos_d.get("lg_delay_sigma", 0.4), 0.0),
-                     decorrelation_m=_number(source, "nlos.decorrelation_m", nlos_d.get("decorrelation_m", 6.0),
-                                             0.0, low_open=True))
+    values = {}
+    for key, (lo, hi, unit) in _NLOS_RANGES.items():  # physical ranges: 1 ps to 10 µs excess, up to 2 decades spread
+        value = _number(source, f"nlos.{key}", nlos_d.get(key, getattr(NlosModel, key)))
+        if not lo <= value <= hi:
+            raise _fail(source, f"nlos.{key}", f"a number in [{lo:g}, {hi:g}]{unit}", value)
+        values[key] = value
+    if values["decorrelation_m"] == 0:
+        raise _fail(source, "nlos.decorrelation_m", "a distance > 0 [m]", 0)
+    nlos = NlosModel(**values)
     return _Checked(name, room, tuple(stations), tuple(obstacles), scenario, radio, nlos)
 
 
@@ -581,6 +593,9 @@ def get_deployment(spec: str | os.PathLike | Deployment) -> Deployment:
     if isinstance(spec, Deployment):
         return spec
     text = os.fspath(spec)
+    head, colon, tail = text.rpartition(":")
+    if colon and tail.isdigit() and Path(head).suffix.lower() in DEPLOYMENT_SUFFIXES:  # lab.toml:3
+        return Deployment.load(head).first(int(tail))
     if Path(text).suffix.lower() in DEPLOYMENT_SUFFIXES or os.sep in text:
         return Deployment.load(text)
     name, sep, count = text.partition(":")
@@ -591,10 +606,6 @@ def get_deployment(spec: str | os.PathLike | Deployment) -> Deployment:
     deployment = BUILTIN_DEPLOYMENTS[name]()
     if not sep:
         return deployment if name != "paper" else deployment.first(len(deployment.bs))
-    try:
-        k = int(count)
-    except ValueError:
-        raise DeploymentError(f"deployment {text!r}: expected NAME:K with K a number of base stations") from None
-    if name == "paper" and not 2 <= k <= 5:
-        raise DeploymentError(f"deployment {text!r}: the paper's layout has 2..5 BS, got {k}")
-    return deployment.first(k)
+    if not count.isdigit():
+        raise DeploymentError(f"deployment {text!r}: expected NAME:K with K a number of base stations")
+    return deployment.with_radio(bs=int(count))

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -21,6 +21,16 @@ class ToaDiagnostics:
     peak_index: int
     first_to_max: float
     snr_db: float
+
+
+def flag_los(ranges: list, loss_db) -> list:
+    """``ranges`` (time, then BS order; every BS at each epoch) with the line-of-sight flag of their link's
+    penetration loss ``loss_db`` (epochs, K) [dB] (0: line of sight); the ranges as they are for None."""
+    if loss_db is None:
+        return ranges
+    loss = np.asarray(loss_db, float).reshape(-1, np.shape(loss_db)[-1])
+    k = loss.shape[1]
+    return [replace(z, los=bool(loss[i // k, z.bs_id] == 0)) for i, z in enumerate(ranges)]
 
 
 @dataclass(frozen=True, slots=True)

@@ -177,13 +177,12 @@ class RangeSampler:
     def __init__(self, layout: BsLayout, scenario: ScenarioSpec, model: RangeModel,
                  rng: np.random.Generator, nlos: NlosModel | None = None) -> None:
         scenarios = _per_bs(scenario, len(layout))
-        self.layout, self.scenario, self.model, self._rng = layout, scenarios[0], model, rng
+        self.layout, self.model, self._rng = layout, model, rng
         self._steps = np.array([s.sample_spacing_m for s in scenarios])
         self._q_sigma = np.array([s.quantization_sigma_m for s in scenarios])
         # drawn for both kinds (the gaussian model ignores it), so that a seed gives the same ranges as it always did
         self._phase = rng.uniform(0.0, self._steps, len(layout)) if model.random_grid_phase else np.zeros(len(layout))
         self._sigma = [model.sigma_m(s) for s in scenarios]
-        self.sigma_m = self._sigma[0]
         self._cell = [float(c) for c in (self._steps if model.kind == "quantized" else np.zeros(len(layout)))]
         self._excess = None if nlos is None else NlosExcess(nlos, len(layout), model.thermal_sigma_m, rng)
 

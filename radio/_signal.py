@@ -14,7 +14,7 @@ import numpy as np
 
 from ._channel import ChannelModel, MultipathChannels
 from ._layout import BsLayout
-from ._measurement import RangeMeasurement, ToaDiagnostics
+from ._measurement import RangeMeasurement, ToaDiagnostics, flag_los
 from ._numerology import Numerology
 from ._prs import PrsConfig
 from ._receiver import (
@@ -241,10 +241,7 @@ class SignalSampler:
     def measure(self, t: float, p_WU: np.ndarray, loss_db: np.ndarray | None = None) -> list[RangeMeasurement]:
         loss = None if loss_db is None else np.asarray(loss_db, float)[None, :]
         channels = self._channels.channels(np.array([float(t)]), np.asarray(p_WU, float)[None, :], loss)
-        out = simulate_toa(channels, self.radio, self._rng).measurements(self.layout)
-        if loss is None:
-            return out
-        return [replace(z, los=bool(loss[0, z.bs_id] == 0)) for z in out]
+        return flag_los(simulate_toa(channels, self.radio, self._rng).measurements(self.layout), loss)
 
 
 def scenario_groups(scenarios: Sequence[str]) -> list[tuple[str, np.ndarray]]:
@@ -267,7 +264,6 @@ class GroupedSignalSampler:
 
     def __init__(self, layout: BsLayout, parts: list[tuple[np.ndarray, SignalSampler]]) -> None:
         self.layout, self._parts = layout, parts
-        self.sigma_m = parts[0][1].sigma_m
 
     def measure(self, t: float, p_WU: np.ndarray, loss_db: np.ndarray | None = None) -> list[RangeMeasurement]:
         loss = None if loss_db is None else np.asarray(loss_db, float)

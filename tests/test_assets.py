@@ -111,8 +111,8 @@ def test_mj_inverse_imu_matches_analytic_specific_force():
 
 def test_base_station_markers_are_placed_and_hidden():
     ph = QuadrotorPhysics()
-    ph.place_base_stations([[1.0, 2.0, 3.0], [4.0, 5.0, 6.0]])
+    ph.show_base_stations([[1.0, 2.0, 3.0], [4.0, 5.0, 6.0]])
     assert ph.model.site("bs_1").pos == pytest.approx([4, 5, 6])
     assert ph.model.site("bs_1").rgba[3] == 1.0 and ph.model.site("bs_2").rgba[3] == 0.0
     with pytest.raises(ValueError, match="8 BS markers"):
-        ph.place_base_stations(np.zeros((9, 3)))
+        ph.show_base_stations(np.zeros((9, 3)))

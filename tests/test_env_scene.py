@@ -5,6 +5,8 @@ from __future__ import annotations
 import json
 import subprocess
 import sys
+import tempfile
+from pathlib import Path
 
 import mujoco
 import numpy as np
@@ -36,14 +38,29 @@ def lab() -> Deployment:
     return Deployment.from_dict(LAB, "lab")
 
 
-@pytest.mark.parametrize("name", ["lab", "factory"])
+TOUCHING = {"name": "touching", "room": {"min": [-4, -4, 0], "max": [4, 4, 3]},
+            "bs": [{"id": "a", "position": [0, 3.5, 1.5]}, {"id": "b", "position": [3.7, 0.2, 1.0]},
+                   {"id": "c", "position": [-3.6, -3.0, 2.5]}],
+            "obstacle": [*({"kind": "box", "center": [x, 0, 1.5], "half_size": [0.5, 0.5, 1.5],
+                            "penetration_loss_db": 10} for x in (-1, 0, 1)),  # three boxes face to face
+                         {"kind": "box", "center": [0, 2, 1.5], "half_size": [1, 0.5, 1.5], "penetration_loss_db": 7},
+                         {"kind": "box", "center": [0.5, 2, 1.5], "half_size": [1, 0.5, 1.5],
+                          "penetration_loss_db": 9},  # overlapping the one before
+                         {"kind": "cylinder", "center": [0.2, 2, 1.5], "radius": 0.3, "half_height": 1,
+                          "penetration_loss_db": 5}]}  # inside both
+
+
+@pytest.mark.parametrize("name", ["lab", "factory", "touching"])
 def test_ray_casting_in_mujoco_equals_the_numpy_segment_test(name, lab):
-    d = lab if name == "lab" else get_deployment("factory")
+    d = {"lab": lab, "touching": Deployment.from_dict(TOUCHING, "touching")}.get(name) or get_deployment("factory")
     caster = SceneLineOfSight(scene_model(d), d)
     p = np.random.default_rng(0).uniform(d.room.min, d.room.max, (600, 3))
     mj, ref = caster.loss_db(p), d.loss_db(p)
     assert np.array_equal(mj, ref)
-    assert 0.1 < np.mean(ref > 0) < 0.9 and (name == "factory" or np.isinf(ref).any())
+    assert 0.1 < np.mean(ref > 0) < 0.9 and (name != "lab" or np.isinf(ref).any())
+    if name == "touching":  # straight through the three touching boxes, and through all three overlapping shapes
+        assert caster.loss_db(np.array([-3.5, 0.2, 1.0]))[1] == 30.0
+        assert caster.loss_db(np.array([0.2, -3.0, 1.5]))[0] == 10.0 + 7 + 9 + 5
     assert np.array_equal(caster.loss_db(p[3]), ref[3])  # one epoch at a time, as the env asks
 
 
@@ -234,3 +251,20 @@ def test_estimators_never_read_the_line_of_sight_flags(name):
         initial = InitialState(t=float(imu.t[0]), p_WB=truth.p_WB[0], q_WB=truth.q_WB[0], v_WB=truth.v_WB[0])
         runs.append(run_estimator(make_estimator(name, initial), imu, truth, stream))
     assert np.array_equal(runs[0].p_WB, runs[1].p_WB) and np.array_equal(runs[0].q_WB, runs[1].q_WB)
+
+
+def test_the_hover_target_must_be_in_free_space_of_the_site(lab):
+    with pytest.raises(ValueError, match="inside obstacle"):
+        ToA5GHoverEnv(deployment=lab, target=(0.0, 3.0, 1.5))
+    with pytest.raises(ValueError, match="inside the flight volume of deployment lab"):
+        ToA5GHoverEnv(deployment=lab, target=(0.0, 0.0, 5.0))
+    far = Deployment.from_dict({**LAB, "name": "far", "room": {"min": [10, 10, 0], "max": [20, 20, 4]}, "obstacle": [],
+                                "bs": [{"id": "a", "position": [9, 9, 3]}, {"id": "b", "position": [21, 15, 3]}]})
+    from toa5g.env import ToA5GTrackEnv, builtin_motion, save_tum
+
+    k = builtin_motion("circle", 8.0).sample(100.0)
+    path = Path(tempfile.mkdtemp()) / "far.txt"
+    save_tum(path, k.t, k.p_WB + np.array([15.0, 15.0, 0.0]), k.q_WB)
+    env = ToA5GTrackEnv(reference=str(path), deployment=far, estimator="truth", episode_s=1.0)  # no hover target
+    env.reset(seed=0)
+    assert not env.step(np.zeros(4, np.float32))[2]

@@ -102,17 +102,22 @@ def test_shorthands_override_the_deployment():
      "bs\\[0\\] \\('north'\\) at \\[0.0, 3.0, 1.0\\] is inside obstacle\\[0\\]"),
     (lambda t: t.replace("position = [4.5, 0.0, 2.5]", "position = [4.5, nan, 2.5]"),
      "bs\\[1\\].position: expected 3 finite numbers"),
-    (lambda t: t.replace('kind = "box" ', 'kind = "sphere" '), "obstacle\\[0\\].kind: expected one of box, cylinder"),
-    (lambda t: t.replace('kind = "box" ', 'kind = "boxx" '), "did you mean 'box'"),
+    (lambda t: t.replace('kind = "box" ', 'kind = "sphere" '), "obstacle\\[0\\].kind: 'sphere'; valid: box, cylinder"),
+    (lambda t: t.replace('kind = "box" ', 'kind = "boxx" '), "Did you mean 'box'"),
     (lambda t: t.replace("half_size = [2.0, 0.1, 1.5]", "half_sise = [2.0, 0.1, 1.5]"),
-     "unknown key obstacle\\[0\\].'half_sise'.*did you mean 'half_size'"),
-    (lambda t: t.replace('scenario = "3gpp"', 'senario = "3gpp"'), "unknown key 'senario'.*did you mean 'scenario'"),
+     "obstacle\\[0\\]. 'half_sise'.*Did you mean 'half_size'"),
+    (lambda t: t.replace('scenario = "3gpp"', 'senario = "3gpp"'), "unknown key .*'senario'.*Did you mean 'scenario'"),
     (lambda t: t.replace('scenario = "3gpp"', 'scenario = "5g"'), "unknown scenario '5g'"),
     (lambda t: t.replace("penetration_loss_db = 20.0", "penetration_loss_db = -3"),
      "penetration_loss_db: expected a number >= 0"),
     (lambda t: t.replace('id = "east"', 'id = "north"'), "'north' is used twice"),
     (lambda t: t.replace("radius = 0.3", "radius = 0"), "obstacle\\[1\\].radius: expected a number > 0"),
-    (lambda t: t.replace("[[bs]]", "[[bs]]\n[bs.extra]\nfoo = 1", 1), "unknown key bs\\[0\\].'extra'"),
+    (lambda t: t.replace("[[bs]]", "[[bs]]\n[bs.extra]\nfoo = 1", 1), "bs\\[0\\]. 'extra'"),
+    (lambda t: t + "\n[radio]\ndetector = [\"paper\"]\n", "radio.detector: .*paper.*; valid: paper, refined"),
+    (lambda t: t.replace('material = "concrete"', 'material = {a = 1}'), "obstacle\\[1\\].material: "),
+    (lambda t: t.replace("position = [0.0, 4.5, 3.0]", "position = [0.0, 4.5e9, 3.0]"), "within ±10000"),
+    (lambda t: t + "\n[radio]\nrate_hz = 1e-320\n", "radio.rate_hz: expected a rate in \\[0.01, 1000\\] Hz"),
+    (lambda t: t + "\n[nlos]\nlg_delay_mu = 1e300\n", "nlos.lg_delay_mu: expected a number in \\[-12, -5\\]"),
     (lambda t: t + "\n[radio]\nmodel = \"quantised\"\n", "(?i)did you mean 'quantized'"),
     (lambda t: t.replace("[room]", "[room"), "not valid TOML"),
 ])
@@ -186,3 +191,12 @@ def test_the_epoch_sampler_flags_and_biases_blocked_links_only():
     err = np.array([m.range for m in z]) - np.linalg.norm(p[0] - d.p_WA, axis=1)
     assert [m.los for m in z] == (loss == 0).tolist()
     assert np.all(np.abs(err[loss == 0]) < 2.0) and np.all(err[loss > 0] > 0)
+
+
+def test_file_colon_k_shorthand_flush_mounted_bs_and_overrides_named_as_such(lab, tmp_path):
+    assert [b.id for b in get_deployment(f"{lab}:2").bs] == ["north", "east"]
+    mounted = LAB.replace("position = [0.0, 4.5, 3.0]", "position = [0.0, 3.1, 2.0]")  # on the wall's face
+    (tmp_path / "mounted.toml").write_text(mounted)
+    assert Deployment.load(tmp_path / "mounted.toml").bs[0].position == (0.0, 3.1, 2.0)
+    with pytest.raises(DeploymentError, match=r"radio.rate_hz.*given as an override: rate_hz=0"):
+        Deployment.load(lab).with_radio(rate_hz=0)

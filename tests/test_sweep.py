@@ -327,3 +327,13 @@ def test_a_relative_folder_is_named_by_the_folder_it_is(tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path / "V9_99_odd")
     assert sequence_name(".") == "V9_99_odd" and sequence_name("./") == "V9_99_odd"
     assert RunSpec(sequence=".", imu="real").run_id == RunSpec(sequence=str(tmp_path / "V9_99_odd"), imu="real").run_id
+
+
+def test_report_keeps_deployment_files_apart_by_content_even_when_called_paper():
+    from toa5g.report import deployment_label
+
+    spec = {"deployment": "/a/paper.toml"}
+    a = deployment_label(spec, {"deployment": {"name": "paper", "hash": "0123456789ab"}})
+    b = deployment_label({"deployment": "/b/paper.toml"}, {"deployment": {"name": "paper", "hash": "ba9876543210"}})
+    assert a == "paper#012345" and b == "paper#ba9876" and deployment_label({"deployment": "paper"}) == "paper"
+    assert deployment_label({}) == "paper" and deployment_label({"deployment": "factory:4"}) == "factory"

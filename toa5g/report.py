@@ -61,15 +61,19 @@ def _evaluated(estimator: str, evaluate: str, summary: dict[str, Any]) -> str:
     return want if want == "online" or summary.get("smoothed") else "online"
 
 
-def deployment_label(spec: dict[str, Any]) -> str:
-    """The deployment of a run spec as the report names it (a file by its stem); "paper" for the paper's site."""
+def deployment_label(spec: dict[str, Any], summary: dict[str, Any] | None = None) -> str:
+    """The deployment of a run as the report names it: a built-in by its name ("paper" for the paper's site), a
+    file by its deployment name and content hash (two files of one name, or a file called paper, stay apart)."""
     dep = spec.get("deployment", "paper")
-    return Path(dep).stem if Path(dep).suffix else dep.split(":")[0]
+    if not Path(dep).suffix:
+        return dep.split(":")[0]
+    site = (summary or {}).get("deployment") or {}
+    return f"{site.get('name', Path(dep).stem)}#{site.get('hash', '?')[:6]}"
 
 
-def setup_label(spec: dict[str, Any]) -> str:
+def setup_label(spec: dict[str, Any], summary: dict[str, Any] | None = None) -> str:
     """What a run shares with its row's other runs besides the grid position: deployment, IMU, radio, options."""
-    site = deployment_label(spec)
+    site = deployment_label(spec, summary)
     prefix = "" if site == "paper" else f"{site}: "
     radio = spec["radio"] + (f"/{spec['detector']}/{Path(spec['channel']).stem}" if spec["radio"] == "signal" else "")
     opts = " ".join(f"{k}={v}" for k, v in sorted(spec["options"].items()))
@@ -136,7 +140,7 @@ def build_rows(records: Iterable[dict[str, Any]], evaluate: str = "paper",
         spec, s = rec["spec"], rec["summary"]
         name = sequence_name(spec["sequence"])
         ev = _evaluated(spec["estimator"], evaluate, s)
-        key = (name, spec["scenario"], spec["estimator"], spec["bs"], setup_label(spec), ev)
+        key = (name, spec["scenario"], spec["estimator"], spec["bs"], setup_label(spec, s), ev)
         row = rows.setdefault(key, Row(*key))
         scored = s["smoothed"] if ev == "smoothed" else {k: s[k] for k in ("ate_m", "rmse_xyz_m", "rpe_t_m",
                                                                            "rpe_r_deg")}
@@ -149,7 +153,7 @@ def build_rows(records: Iterable[dict[str, Any]], evaluate: str = "paper",
         row.run_ids.append(rec["run_id"])
         row.seeds.append(spec["seed"])
         approach = PAPER_APPROACH.get(spec["estimator"])
-        if deployment_label(spec) != "paper":  # another site: the paper has no number to compare with
+        if deployment_label(spec, s) != "paper":  # another site: the paper has no number to compare with
             continue
         row.paper = paper.get((row.dataset, PAPER_SCENARIO_NAMES.get(row.scenario, ""), approach or "", row.bs))
     order = {n: i for i, n in enumerate(PAPER_NAMES)}
