@@ -99,3 +99,13 @@ def test_static_cell_limit_example(capsys):
     assert 0.1 < five["rms_horizontal_m"] < 0.35 < five["rms_vertical_m"]  # the shells are nearly vertical
     assert five["rms_m"] < three["rms_m"]
     assert "| mmmagic | 5 | 0.610 |" in capsys.readouterr().out
+
+
+def test_deployment_table_example(tmp_path, capsys):
+    rows = _load("deployment_table").main(["--pairs", "builtin:circle=lab", "--estimators", "eskf", "--seconds", "8",
+                                           "--out", str(tmp_path / "d.jsonl")])
+    lab, paper = rows
+    assert lab["deployment"] == "lab" and paper["deployment"] == "paper:5" and paper["nlos_fraction"] == 0.0
+    assert lab["nlos_fraction_per_bs"][0] == 1.0 and lab["eskf_ate_m"] > paper["eskf_ate_m"]
+    assert "| circle | lab | 20 % | 1.00 0.00 0.00 0.00 0.00 |" in capsys.readouterr().out
+    assert (tmp_path / "lab.json").is_file() and len((tmp_path / "d.jsonl").read_text().splitlines()) == 2
