@@ -2,6 +2,7 @@
 replay, the geometric controller and the closed-loop hover runner."""
 
 from ._builtin import BUILTIN_MOTIONS, FlatMotion, builtin_motion
+from ._candidates import CEILING_GRID, candidate_positions, ceiling_grid
 from ._closed_loop import HoverConfig, TrackConfig, fly_hover, fly_track, format_flights
 from ._control import GeometricController, GeometricGains
 from ._datasets import (
@@ -28,20 +29,8 @@ from ._imu import (
     hf_std,
 )
 from ._physics import QuadrotorPhysics
-from ._place import (
-    CEILING_GRID,
-    PlacementFlight,
-    PlacementResult,
-    PlacementStep,
-    candidate_positions,
-    ceiling_grid,
-    deployment_bound,
-    format_placement,
-    los_range_sigma_m,
-    nlos_range_sigma_m,
-    place_base_stations,
-    placement_flight,
-)
+from ._place import PlacementResult, PlacementStep, deployment_bound, format_placement, place_base_stations
+from ._placement_bound import PlacementFlight, los_range_sigma_m, nlos_range_sigma_m, placement_flight
 from ._recording import EpisodeRecorder, RunLog, blueprint, estimator_color, write_recording
 from ._replay import (
     IMU_MODES,

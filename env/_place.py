@@ -51,328 +51,29 @@ from typing import Any
 
 import numpy as np
 
-from toa5g.estimators import G_W, EskfConfig, position_bound, quat_to_rot
-from toa5g.estimators._eskf import P as _POS
-from toa5g.estimators._eskf import prior_covariance, process_noise_diagonal
-from toa5g.estimators._kernels import eskf_propagate_covariance
+from toa5g.estimators import EskfConfig
 from toa5g.radio import (
-    DEPLOYMENT_SUFFIXES,
     MAX_BS,
-    SPEED_OF_LIGHT,
     BaseStation,
     Deployment,
-    RangeModel,
-    Room,
-    SignalRadio,
-    epoch_times,
     get_deployment,
-    get_scenario,
     write_text_atomic,
 )
 
-CEILING_GRID = "ceiling-grid"
-"""The ``candidates`` name of the built-in candidate set (``ceiling_grid``); ``ceiling-grid:S`` sets the spacing."""
+from ._candidates import candidate_positions
+from ._placement_bound import (
+    PlacementFlight,
+    ReducedBound,
+    flight_bound,
+    link_information,
+    link_sigmas,
+    los_range_sigma_m,
+    nlos_range_sigma_m,
+    placement_flight,
+)
 
-_MIN_DISTANCE_M = 0.01  # a candidate this close to the flight at an epoch has no direction: dropped
-_BATCH = 64  # candidate sets scored together (larger batches gain little, and their products go multithreaded)
-
-
-# -- candidates ----------------------------------------------------------------------------------
-def ceiling_grid(room: Room, spacing_m: float = 2.0, below_m: float = 0.2, inset_m: float = 0.2,
-                 walls: bool = True) -> np.ndarray:
-    """The built-in candidate mounting points of a room, (M, 3) [m].
-
-    A regular grid ``below_m`` under the ceiling (z = room.max[2] − below_m) over the room's floor plan shrunk by
-    ``inset_m`` on every side, with the number of points per axis chosen so that their spacing is closest to
-    ``spacing_m`` (at least 2 per axis: the corners are always there), plus (``walls``) a ring of wall points at
-    mid-height, ``inset_m`` in front of the walls, spaced the same way along each wall. For the paper's
-    8 m × 8 m × 3.5 m room: 5 × 5 ceiling points at z = 3.3 m (1.9 m apart) and 16 wall points at z = 1.75 m,
-    41 in all.
-    """
-    if not (spacing_m > 0 and math.isfinite(spacing_m)):
-        raise ValueError(f"ceiling grid: spacing must be a finite number > 0 m, got {spacing_m!r}")
-    lo, hi = np.array(room.min, float), np.array(room.max, float)
-    lo_xy, hi_xy = lo[:2] + inset_m, hi[:2] - inset_m
-    if np.any(hi_xy <= lo_xy) or not hi[2] - below_m > lo[2]:
-        raise ValueError(f"ceiling grid: the room {list(room.min)}..{list(room.max)} m is too small for a grid "
-                         f"{below_m} m below its ceiling and {inset_m} m inside its walls")
-
-    def axis(a: float, b: float) -> np.ndarray:
-        return np.linspace(a, b, max(2, round((b - a) / spacing_m) + 1))
-
-    xs, ys = axis(lo_xy[0], hi_xy[0]), axis(lo_xy[1], hi_xy[1])
-    z_ceiling = hi[2] - below_m
-    gx, gy = np.meshgrid(xs, ys, indexing="ij")
-    points = [np.column_stack([gx.ravel(), gy.ravel(), np.full(gx.size, z_ceiling)])]
-    if walls:
-        z_wall = 0.5 * (lo[2] + hi[2])
-        ring = [(x, lo_xy[1]) for x in xs] + [(x, hi_xy[1]) for x in xs]
-        ring += [(lo_xy[0], y) for y in ys[1:-1]] + [(hi_xy[0], y) for y in ys[1:-1]]
-        points.append(np.column_stack([np.array(ring, float), np.full(len(ring), z_wall)]))
-    return np.round(np.concatenate(points), 9)  # no 1.9600000000000009 in the files written from it
-
-
-def candidate_positions(candidates: str | os.PathLike | np.ndarray | Sequence[Sequence[float]],
-                        deployment: Deployment) -> tuple[np.ndarray, str]:
-    """(M, 3) candidate positions [m] and a label saying where they came from.
-
-    ``candidates``: an (M, 3) array; ``"ceiling-grid"`` or ``"ceiling-grid:SPACING"`` (``ceiling_grid`` of the
-    deployment's room, spacing in m); a CSV file of ``x,y,z`` rows [m] (commas or blanks between the numbers; ``#``
-    comments, blank lines and one header line are skipped); or a deployment file (.toml/.yaml/.yml/.json) whose base
-    stations are the candidates.
-
-    Raises:
-        ValueError: no candidates, a row without exactly 3 numbers, or a non-finite coordinate (the message names
-            the file and line). FileNotFoundError: no such candidate file.
-    """
-    if isinstance(candidates, str) and candidates.split(":")[0] == CEILING_GRID:
-        _, sep, spacing = candidates.partition(":")
-        try:
-            spacing_m = float(spacing) if sep else 2.0
-        except ValueError:
-            raise ValueError(f"candidates {candidates!r}: expected ceiling-grid or ceiling-grid:SPACING with "
-                             "SPACING in m") from None
-        label = f"{CEILING_GRID} ({spacing_m:g} m)"
-        return ceiling_grid(deployment.room, spacing_m), label
-    if isinstance(candidates, str | os.PathLike):
-        path = Path(candidates).expanduser()
-        if not path.is_file():
-            raise FileNotFoundError(f"candidates {str(candidates)!r}: no such file; pass a CSV of x,y,z rows, a "
-                                    f"deployment file or {CEILING_GRID}")
-        if path.suffix.lower() in DEPLOYMENT_SUFFIXES:
-            return Deployment.load(path).p_WA, str(path)
-        return _read_csv(path), str(path)
-    points = np.asarray(candidates, float)
-    if points.ndim != 2 or points.shape[1] != 3:
-        raise ValueError(f"candidates: expected an (M, 3) array of positions [m], got shape {points.shape}")
-    if len(points) == 0:
-        raise ValueError("candidates: no candidate positions (an empty array)")
-    bad = ~np.all(np.isfinite(points), axis=1)
-    if np.any(bad):
-        raise ValueError(f"candidates: row {int(np.argmax(bad))} is not finite ({points[bad][0].tolist()}); "
-                         "every candidate needs 3 finite coordinates [m]")
-    return points, f"{len(points)} given points"
-
-
-def _read_csv(path: Path) -> np.ndarray:
-    try:
-        lines = path.read_text(encoding="utf-8").splitlines()
-    except (OSError, UnicodeDecodeError) as exc:
-        raise ValueError(f"candidate file {path}: cannot read it ({exc})") from None
-    rows: list[list[float]] = []
-    header_seen = False
-    for number, line in enumerate(lines, start=1):
-        text = line.split("#", 1)[0].strip()
-        if not text:
-            continue
-        fields = [f for f in text.replace(",", " ").split()]
-        try:
-            values = [float(f) for f in fields]
-        except ValueError:
-            if rows or header_seen:
-                raise ValueError(f"candidate file {path}: line {number}: expected 3 numbers x, y, z [m], got "
-                                 f"{line.strip()!r}") from None
-            header_seen = True  # one header line (e.g. "x,y,z") before the numbers
-            continue
-        if len(values) != 3:
-            raise ValueError(f"candidate file {path}: line {number}: expected 3 numbers x, y, z [m], got "
-                             f"{len(values)} ({line.strip()!r})")
-        if not all(math.isfinite(v) for v in values):
-            raise ValueError(f"candidate file {path}: line {number}: non-finite coordinate in {line.strip()!r}; "
-                             "every candidate needs 3 finite numbers [m]")
-        rows.append(values)
-    if not rows:
-        raise ValueError(f"candidate file {path}: no candidate positions (expected x,y,z rows [m])")
-    return np.array(rows, float)
-
-
-# -- the flight and the range model --------------------------------------------------------------
-@dataclass(frozen=True, eq=False)
-class PlacementFlight:
-    """The known flight the bound is computed on.
-
-    Args:
-        name: the sequence's name.
-        t: (N,) IMU ticks [s]; p_WB, q_WB (wxyz), w_WB_B, f_WB_B: the true pose, angular velocity and specific
-            force there (ideal, bias-free).
-        t_epoch: (K,) ToA epochs [s]; p_epoch: (K, 3) the true position there (interpolated on the ticks, as
-            ``position_bound`` does). rate_hz: the ToA rate [Hz].
-    """
-
-    name: str
-    t: np.ndarray
-    p_WB: np.ndarray
-    q_WB: np.ndarray
-    w_WB_B: np.ndarray
-    f_WB_B: np.ndarray
-    t_epoch: np.ndarray
-    p_epoch: np.ndarray
-    rate_hz: float
-
-    @property
-    def duration_s(self) -> float:
-        return float(self.t[-1] - self.t[0])
-
-
-def placement_flight(sequence: str, ground_truth: str | None = None, duration_s: float | None = None,
-                     rate_hz: float = 5.0, imu_rate_hz: float = 200.0) -> PlacementFlight:
-    """The reference flight of ``sequence`` (as ``load_motion`` reads it) on an ``imu_rate_hz`` grid, with ToA
-    epochs at ``rate_hz`` from its first tick."""
-    from ._replay import ReplayConfig, load_motion
-
-    RangeModel(rate_hz=rate_hz)  # checks the rate
-    if not (imu_rate_hz > 0 and math.isfinite(imu_rate_hz)):
-        raise ValueError(f"imu_rate_hz must be a finite number > 0 Hz, got {imu_rate_hz!r}")
-    motion, _, _, name = load_motion(ReplayConfig(sequence=sequence, ground_truth=ground_truth,
-                                                  duration_s=duration_s))
-    t = np.arange(motion.t_start, motion.t_end + 1e-9, 1.0 / imu_rate_hz)
-    if len(t) < 2:
-        raise ValueError(f"{sequence}: the flight is too short for a bound ({len(t)} IMU tick)")
-    truth = motion.evaluate(t)
-    f_WB_B = np.einsum("nji,nj->ni", truth.R_WB, truth.a_WB - G_W)  # R_WBᵀ(a − g)
-    t_epoch = epoch_times(t[0], t[-1], rate_hz)
-    p_epoch = np.column_stack([np.interp(t_epoch, t, truth.p_WB[:, i]) for i in range(3)])
-    return PlacementFlight(name=name, t=t, p_WB=truth.p_WB, q_WB=truth.q_WB, w_WB_B=truth.w_WB_B, f_WB_B=f_WB_B,
-                           t_epoch=t_epoch, p_epoch=p_epoch, rate_hz=float(rate_hz))
-
-
-def los_range_sigma_m(deployment: Deployment, scenario: str | None = None) -> float:
-    """The range sigma of a line-of-sight link of ``deployment``'s radio in ``scenario`` (default: the
-    deployment's) [m]: what the radio tells its estimators."""
-    radio = deployment.radio
-    s = get_scenario(scenario or deployment.scenario)
-    if radio.model == "signal":
-        return float(SignalRadio(scenario=s, detector=radio.detector).range_sigma_m)
-    return float(RangeModel(kind=radio.model, rate_hz=radio.rate_hz).sigma_m(s))
-
-
-def nlos_range_sigma_m(deployment: Deployment, los_sigma_m: float | None = None) -> float:
-    """The sigma given an obstructed link: hypot(LOS sigma, RMS of the NLOS excess range c·10^μ·exp((σ ln 10)²))
-    of the deployment's ``nlos`` model [m] (see the module docstring for why)."""
-    nlos = deployment.nlos
-    los = los_range_sigma_m(deployment) if los_sigma_m is None else los_sigma_m
-    rms = SPEED_OF_LIGHT * 10.0 ** nlos.lg_delay_mu * math.exp((nlos.lg_delay_sigma * math.log(10.0)) ** 2)
-    return float(math.hypot(los, rms))
-
-
-def _link_sigmas(deployment: Deployment, flight: PlacementFlight, p_WA: np.ndarray, los_sigma: np.ndarray,
-                 nlos_sigma_m: float | None) -> tuple[np.ndarray, np.ndarray]:
-    """(K, n) the sigma of every link at every epoch (inf: dropped) and (K, n) whether the obstacles block it."""
-    los_sigma = np.broadcast_to(np.asarray(los_sigma, float), (len(p_WA),))
-    sigma = np.broadcast_to(los_sigma, (len(flight.t_epoch), len(p_WA))).copy()
-    blocked = np.zeros(sigma.shape, bool)
-    if deployment.obstacles:
-        blocked = deployment.loss_db(flight.p_epoch, p_WA) > 0
-        if nlos_sigma_m is None:
-            nlos = np.array([nlos_range_sigma_m(deployment, s) for s in los_sigma])
-        else:
-            nlos = np.full(len(p_WA), float(nlos_sigma_m))
-        sigma = np.where(blocked, nlos[None, :], sigma)
-    return sigma, blocked
-
-
-def _bound(flight: PlacementFlight, p_WA: np.ndarray, sigma: np.ndarray, config: EskfConfig | None) -> float:
-    """``position_bound(...).filter_rms_m()`` of the BS ``p_WA`` (n, 3) with link sigmas (K, n) (inf: dropped)."""
-    k, n = sigma.shape
-    t_range = np.repeat(flight.t_epoch, n)
-    p_range = np.tile(np.asarray(p_WA, float), (k, 1))
-    s = sigma.ravel()
-    keep = np.isfinite(s)
-    return position_bound(flight.t, flight.p_WB, flight.q_WB, flight.w_WB_B, flight.f_WB_B, t_range[keep],
-                          p_range[keep], s[keep], config).filter_rms_m()
-
-
-# -- the reduced bound ---------------------------------------------------------------------------
-class _ReducedBound:
-    """The filtering bound's mean square reduced to the ToA epochs (see the module docstring).
-
-    It follows ``position_bound``'s event order exactly: each tick's bound is read after propagating to it and
-    before the ranges at that tick; a step is split at a range epoch and uses the tick's state at its start.
-    """
-
-    def __init__(self, flight: PlacementFlight, config: EskfConfig | None = None) -> None:
-        config = config or EskfConfig()
-        t = flight.t
-        R = np.ascontiguousarray(quat_to_rot(np.asarray(flight.q_WB, float)))
-        w = np.ascontiguousarray(flight.w_WB_B, float)
-        f = np.ascontiguousarray(flight.f_WB_B, float)
-        qc = process_noise_diagonal(config)
-        epochs = flight.t_epoch
-        self.prior = prior_covariance(config)
-        self.n_ticks = len(t)
-        phis, qs = [], []
-        weights, consts = [np.zeros((15, 15))], [0.0]
-        phi, q = np.eye(15), np.zeros((15, 15))  # the map from the last anchor (start or epoch update) on
-        t_now, j = t[0], 0
-        for i in range(len(t)):
-            dt = t[i] - t_now
-            if dt > 0:
-                k = max(i - 1, 0)
-                eskf_propagate_covariance(q, phi, R[k], w[k], f[k], dt, qc)
-                t_now = t[i]
-            rows = phi[_POS]
-            weights[-1] += rows.T @ rows  # trace P_pos = ⟨P_anchor, Φ_posᵀΦ_pos⟩ + trace Q_pos
-            consts[-1] += float(np.trace(q[_POS, _POS]))
-            t_next = t[i + 1] if i + 1 < len(t) else np.inf
-            while j < len(epochs) and epochs[j] < t_next:
-                dt = epochs[j] - t_now
-                if dt > 0:
-                    eskf_propagate_covariance(q, phi, R[i], w[i], f[i], dt, qc)
-                    t_now = epochs[j]
-                phis.append(phi)
-                qs.append(q)
-                phi, q = np.eye(15), np.zeros((15, 15))
-                weights.append(np.zeros((15, 15)))
-                consts.append(0.0)
-                j += 1
-        self.phis, self.qs = np.array(phis), np.array(qs)
-        self.weights, self.consts = np.array(weights), np.array(consts)
-
-    def rms(self, info: np.ndarray) -> np.ndarray:
-        """(B,) filter RMS bound [m] of B range sets given their position information (K, B, 3, 3) per epoch."""
-        n_sets = info.shape[1]
-        cov = np.empty((15, n_sets, 15))  # cov[i, b, j] = P_b[i, j]: Φ·P·Φᵀ of every set as two plain products
-        cov[:] = self.prior[:, None, :]
-        columns, rows = cov.reshape(15, -1), cov.reshape(-1, 15)
-        left = np.empty((15, n_sets * 15))
-        left_rows = left.reshape(-1, 15)
-        delta = np.empty((n_sets, 15, 15))
-        total = np.full(n_sets, float(np.sum(self.prior * self.weights[0]) + self.consts[0]))
-        eye3 = np.eye(3)
-        for k in range(len(self.phis)):
-            phi = self.phis[k]
-            np.matmul(phi, columns, out=left)
-            np.matmul(left_rows, phi.T, out=rows)
-            cov += self.qs[k][:, None, :]
-            a = cov[:, :, _POS].transpose(1, 0, 2)  # (B, 15, 3) = P⁻[:, pos]
-            m = info[k]
-            gain = _inv3(eye3 + m @ a[:, _POS, :]) @ m  # M(I + BM)⁻¹ = (I + MB)⁻¹M
-            np.matmul(a @ gain, a.transpose(0, 2, 1), out=delta)
-            cov -= delta.transpose(1, 0, 2)
-            if k % 16 == 0:  # the products keep P symmetric to rounding; removing the drift now and then is enough
-                cov[:] = 0.5 * (cov + cov.transpose(2, 1, 0))
-            total += np.einsum("ibj,ij->b", cov, self.weights[k + 1]) + self.consts[k + 1]
-        return np.sqrt(np.maximum(total, 0.0) / self.n_ticks)
-
-
-def _inv3(m: np.ndarray) -> np.ndarray:
-    """The inverses of a stack of 3 × 3 matrices (..., 3, 3) by cofactors (faster than a batched LAPACK call)."""
-    a, b, c = m[..., 0, 0], m[..., 0, 1], m[..., 0, 2]
-    d, e, f = m[..., 1, 0], m[..., 1, 1], m[..., 1, 2]
-    g, h, i = m[..., 2, 0], m[..., 2, 1], m[..., 2, 2]
-    out = np.empty_like(m)
-    out[..., 0, 0], out[..., 0, 1], out[..., 0, 2] = e * i - f * h, c * h - b * i, b * f - c * e
-    out[..., 1, 0], out[..., 1, 1], out[..., 1, 2] = f * g - d * i, a * i - c * g, c * d - a * f
-    out[..., 2, 0], out[..., 2, 1], out[..., 2, 2] = d * h - e * g, b * g - a * h, a * e - b * d
-    det = a * out[..., 0, 0] + b * out[..., 1, 0] + c * out[..., 2, 0]
-    return out / det[..., None, None]
-
-
-def _information(flight: PlacementFlight, p_WA: np.ndarray, sigma: np.ndarray) -> np.ndarray:
-    """(K, n, 3, 3) u·uᵀ/σ² of each BS at each epoch (0 for a dropped link)."""
-    diff = flight.p_epoch[:, None, :] - np.asarray(p_WA, float)[None, :, :]
-    u = diff / np.linalg.norm(diff, axis=2, keepdims=True)
-    return u[..., :, None] * u[..., None, :] / (sigma ** 2)[..., None, None]
+MIN_DISTANCE_M = 0.01  # a candidate this close to the flight at an epoch has no direction: dropped
+SCORE_BATCH = 64  # candidate sets scored together (larger batches gain little, and their products go multithreaded)
 
 
 # -- results -------------------------------------------------------------------------------------
@@ -522,8 +223,8 @@ def deployment_bound(deployment: Deployment | str, sequence: str | PlacementFlig
     flight = _flight_for(sequence, ground_truth, duration_s, rate_hz, deployment.radio.rate_hz)
     p_WA = deployment.p_WA
     los = np.array([los_range_sigma_m(deployment, s) for s in deployment.scenarios])
-    sigma, _ = _link_sigmas(deployment, flight, p_WA, los, nlos_sigma_m)
-    return _bound(flight, p_WA, sigma, config)
+    sigma, _ = link_sigmas(deployment, flight, p_WA, los, nlos_sigma_m)
+    return flight_bound(flight, p_WA, sigma, config)
 
 
 def place_base_stations(deployment: Deployment | str,
@@ -593,7 +294,7 @@ def place_base_stations(deployment: Deployment | str,
     flight = _flight_for(sequence, ground_truth, duration_s, rate_hz, deployment.radio.rate_hz)
     timing["flight"] = time.perf_counter() - start
     if len(points):
-        near = np.min(np.linalg.norm(flight.p_epoch[:, None, :] - points[None], axis=2), axis=0) < _MIN_DISTANCE_M
+        near = np.min(np.linalg.norm(flight.p_epoch[:, None, :] - points[None], axis=2), axis=0) < MIN_DISTANCE_M
         dropped["on the flight path"] = int(near.sum())
         points = points[~near]
     if n_bs > len(points):
@@ -604,9 +305,9 @@ def place_base_stations(deployment: Deployment | str,
     start = time.perf_counter()
     sigma_los = los_range_sigma_m(deployment)
     sigma_nlos = nlos_range_sigma_m(deployment, sigma_los) if nlos_sigma_m is None else float(nlos_sigma_m)
-    sigmas, blocked = _link_sigmas(deployment, flight, points, np.full(len(points), sigma_los), sigma_nlos)
-    info = _information(flight, points, sigmas)  # (K, M, 3, 3)
-    reduced = _ReducedBound(flight, config)
+    sigmas, blocked = link_sigmas(deployment, flight, points, np.full(len(points), sigma_los), sigma_nlos)
+    info = link_information(flight, points, sigmas)  # (K, M, 3, 3)
+    reduced = ReducedBound(flight, config)
     timing["reduce"] = time.perf_counter() - start
 
     start = time.perf_counter()
@@ -621,7 +322,7 @@ def place_base_stations(deployment: Deployment | str,
         if n <= len(deployment.bs):
             baseline = deployment_bound(deployment, flight, n, nlos_sigma_m=nlos_sigma_m, config=config)
         steps.append(PlacementStep(n=n, indices=tuple(idx), positions=points[idx].copy(),
-                                   bound_m=_bound(flight, points[idx], sigmas[:, idx], config),
+                                   bound_m=flight_bound(flight, points[idx], sigmas[:, idx], config),
                                    search_bound_m=value, baseline_m=baseline, exhaustive=exhaustive,
                                    nlos_fraction=float(np.mean(blocked[:, idx]))))
     timing["verify"] = time.perf_counter() - start
@@ -631,16 +332,16 @@ def place_base_stations(deployment: Deployment | str,
                            steps=tuple(steps), timing_s=timing)
 
 
-def _score(reduced: _ReducedBound, info: np.ndarray, sets: np.ndarray) -> np.ndarray:
+def _score(reduced: ReducedBound, info: np.ndarray, sets: np.ndarray) -> np.ndarray:
     """(B,) the bound of each candidate set (rows of ``sets``, (B, n) candidate indices)."""
     out = np.empty(len(sets))
-    for lo in range(0, len(sets), _BATCH):
-        chunk = sets[lo:lo + _BATCH]
+    for lo in range(0, len(sets), SCORE_BATCH):
+        chunk = sets[lo:lo + SCORE_BATCH]
         out[lo:lo + len(chunk)] = reduced.rms(info[:, chunk].sum(axis=2))
     return out
 
 
-def _search(reduced: _ReducedBound, info: np.ndarray, n_bs: int, n_min: int, swap: bool, beam_width: int,
+def _search(reduced: ReducedBound, info: np.ndarray, n_bs: int, n_min: int, swap: bool, beam_width: int,
             refine: int, max_swaps: int, exhaustive_sets: int) -> list[tuple[int, tuple[int, ...], float, bool]]:
     """Greedy forward selection over a beam of sets, with swap passes (or every set, where there are at most
     ``exhaustive_sets``): [(n, chosen indices, bound, exhaustive)] for n_min..n_bs."""
@@ -670,7 +371,7 @@ def _search(reduced: _ReducedBound, info: np.ndarray, n_bs: int, n_min: int, swa
     return found
 
 
-def _prefix_order(reduced: _ReducedBound, info: np.ndarray, chosen: tuple[int, ...]) -> list[int]:
+def _prefix_order(reduced: ReducedBound, info: np.ndarray, chosen: tuple[int, ...]) -> list[int]:
     """The chosen set in greedy order within itself: each prefix adds the member that lowers its bound most (so
     that the first K of a written deployment, ``NAME:K``, are a good K-set)."""
     order: list[int] = []
@@ -681,7 +382,7 @@ def _prefix_order(reduced: _ReducedBound, info: np.ndarray, chosen: tuple[int, .
     return order
 
 
-def _descend(reduced: _ReducedBound, info: np.ndarray, chosen: tuple[int, ...], current: float,
+def _descend(reduced: ReducedBound, info: np.ndarray, chosen: tuple[int, ...], current: float,
              max_swaps: int) -> tuple[tuple[int, ...], float]:
     """Swap chosen for unchosen candidates, the best swap first, while that lowers the bound."""
     n, n_cand = len(chosen), info.shape[1]
