@@ -58,7 +58,7 @@ from ._control import GeometricController, GeometricGains, _cross
 from ._dynamics import DynamicsConfig, QuadrotorDynamics
 from ._imu import ADIS16448, ImuData, ImuNoiseModel, ImuProfile, VibrationModel
 from ._recording import EpisodeRecorder
-from ._replay import RADIOS
+from ._replay import MAX_DURATION_S, RADIOS
 from ._scene import SceneLineOfSight, visible_obstacles
 
 ACTIONS = ("setpoint", "ctbr", "motors")
@@ -121,8 +121,8 @@ class ToA5GHoverEnv(gym.Env):
             raise ValueError(f"observation must be one of {OBSERVATIONS}, got {observation!r}")
         if render_mode not in (None, "rgb_array"):
             raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
-        if not episode_s > 0:
-            raise ValueError(f"episode_s must be > 0 s, got {episode_s!r}")
+        if not 0 < episode_s <= MAX_DURATION_S:
+            raise ValueError(f"episode_s must be in (0, {MAX_DURATION_S:g}] s (a day), got {episode_s!r}")
         if radio is not None and radio not in RADIOS:
             raise unknown_name("radio", radio, RADIOS)
         site = get_deployment(deployment)

@@ -67,6 +67,8 @@ from ._scene import SceneLineOfSight, scene_model
 from ._trajectory import Kinematics, Motion, SplineMotion, Trajectory
 
 IMU_MODES = ("sim", "real")
+MAX_DURATION_S = 86_400.0
+"""The longest run a config accepts [s]: a day (its IMU stream alone is 17 M samples; 1e12 s would need PiB)."""
 RADIOS = (*RANGE_MODELS, "signal")
 
 
@@ -125,8 +127,9 @@ class ReplayConfig:
         if self.channel != "model" and not Path(self.channel).is_file():
             raise ChannelFileError(f"channel {self.channel!r}: no such file; pass 'model' or a stored-channel "
                                    ".npz (e.g. <SEQUENCE>/mmMAGIC_Indoor_LOS.npz)")
-        if self.duration_s is not None and not (self.duration_s > 0 and math.isfinite(self.duration_s)):
-            raise ValueError(f"duration_s must be a finite number > 0 s or None, got {self.duration_s!r}")
+        if self.duration_s is not None and not 0 < self.duration_s <= MAX_DURATION_S:
+            raise ValueError(f"duration_s must be in (0, {MAX_DURATION_S:g}] s (a day) or None, "
+                             f"got {self.duration_s!r}")
         if self.imu == "real" and (self.sequence.startswith("builtin:") or Path(self.sequence).is_file()):
             raise ValueError(f"imu='real' needs a EuRoC sequence folder ({self.sequence!r} has no real IMU); "
                              "use imu='sim' or pass a EuRoC folder")

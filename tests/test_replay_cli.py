@@ -184,3 +184,10 @@ def test_yes_no_on_off_options_are_booleans_and_a_closed_pipe_is_quiet():
                           f"--estimators eskf,graph --seeds 0,1,2,3 --out /nonexistent --dry-run | head -1",
                           shell=True, capture_output=True, text=True, timeout=300)
     assert proc.stdout.count("\n") == 1 and proc.stderr == ""
+
+
+@pytest.mark.parametrize("value", ["inf", "1e12", "nan", "-3"])
+def test_impossible_durations_are_one_line_not_an_allocation(value, capsys):
+    with pytest.raises(SystemExit) as exit_info:
+        main(["replay", "--duration-s", value])
+    assert exit_info.value.code == 2 and "duration_s must be in (0, 86400] s" in capsys.readouterr().err
