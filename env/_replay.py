@@ -62,6 +62,7 @@ from ._builtin import builtin_motion
 from ._datasets import load_euroc, load_trajectory_file, save_tum
 from ._imu import ImuData, ImuNoiseModel, VibrationModel
 from ._physics import QuadrotorPhysics
+from ._plausibility import check_sequence, raise_on_errors
 from ._recording import RunLog, write_recording
 from ._scene import SceneLineOfSight, scene_model
 from ._trajectory import Kinematics, Motion, SplineMotion, Trajectory
@@ -205,13 +206,15 @@ def _euroc_motion(sequence: str, ground_truth: str | None, duration_s: float | N
     else:
         seq = load_euroc(sequence, ground_truth)
         reference, imu, name = _crop(seq.ground_truth, duration_s), seq.imu, seq.name
+    motion = SplineMotion(reference)
+    raise_on_errors(check_sequence(reference, imu, motion, sequence))  # wrong units or columns: stop here
     if imu is not None:
         imu = imu.select((imu.t >= reference.t[0]) & (imu.t <= reference.t[-1]))
     for array in (reference.t, reference.p_WB, reference.q_WB, reference.v_WB,
                   *(() if imu is None else (imu.t, imu.w_WB_B, imu.aproper_WB_B))):
         if array is not None:
             array.flags.writeable = False  # shared by every later call: nobody may change them
-    return SplineMotion(reference), reference, imu, name
+    return motion, reference, imu, name
 
 
 def _euroc_files_stamp(sequence: str, ground_truth: str | None) -> tuple:

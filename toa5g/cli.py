@@ -8,6 +8,7 @@ import argparse
 import os
 import sys
 from collections.abc import Sequence
+from pathlib import Path
 
 from toa5g import __version__
 from toa5g import _sweep_cli as sweep_cli
@@ -255,6 +256,34 @@ def _run_place(args: argparse.Namespace) -> int:
     return 0
 
 
+def _check_parser(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("check", help="plausibility checks of a dataset (units, quaternion order, jumps, overlap)",
+                       description="Load a EuRoC ASL folder (or a trajectory file) and compare its IMU and ground "
+                                   "truth with each other and with physics: accelerometer in m/s², gyro in rad/s, "
+                                   "gravity where the attitude puts it, no jumps, the streams overlapping. Exit 1 "
+                                   "when a check fails.")
+    p.add_argument("path", help="a EuRoC ASL folder (holding mav0/) or a TUM/ASL trajectory file")
+    _ground_truth_argument(p)
+
+
+def _run_check(args: argparse.Namespace) -> int:
+    from toa5g.env import SplineMotion, load_euroc, load_trajectory_file
+    from toa5g.env._plausibility import check_sequence, format_findings
+
+    path = Path(args.path).expanduser()
+    if path.is_file():
+        truth, imu = load_trajectory_file(path), None
+    else:
+        seq = load_euroc(path, args.ground_truth)
+        truth, imu = seq.ground_truth, seq.imu
+    findings = check_sequence(truth, imu, SplineMotion(truth) if imu is not None else None)
+    failed = sum(f.level == "error" for f in findings)
+    print(f"toa5g {__version__} check: {path}" + (f" (ground truth {args.ground_truth})" if args.ground_truth else "")
+          + "\n" + format_findings(findings) + f"\n  {'FAILED' if failed else 'clean'}: {failed} errors, "
+          f"{sum(f.level == 'warning' for f in findings)} warnings")
+    return 1 if failed else 0
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="toa5g", description="5G ToA + IMU MAV localization toolkit.")
     parser.add_argument("--version", action="version", version=f"toa5g {__version__}")
@@ -262,6 +291,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     _replay_parser(sub)
     _closed_loop_parser(sub, "hover")
     _closed_loop_parser(sub, "track")
+    _check_parser(sub)
     sweep_cli.add_parsers(sub)
     _place_parser(sub)
     args = parser.parse_args(["replay"] if argv is None and len(sys.argv) == 1 else argv)
@@ -273,7 +303,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     from toa5g.radio import OutputPathError
 
     commands = {"replay": _run_replay, "hover": _run_closed_loop, "track": _run_closed_loop,
-                "sweep": sweep_cli.run_sweep_command, "report": sweep_cli.run_report_command,
+                "sweep": sweep_cli.run_sweep_command, "report": sweep_cli.run_report_command, "check": _run_check,
                 "place": _run_place}
     try:
         return commands[args.command](args)

@@ -1,0 +1,131 @@
+"""Plausibility checks of a dataset: do the IMU and the ground truth describe the same flight, in the units we read?
+
+A file can parse cleanly and still be wrong: quaternion columns in the other order, a gyro in deg/s, an
+accelerometer in g, a ground-truth row hundreds of metres off. Each of these gave a confident, wrong ATE. The
+checks here compare the streams with each other and with physics, cheaply enough to run on every load:
+
+* ground truth: no jump faster than ``MAX_SPEED_MPS`` between consecutive rows;
+* gyro vs ground truth: the RMS rates agree (a ratio near 57 is a gyro in deg/s);
+* gravity vs attitude: in 1 s windows the mean accelerometer reading points where the ground-truth attitude
+  puts R_WBᵀ(a_WB − g) (quaternions in the wrong order or frame put it tens of degrees off; a good ground
+  truth is within a few degrees);
+* time: the IMU overlaps the ground truth, and its gaps longer than ``MAX_GAP_PERIODS`` samples are named.
+
+``check_sequence`` returns findings; ``raise_on_errors`` turns the errors into one ``DatasetError``. ``toa5g check
+PATH`` prints them all.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from toa5g.estimators import G_W
+
+from ._datasets import DatasetError
+from ._imu import ImuData
+from ._trajectory import Motion, Trajectory
+
+MAX_SPEED_MPS = 20.0  # a ground-truth step faster than this is a jump, not a flight (indoor MAVs: < 5 m/s)
+MAX_GRAVITY_ANGLE_DEG = 15.0  # EuRoC's TUM ground truth sits 2.7° off the accelerometer's gravity (vicon2gt 0.8°)
+MAX_GAP_PERIODS = 5.0
+
+
+@dataclass(frozen=True)
+class Finding:
+    """One check's outcome: ``level`` ``ok``, ``warning`` or ``error``, the check's name and what it saw."""
+
+    level: str
+    check: str
+    message: str
+
+
+def check_sequence(ground_truth: Trajectory, imu: ImuData | None, motion: Motion | None = None,
+                   source: str = "") -> list[Finding]:
+    """Every check on a ground truth (and its IMU, with ``motion``, the ground truth's spline, for the rates)."""
+    where = f"{source}: " if source else ""
+    out = [_jumps(ground_truth, where)]
+    if imu is not None:
+        out += _overlap(ground_truth, imu, where)  # (the accelerometer's units are checked as it is read)
+        if motion is not None:
+            out += _against_truth(imu, motion, where)
+    return out
+
+
+def raise_on_errors(findings: list[Finding]) -> None:
+    """One ``DatasetError`` with every error finding (warnings pass)."""
+    errors = [f.message for f in findings if f.level == "error"]
+    if errors:
+        raise DatasetError("; ".join(errors))
+
+
+def format_findings(findings: list[Finding]) -> str:
+    """One line per finding: ``  ok       gravity vs attitude: ...``."""
+    return "\n".join(f"  {f.level:8s} {f.check}: {f.message}" for f in findings)
+
+
+def _jumps(gt: Trajectory, where: str) -> Finding:
+    step = np.linalg.norm(np.diff(gt.p_WB, axis=0), axis=1)
+    speed = step / np.diff(gt.t)
+    k = int(np.argmax(speed))
+    if speed[k] > MAX_SPEED_MPS:
+        return Finding("error", "ground-truth jumps", f"{where}the ground truth moves {step[k]:.2f} m between "
+                       f"t = {gt.t[k]:.3f} and {gt.t[k + 1]:.3f} s (samples {k} and {k + 1}: {speed[k]:.0f} m/s, "
+                       f"more than {MAX_SPEED_MPS:g}); a corrupt row, or positions in mm?")
+    return Finding("ok", "ground-truth jumps", f"fastest step {speed.max():.2f} m/s")
+
+
+def _overlap(gt: Trajectory, imu: ImuData, where: str) -> list[Finding]:
+    dt = np.diff(imu.t)
+    period = float(np.median(dt))
+    gaps = np.flatnonzero(dt > MAX_GAP_PERIODS * period)
+    out = []
+    covered = (min(imu.t[-1], gt.t[-1]) - max(imu.t[0], gt.t[0])) / (gt.t[-1] - gt.t[0])
+    if covered < 0.5:
+        out.append(Finding("error", "time overlap", f"{where}the IMU covers {100 * max(covered, 0):.0f} % of the "
+                           f"ground truth's {gt.t[-1] - gt.t[0]:.1f} s; is it another sequence's?"))
+    else:
+        out.append(Finding("ok", "time overlap", f"the IMU covers {100 * min(covered, 1):.0f} % of the ground truth"))
+    if len(gaps):
+        listed = ", ".join(f"{imu.t[i]:.3f}..{imu.t[i + 1]:.3f} s" for i in gaps[:3])
+        out.append(Finding("warning", "IMU gaps", f"{where}{len(gaps)} gaps longer than {MAX_GAP_PERIODS:g} IMU "
+                           f"periods ({period * 1e3:.1f} ms): {listed}" + (" ..." if len(gaps) > 3 else "")))
+    return out
+
+
+def _against_truth(imu: ImuData, motion: Motion, where: str) -> list[Finding]:
+    inside = (imu.t >= motion.t_start) & (imu.t <= motion.t_end)
+    t, w, a = imu.t[inside], imu.w_WB_B[inside], imu.aproper_WB_B[inside]
+    if len(t) < 400:
+        return [Finding("warning", "IMU vs ground truth", f"{where}only {len(t)} IMU samples within the ground "
+                        "truth; the rate and gravity checks need 2 s")]
+    truth = motion.evaluate(t)
+    out = []
+    rms_imu = float(np.sqrt(np.mean(np.sum(w ** 2, axis=1))))
+    rms_gt = float(np.sqrt(np.mean(np.sum(truth.w_WB_B ** 2, axis=1))))
+    ratio = rms_imu / max(rms_gt, 1e-9)
+    if rms_gt > 0.05 and 30.0 < ratio < 90.0:
+        out.append(Finding("error", "gyro units", f"{where}the gyro turns {ratio:.0f}× faster than the ground "
+                           "truth: it is in deg/s; multiply the gyro columns by π/180"))
+    elif rms_gt > 0.05 and not 0.33 < ratio < 3.0:
+        out.append(Finding("error", "gyro units", f"{where}the gyro's RMS rate {rms_imu:.3g} rad/s does not match the "
+                           f"ground truth's {rms_gt:.3g} rad/s; wrong unit, or another sequence?"))
+    else:
+        out.append(Finding("ok", "gyro units", f"RMS rate {rms_imu:.2f} rad/s vs ground truth {rms_gt:.2f} rad/s"))
+    f_gt = np.einsum("nji,nj->ni", truth.R_WB, truth.a_WB - G_W)  # R_WBᵀ(a − g): what an ideal IMU reads
+    window = max(1, round(1.0 / float(np.median(np.diff(t)))))  # 1 s means: rotor vibration averages out
+    n = len(t) // window * window
+    mean_imu = a[:n].reshape(-1, window, 3).mean(axis=1)
+    mean_gt = f_gt[:n].reshape(-1, window, 3).mean(axis=1)
+    cos = np.sum(mean_imu * mean_gt, axis=1) / (np.linalg.norm(mean_imu, axis=1) * np.linalg.norm(mean_gt, axis=1))
+    angle = float(np.degrees(np.median(np.arccos(np.clip(cos, -1.0, 1.0)))))
+    if angle > MAX_GRAVITY_ANGLE_DEG:
+        out.append(Finding("error", "gravity vs attitude", f"{where}the ground-truth attitude puts gravity "
+                           f"{angle:.0f}° from where the accelerometer sees it (median of 1 s windows): quaternion "
+                           "columns in the wrong order (TUM is qx qy qz qw, ASL qw qx qy qz), or another frame's "
+                           "pose?"))
+    else:
+        out.append(Finding("ok", "gravity vs attitude", f"median {angle:.1f}° between the accelerometer's and the "
+                           "ground truth's gravity"))
+    return out
