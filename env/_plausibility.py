@@ -9,7 +9,11 @@ checks here compare the streams with each other and with physics, cheaply enough
 * gravity vs attitude: in 1 s windows the mean accelerometer reading points where the ground-truth attitude
   puts R_WBᵀ(a_WB − g) (quaternions in the wrong order or frame put it tens of degrees off; a good ground
   truth is within a few degrees);
-* time: the IMU overlaps the ground truth, and its gaps longer than ``MAX_GAP_PERIODS`` samples are named.
+* time: the IMU overlaps the ground truth, and its gaps longer than ``MAX_GAP_PERIODS`` samples are named;
+* thrust axis (a trajectory without an IMU): a multirotor's specific force R_WBᵀ(a − g) stays along its thrust
+  axis, so in 1 s windows its body-frame direction hardly moves (the shared EuRoC ground truths: a median
+  0.7-0.9° from the mean axis); read in the wrong quaternion order it wanders 15-20°, and where the other order
+  brings it back within ``MAX_THRUST_SPREAD_DEG`` that is an error naming the order.
 
 ``check_sequence`` returns findings; ``raise_on_errors`` turns the errors into one ``DatasetError``. ``toa5g check
 PATH`` prints them all.
@@ -21,15 +25,17 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from toa5g.estimators import G_W
+from toa5g.estimators import G_W, quat_to_rot
 
 from ._datasets import DatasetError
 from ._imu import ImuData
-from ._trajectory import Motion, Trajectory
+from ._trajectory import Motion, Trajectory, continuous_quaternions
 
 MAX_SPEED_MPS = 20.0  # a ground-truth step faster than this is a jump, not a flight (indoor MAVs: < 5 m/s)
 MAX_GRAVITY_ANGLE_DEG = 15.0  # EuRoC's TUM ground truth sits 2.7° off the accelerometer's gravity (vicon2gt 0.8°)
 MAX_GAP_PERIODS = 5.0
+MAX_THRUST_SPREAD_DEG = 5.0  # median angle of the 1 s specific force from the mean thrust axis (EuRoC: < 1°)
+_REORDERINGS = {"x y z w": [3, 0, 1, 2], "w x y z": [1, 2, 3, 0]}  # the file's real order -> our w x y z
 
 
 @dataclass(frozen=True)
@@ -43,13 +49,16 @@ class Finding:
 
 def check_sequence(ground_truth: Trajectory, imu: ImuData | None, motion: Motion | None = None,
                    source: str = "") -> list[Finding]:
-    """Every check on a ground truth (and its IMU, with ``motion``, the ground truth's spline, for the rates)."""
+    """Every check on a ground truth and its IMU (``motion``, the ground truth's spline, for the rates and, without
+    an IMU, the thrust axis)."""
     where = f"{source}: " if source else ""
     out = [_jumps(ground_truth, where)]
     if imu is not None:
         out += _overlap(ground_truth, imu, where)  # (the accelerometer's units are checked as it is read)
         if motion is not None:
             out += _against_truth(imu, motion, where)
+    elif motion is not None:
+        out.append(_thrust_axis(ground_truth, motion, where))
     return out
 
 
@@ -129,3 +138,40 @@ def _against_truth(imu: ImuData, motion: Motion, where: str) -> list[Finding]:
         out.append(Finding("ok", "gravity vs attitude", f"median {angle:.1f}° between the accelerometer's and the "
                            "ground truth's gravity"))
     return out
+
+
+def _thrust_spread_deg(motion: Motion, q_WB: np.ndarray | None = None, t_q: np.ndarray | None = None) -> float:
+    """Median angle [deg] of the 1 s mean specific force R_WBᵀ(a − g), in the body frame, from its mean direction
+    (``q_WB`` at ``t_q``, interpolated to the grid, replaces the motion's attitude)."""
+    t = np.arange(motion.t_start, motion.t_end, 0.005)
+    truth = motion.evaluate(t)
+    R = truth.R_WB
+    if q_WB is not None:
+        q = np.stack([np.interp(t, t_q, q_WB[:, i]) for i in range(4)], axis=1)
+        R = quat_to_rot(q / np.linalg.norm(q, axis=1, keepdims=True))
+    f = np.einsum("nji,nj->ni", R, truth.a_WB - G_W)
+    n = len(t) // 200 * 200
+    mean = f[:n].reshape(-1, 200, 3).mean(axis=1)
+    unit = mean / np.maximum(np.linalg.norm(mean, axis=1, keepdims=True), 1e-9)
+    axis = unit.mean(axis=0)
+    axis /= max(float(np.linalg.norm(axis)), 1e-9)
+    return float(np.degrees(np.median(np.arccos(np.clip(unit @ axis, -1.0, 1.0)))))
+
+
+def _thrust_axis(gt: Trajectory, motion: Motion, where: str) -> Finding:
+    if motion.t_end - motion.t_start < 4.0:
+        return Finding("ok", "thrust axis", "flight shorter than 4 s: not checked")
+    spread = _thrust_spread_deg(motion)
+    if spread <= MAX_THRUST_SPREAD_DEG:
+        return Finding("ok", "thrust axis", f"the specific force stays {spread:.1f}° (median) from the body's "
+                       "thrust axis")
+    q = continuous_quaternions(gt.q_WB)
+    other = {name: _thrust_spread_deg(motion, q[:, order], gt.t) for name, order in _REORDERINGS.items()}
+    best = min(other, key=other.get)
+    text = (f"{where}the specific force R_WBᵀ(a − g) wanders {spread:.0f}° (median of 1 s windows) around the "
+            "body's thrust axis, where a multirotor's stays within a few degrees")
+    if other[best] <= MAX_THRUST_SPREAD_DEG:
+        return Finding("error", "thrust axis", f"{text}; read as {best} it stays within {other[best]:.1f}°: the "
+                       f"file's quaternion columns look like {best} order, but TUM is qx qy qz qw and ASL qw qx qy qz; "
+                       "reorder the columns")
+    return Finding("warning", "thrust axis", f"{text}: not a multirotor's flight, or an attitude in another frame?")

@@ -65,3 +65,21 @@ def test_each_classic_mistake_is_one_error_naming_its_cause(sequences, tmp_path,
         return
     assert main(["check", str(folder)]) == 1
     assert "FAILED: 1 errors" in capsys.readouterr().out
+
+
+def _reorder_tum(src: Path, dst: Path, order: list[int]) -> Path:
+    """``src`` (TUM) with its quaternion columns (qx qy qz qw) reordered by ``order``."""
+    rows = [line.split() for line in src.read_text().splitlines() if line.strip() and not line.startswith("#")]
+    dst.write_text("".join(" ".join(r[:4] + [r[4 + i] for i in order]) + "\n" for r in rows))
+    return dst
+
+
+def test_a_trajectory_file_without_imu_is_checked_by_its_thrust_axis(sequences, tmp_path, capsys):
+    tum = sequences["V1_01_easy"][1]
+    assert main(["check", str(tum)]) == 0
+    assert "ok       thrust axis" in capsys.readouterr().out
+    wxyz = _reorder_tum(tum, tmp_path / "wxyz.txt", [3, 0, 1, 2])  # qw qx qy qz where TUM wants qx qy qz qw
+    assert main(["check", str(wxyz)]) == 1
+    assert "look like w x y z order" in capsys.readouterr().out
+    with pytest.raises(DatasetError, match=r"wxyz.txt: .*look like w x y z order"):
+        run_replay(ReplayConfig(sequence=str(wxyz), duration_s=20))

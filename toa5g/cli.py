@@ -276,7 +276,7 @@ def _run_check(args: argparse.Namespace) -> int:
     else:
         seq = load_euroc(path, args.ground_truth)
         truth, imu = seq.ground_truth, seq.imu
-    findings = check_sequence(truth, imu, SplineMotion(truth) if imu is not None else None)
+    findings = check_sequence(truth, imu, SplineMotion(truth))
     failed = sum(f.level == "error" for f in findings)
     print(f"toa5g {__version__} check: {path}" + (f" (ground truth {args.ground_truth})" if args.ground_truth else "")
           + "\n" + format_findings(findings) + f"\n  {'FAILED' if failed else 'clean'}: {failed} errors, "
