@@ -46,7 +46,8 @@ def main(argv: list[str] | None = None) -> list[dict]:
     parser.add_argument("--quadriga", type=Path,
                         default=Path(os.environ.get("TOA5G_QUADRIGA_DIR", REPO.parent / "shared" / "quadriga")))
     parser.add_argument("--paper", type=Path,
-                        default=REPO.parent / "shared" / "reference" / "paper_toa_error_stats.csv")
+                        default=Path(os.environ.get("TOA5G_REFERENCE_DIR", REPO.parent / "shared" / "reference"))
+                        / "paper_toa_error_stats.csv")
     parser.add_argument("--sequences", nargs="+", default=["V1_01_easy", "V1_03_difficult", "V2_02_medium"])
     parser.add_argument("--scenarios", nargs="+", default=list(PAPER_SCENARIO_NAMES))
     parser.add_argument("--detectors", nargs="+", default=["paper", "refined", "tapered", "robust"])

@@ -16,6 +16,7 @@ import pytest
 REPO = Path(__file__).resolve().parents[1]
 EUROC = Path(os.environ.get("TOA5G_EUROC_DIR", REPO.parent / "shared" / "euroc"))
 QUADRIGA = Path(os.environ.get("TOA5G_QUADRIGA_DIR", REPO.parent / "shared" / "quadriga"))
+REFERENCE = Path(os.environ.get("TOA5G_REFERENCE_DIR", REPO.parent / "shared" / "reference"))
 REQUIRE_DATA = os.environ.get("TOA5G_REQUIRE_DATA") == "1"
 
 
@@ -41,6 +42,12 @@ def sequences(euroc_dir: Path) -> dict[str, tuple[Path, Path | None]]:
         "V1_03_difficult": (euroc_dir / "V1_03_difficult", None),
         "V2_02_medium": (euroc_dir / "V2_02_medium", None),
     }
+
+
+@pytest.fixture(scope="session")
+def reference_dir() -> Path:
+    """The folder of the paper's tables (``TOA5G_REFERENCE_DIR``; it may be missing outside CI)."""
+    return REFERENCE
 
 
 @pytest.fixture(scope="session")

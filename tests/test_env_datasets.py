@@ -13,7 +13,7 @@ ASL_HEADER = "#timestamp, p_x, p_y, p_z, q_w, q_x, q_y, q_z, v_x, v_y, v_z, bw_x
 
 
 def _asl_rows(n=40, t0=1403715888379057920):
-    return [f"{t0 + k * 5_000_000},{0.1 * k},2.0,1.0,1.0,0.0,0.0,0.0,0.1,0,0,0,0,0,0,0,0\n" for k in range(n)]
+    return [f"{t0 + k * 5_000_000},{0.01 * k},2.0,1.0,1.0,0.0,0.0,0.0,0.1,0,0,0,0,0,0,0,0\n" for k in range(n)]
 
 
 def _write_sequence(tmp_path, rows, gz=False):
