@@ -8,6 +8,7 @@ Nanosecond stamps are converted on entry to float seconds relative to the first 
 from __future__ import annotations
 
 import gzip
+import zlib
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -24,7 +25,7 @@ class DatasetError(ValueError):
 
 
 def _open_text(path: Path):
-    return gzip.open(path, "rt") if path.suffix == ".gz" else open(path)
+    return gzip.open(path, "rt", encoding="utf-8") if path.suffix == ".gz" else open(path, encoding="utf-8")
 
 
 def _find(folder: Path, *relative: str) -> Path | None:
@@ -53,30 +54,53 @@ def read_table(path: Path, n_columns: int, what: str, delimiter: str | None = ",
     rows: list[list[float]] = []
     lines: list[int] = []
     stamps: list[int] = []
-    with _open_text(path) as f:
-        for number, line in enumerate(f, start=1):
-            text = line.strip()
-            header = number == 1 and not (text[0].isdigit() or text[0] in "+-.")
-            if not text or text.startswith("#") or header:
-                continue
-            fields = text.split(delimiter) if delimiter else text.split()
-            if len(fields) != n_columns:
-                raise DatasetError(f"{path}:{number}: {what} needs {n_columns} columns, "
-                                   f"found {len(fields)}: {text[:80]!r}")
-            try:
-                values = [float(x) for x in fields]
-                if ns_stamps:
-                    stamps.append(int(fields[0]))
-            except ValueError:
-                kind = "an integer nanosecond stamp first (seconds? Wrong unit?)" if ns_stamps else "numbers"
-                raise DatasetError(f"{path}:{number}: {what} expects {kind}, got {text[:80]!r}") from None
-            if not all(np.isfinite(values)):
-                raise DatasetError(f"{path}:{number}: {what} has NaN or inf: {text[:80]!r}")
-            rows.append(values)
-            lines.append(number)
+    started = False  # a header may follow blank lines
+    try:
+        with _open_text(path) as f:
+            for number, line in enumerate(f, start=1):
+                text = line.strip()
+                if not text or text.startswith("#"):
+                    continue
+                header, started = not started and not (text[0].isdigit() or text[0] in "+-."), True
+                if header:
+                    continue
+                fields = text.split(delimiter) if delimiter else text.split()
+                if len(fields) != n_columns:
+                    raise DatasetError(f"{path}:{number}: {what} needs {n_columns} columns, "
+                                       f"found {len(fields)}: {text[:80]!r}")
+                try:
+                    values = [float(x) for x in fields]
+                    if ns_stamps:
+                        stamps.append(int(fields[0]))
+                except ValueError:
+                    kind = "an integer nanosecond stamp first (seconds? Wrong unit?)" if ns_stamps else "numbers"
+                    raise DatasetError(f"{path}:{number}: {what} expects {kind}, got {text[:80]!r}") from None
+                if not all(np.isfinite(values)):
+                    raise DatasetError(f"{path}:{number}: {what} has NaN or inf: {text[:80]!r}")
+                rows.append(values)
+                lines.append(number)
+    except (OSError, EOFError, UnicodeDecodeError, zlib.error) as exc:  # bad gzip, truncated, binary, unreadable
+        raise DatasetError(f"{path}: {what} cannot be read: {_read_failure(path, exc)}") from None
     if len(rows) < 2:
         raise DatasetError(f"{path}: {what} has {len(rows)} data rows; need at least 2")
+    if ns_stamps and not all(0 <= s < 2 ** 63 for s in (min(stamps), max(stamps))):
+        k = next(i for i, s in enumerate(stamps) if not 0 <= s < 2 ** 63)
+        raise DatasetError(f"{path}:{lines[k]}: {what} stamp {stamps[k]} is outside 0..2^63 ns (year 2262); a corrupt "
+                           "row?")
     return np.array(rows), np.array(lines), np.array(stamps, dtype=np.int64) if ns_stamps else None
+
+
+def _read_failure(path: Path, exc: BaseException) -> str:
+    """What went wrong reading a text table, in words, with the fix."""
+    if isinstance(exc, UnicodeDecodeError):
+        return f"not UTF-8 text (byte {exc.start} of a line); is it a binary file?"
+    if isinstance(exc, EOFError | zlib.error):
+        return "the gzip stream is truncated or damaged; download or decompress it again"
+    if isinstance(exc, gzip.BadGzipFile):
+        return "not a gzip file despite its .gz name; rename it or compress it with gzip"
+    if isinstance(exc, PermissionError):
+        return "permission denied; check the file's read permissions"
+    return f"{exc.strerror or exc}" if isinstance(exc, OSError) else str(exc)
 
 
 def _check_stamps(path: Path, stamps: np.ndarray, lines: np.ndarray, unit: str, what: str) -> None:
@@ -158,9 +182,13 @@ def load_sensor_yaml(path: Path) -> ImuProfile:
 
     path = Path(path)
     try:
-        doc = yaml.safe_load(path.read_text())
+        doc = yaml.safe_load(path.read_text(encoding="utf-8"))
     except yaml.YAMLError as exc:
-        raise DatasetError(f"{path}: not valid YAML: {exc}") from None
+        mark = getattr(exc, "problem_mark", None)
+        where = f" (line {mark.line + 1}, column {mark.column + 1}: {exc.problem})" if mark is not None else ""
+        raise DatasetError(f"{path}: not valid YAML{where}") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise DatasetError(f"{path}: cannot be read: {_read_failure(path, exc)}") from None
     keys = ("gyroscope_noise_density", "gyroscope_random_walk", "accelerometer_noise_density",
             "accelerometer_random_walk", "rate_hz")
     missing = [k for k in keys if not isinstance(doc, dict) or k not in doc]

@@ -30,6 +30,7 @@ import os
 import time
 from collections.abc import Callable
 from pathlib import Path
+from types import MappingProxyType
 from typing import Any, ClassVar
 
 import gymnasium as gym
@@ -53,6 +54,7 @@ from toa5g.radio import (
     scenario_groups,
     unknown_name,
 )
+from toa5g.radio._schema import check_option, positive
 
 from ._control import GeometricController, GeometricGains, _cross
 from ._dynamics import DynamicsConfig, QuadrotorDynamics
@@ -62,6 +64,10 @@ from ._replay import MAX_DURATION_S, RADIOS
 from ._scene import SceneLineOfSight, visible_obstacles
 
 ACTIONS = ("setpoint", "ctbr", "motors")
+ENV_OPTIONS = MappingProxyType({
+    "control_hz": positive("Hz", 1000.0), "episode_s": positive("s", MAX_DURATION_S),
+    "setpoint_range_m": positive("m", 100.0), "max_rate_radps": positive("rad/s", 100.0)})
+"""The env's numeric keywords (checked at ``gym.make``; the radio ones by the deployment, the rest by their types)."""
 OBSERVATIONS = ("estimate", "truth")
 _ZERO3 = np.zeros(3)
 _ZERO3.flags.writeable = False
@@ -121,8 +127,10 @@ class ToA5GHoverEnv(gym.Env):
             raise ValueError(f"observation must be one of {OBSERVATIONS}, got {observation!r}")
         if render_mode not in (None, "rgb_array"):
             raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
-        if not 0 < episode_s <= MAX_DURATION_S:
-            raise ValueError(f"episode_s must be in (0, {MAX_DURATION_S:g}] s (a day), got {episode_s!r}")
+        control_hz, episode_s, setpoint_range_m, max_rate_radps = (
+            check_option(type(self).__name__, name, value, ENV_OPTIONS[name]) for name, value in (
+                ("control_hz", control_hz), ("episode_s", episode_s), ("setpoint_range_m", setpoint_range_m),
+                ("max_rate_radps", max_rate_radps)))
         if radio is not None and radio not in RADIOS:
             raise unknown_name("radio", radio, RADIOS)
         site = get_deployment(deployment)
@@ -137,7 +145,7 @@ class ToA5GHoverEnv(gym.Env):
                                           detector=detector, snr_db=snr_db)
         setup = self.deployment.radio
         self._dyn = QuadrotorDynamics(dynamics, self.deployment)
-        steps = 1.0 / (control_hz * self._dyn.dt) if control_hz > 0 else 0.0
+        steps = 1.0 / (control_hz * self._dyn.dt)
         if steps < 1 or abs(steps - round(steps)) > 1e-9:
             raise ValueError(f"control_hz={control_hz} must divide the physics rate {1 / self._dyn.dt:g} Hz")
         if round(steps) % round(1.0 / (IMU_RATE_HZ * self._dyn.dt)):
@@ -204,9 +212,6 @@ class ToA5GHoverEnv(gym.Env):
         if not isinstance(vib, VibrationModel | None):
             raise TypeError(f"vibration must be True, False or a VibrationModel, got {vibration!r}")
         self._imu_model = ImuNoiseModel(profile=imu or ADIS16448, vibration=vib)
-        for name, value in (("setpoint_range_m", setpoint_range_m), ("max_rate_radps", max_rate_radps)):
-            if isinstance(value, bool) or not isinstance(value, int | float) or not 0 < value < math.inf:
-                raise ValueError(f"{name} must be a finite number > 0, got {value!r}")
         if not isinstance(gains, GeometricGains | None):
             raise TypeError(f"gains must be a GeometricGains or None, got {gains!r}")
         self.setpoint_range_m, self.max_rate_radps = float(setpoint_range_m), float(max_rate_radps)

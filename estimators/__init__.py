@@ -6,10 +6,12 @@ Imports radio, numpy and scipy (never mujoco or gymnasium); gtsam and filterpy l
 EKF is built.
 """
 
+from toa5g.radio import Spec
+
 from ._bound import PositionBound, position_bound
 from ._ekf import DirectEkf
-from ._eskf import G_W, DeadReckoning, Eskf, EskfConfig, EskfPaper, TruthEstimator, transition
-from ._graph import FactorGraph, GraphConfig
+from ._eskf import ESKF_OPTIONS, G_W, DeadReckoning, Eskf, EskfConfig, EskfPaper, TruthEstimator, transition
+from ._graph import GRAPH_OPTIONS, FactorGraph, GraphConfig
 from ._messages import GroundTruth, ImuSample, InitialState, Message, StateEstimate
 from ._metrics import (
     RelativePoseError,
@@ -23,7 +25,7 @@ from ._metrics import (
 )
 from ._multilat import Multilateration, gauss_newton_fix
 from ._quantized import QuantizedSites, cell_posterior
-from ._registry import Estimator, estimator_names, make_estimator, register_estimator
+from ._registry import Estimator, estimator_names, estimator_options, make_estimator, register_estimator
 from ._so3 import (
     quat_conj,
     quat_exp,
@@ -49,9 +51,9 @@ def _eskf_paper(initial: InitialState, config: EskfConfig | None = None, **field
     return EskfPaper(initial, config or EskfConfig(**{**EskfPaper.PAPER_FIELDS, **fields}))
 
 
-register_estimator("eskf", _eskf)
-register_estimator("eskf-paper", _eskf_paper)
-register_estimator("multilat", lambda initial: Multilateration(initial))
+register_estimator("eskf", _eskf, options=ESKF_OPTIONS)
+register_estimator("eskf-paper", _eskf_paper, options=ESKF_OPTIONS)
+register_estimator("multilat", lambda initial: Multilateration(initial), options={})
 
 
 def _graph(initial: InitialState, config: GraphConfig | None = None, **fields) -> FactorGraph:
@@ -68,18 +70,20 @@ def _graph(initial: InitialState, config: GraphConfig | None = None, **fields) -
     return FactorGraph(initial, config)
 
 
-register_estimator("graph", _graph)
+register_estimator("graph", _graph, options={**ESKF_OPTIONS, **GRAPH_OPTIONS, "imu": Spec(object)})
 
 
 def _ekf(initial: InitialState, config: EskfConfig | None = None, **fields: float) -> DirectEkf:
     return DirectEkf(initial, config or EskfConfig(**fields))
 
 
-register_estimator("ekf", _ekf)
-register_estimator("imu", _imu)
-register_estimator("truth", TruthEstimator)
+register_estimator("ekf", _ekf, options=ESKF_OPTIONS)
+register_estimator("imu", _imu, options=ESKF_OPTIONS)
+register_estimator("truth", TruthEstimator, options={})
 
 __all__ = [
+    "ESKF_OPTIONS",
+    "GRAPH_OPTIONS",
     "G_W",
     "DeadReckoning",
     "DirectEkf",
@@ -105,6 +109,7 @@ __all__ = [
     "ate_se3",
     "cell_posterior",
     "estimator_names",
+    "estimator_options",
     "gauss_newton_fix",
     "make_estimator",
     "position_bound",

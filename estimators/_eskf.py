@@ -36,6 +36,7 @@ from typing import Any, ClassVar
 import numpy as np
 
 from toa5g.radio import RangeMeasurement
+from toa5g.radio._schema import OptionError, Spec, check_fields, nonnegative, positive
 
 from ._kernels import eskf_inject, eskf_propagate, eskf_propagate_covariance, eskf_range_update
 from ._messages import GroundTruth, ImuSample, InitialState, Message, StateEstimate
@@ -185,29 +186,28 @@ class EskfConfig:
     zupt_max_speed_mps: float = 0.3
 
     def __post_init__(self) -> None:
-        durations, counts = ("cov_block_s", "ep_window_s"), ("ep_passes", "ep_window_passes")
-        for name in durations:
-            value = getattr(self, name)
-            if not (np.isfinite(value) and value >= 0):
-                raise ValueError(f"EskfConfig.{name} must be a finite number >= 0 s, got {value!r}")
-        for name in counts:
-            value = getattr(self, name)
-            if not (isinstance(value, int) and value >= 0):
-                raise ValueError(f"EskfConfig.{name} must be an int >= 0, got {value!r}")
-        if not 0.0 < self.ep_damping <= 1.0:
-            raise ValueError(f"EskfConfig.ep_damping must be in (0, 1], got {self.ep_damping!r}")
+        check_fields(self, ESKF_OPTIONS)
         if self.ep_window_s > 0 and not self.smoother:
-            raise ValueError("EskfConfig.ep_window_s > 0 needs smoother=True: the window is solved on the "
-                             "smoother's records")
-        for name, value in vars(self).items():
-            if name in ("joseph", "relinearize", "smoother", "quantization_aware", "ep_damping", "zupt",
-                        *durations, *counts):
-                continue
-            if name == "gate_chi2":
-                if value is not None and not value > 0:
-                    raise ValueError(f"gate_chi2 must be > 0 or None, got {value!r}")
-            elif not (np.isfinite(value) and value > 0):
-                raise ValueError(f"EskfConfig.{name} must be a finite number > 0, got {value!r}")
+            raise OptionError("EskfConfig.ep_window_s > 0 needs smoother=True: the window is solved on the "
+                              "smoother's records")
+
+
+ESKF_OPTIONS: Mapping[str, Spec] = MappingProxyType({
+    "gyro_noise_density": positive("rad/s/√Hz", 10.0), "gyro_random_walk": positive("rad/s²/√Hz", 1.0),
+    "accel_noise_density": positive("m/s²/√Hz", 100.0), "accel_random_walk": positive("m/s³/√Hz", 10.0),
+    "sigma_p0_m": positive("m", 1e4), "sigma_v0_mps": positive("m/s", 100.0), "sigma_theta0_rad": positive("rad", 10.0),
+    "sigma_bg0_radps": positive("rad/s", 10.0), "sigma_ba0_mps2": positive("m/s²", 100.0),
+    "gate_chi2": positive(high=1e6, optional=True),
+    **{name: Spec(bool) for name in ("joseph", "relinearize", "smoother", "quantization_aware", "zupt")},
+    "quantization_noise_floor_m": positive("m", 10.0),
+    "ep_passes": nonnegative(high=1000, kind=int), "ep_damping": Spec(float, 0.0, 1.0, low_open=True),
+    "ep_window_s": nonnegative("s", 60.0), "ep_window_passes": nonnegative(high=100, kind=int),
+    "cov_block_s": nonnegative("s", 10.0),
+    "zupt_window_s": positive("s", 60.0), "zupt_accel_std_mps2": positive("m/s²", 100.0),
+    "zupt_gyro_std_radps": positive("rad/s", 10.0), "zupt_sigma_mps": positive("m/s", 10.0),
+    "zupt_max_speed_mps": positive("m/s", 100.0),
+})
+"""Every ``EskfConfig`` field's type and range: bounds far outside any IMU, and caps on the work (passes, windows)."""
 
 
 class Eskf:

@@ -20,11 +20,14 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Mapping
 from dataclasses import dataclass, field
+from types import MappingProxyType
 
 import numpy as np
 
 from toa5g.radio import RangeMeasurement
+from toa5g.radio._schema import OptionError, Spec, check_fields, nonnegative, positive
 
 from ._eskf import G_W, EskfConfig, rest_detector, zupt_applies
 from ._messages import ImuSample, InitialState, Message, StateEstimate
@@ -81,23 +84,23 @@ class GraphConfig:
     imu: EskfConfig = field(default_factory=EskfConfig)
 
     def __post_init__(self) -> None:
-        if self.policy not in ("epochs", "paper"):
-            raise ValueError(f"graph policy must be 'epochs' or 'paper', got {self.policy!r}")
-        if self.robust not in (None, "huber", "tukey"):
-            raise ValueError(f"robust must be None, 'huber' or 'tukey', got {self.robust!r}")
-        for name in ("node_interval_s", "robust_k", "bs_prior_sigma_m", "integration_sigma"):
-            value = getattr(self, name)
-            if not (math.isfinite(value) and value > 0):
-                raise ValueError(f"GraphConfig.{name} must be a finite number > 0, got {value!r}")
-        if not (isinstance(self.ep_passes, int) and self.ep_passes >= 0):
-            raise ValueError(f"GraphConfig.ep_passes must be an int >= 0, got {self.ep_passes!r}")
-        if not 0.0 < self.ep_damping <= 1.0:
-            raise ValueError(f"GraphConfig.ep_damping must be in (0, 1], got {self.ep_damping!r}")
-        if self.lag_s is not None and not self.lag_s > 0:
-            raise ValueError(f"lag_s must be > 0 s or None, got {self.lag_s!r}")
+        check_fields(self, GRAPH_OPTIONS)
+        if not isinstance(self.imu, EskfConfig):
+            raise OptionError(f"GraphConfig.imu: expected an EskfConfig, got {self.imu!r}")
         if self.imu.quantization_aware and (self.policy != "epochs" or self.estimate_bs):
-            raise ValueError("imu.quantization_aware needs the unary range factors of policy='epochs' with "
+            raise OptionError("imu.quantization_aware needs the unary range factors of policy='epochs' with "
                              f"estimate_bs=False, got policy={self.policy!r}, estimate_bs={self.estimate_bs!r}")
+
+
+GRAPH_OPTIONS: Mapping[str, Spec] = MappingProxyType({
+    "policy": Spec(str, choices=("epochs", "paper")), "node_interval_s": positive("s", 60.0),
+    "lag_s": positive("s", 86_400.0, optional=True),
+    "robust": Spec(str, choices=("huber", "tukey"), optional=True), "robust_k": positive(high=100.0),
+    "estimate_bs": Spec(bool), "bs_prior_sigma_m": positive("m", 1e4), "integration_sigma": positive(high=1.0),
+    "relinearize_threshold": positive(high=1e3), "relinearize_skip": Spec(int, 1, 10_000), "covariance": Spec(bool),
+    "ep_passes": nonnegative(high=100, kind=int), "ep_damping": Spec(float, 0.0, 1.0, low_open=True),
+})
+"""``GraphConfig``'s own fields (its ``imu`` takes ``ESKF_OPTIONS``); each EP pass is a batch solve, so at most 100."""
 
 
 class FactorGraph:

@@ -3,12 +3,13 @@
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
+from types import MappingProxyType
 from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 
-from toa5g.radio import RangeMeasurement, unknown_name
+from toa5g.radio import RangeMeasurement, Spec, check_options, unknown_name
 
 from ._kernels import all_finite
 from ._messages import ImuSample, InitialState, Message, StateEstimate
@@ -30,13 +31,28 @@ class Estimator(Protocol):
 
 EstimatorFactory = Callable[..., Estimator]
 _REGISTRY: dict[str, EstimatorFactory] = {}
+_OPTIONS: dict[str, Mapping[str, Spec] | None] = {}
 
 
-def register_estimator(name: str, factory: EstimatorFactory, *, overwrite: bool = False) -> None:
-    """Make ``factory(initial: InitialState, **options)`` available as ``name``."""
+def register_estimator(name: str, factory: EstimatorFactory, *, overwrite: bool = False,
+                       options: Mapping[str, Spec] | None = None) -> None:
+    """Make ``factory(initial: InitialState, **options)`` available as ``name``.
+
+    ``options`` (name → :class:`toa5g.radio.Spec`) declares the keyword options the factory takes: ``make_estimator``
+    then checks every option's type and range and refuses unknown names with the valid ones listed (an empty
+    mapping: the estimator takes none). None leaves the checking to the factory.
+    """
     if name in _REGISTRY and not overwrite:
         raise ValueError(f"an estimator named {name!r} is already registered (pass overwrite=True)")
     _REGISTRY[name] = factory
+    _OPTIONS[name] = None if options is None else MappingProxyType(dict(options))
+
+
+def estimator_options(name: str) -> Mapping[str, Spec] | None:
+    """The option specs ``name`` was registered with (None: not declared)."""
+    if name not in _REGISTRY:
+        raise unknown_name("estimator", name, _REGISTRY)
+    return _OPTIONS[name]
 
 
 def estimator_names() -> tuple[str, ...]:
@@ -50,6 +66,10 @@ def make_estimator(name: str, initial: InitialState, **options: Any) -> Estimato
         factory = _REGISTRY[name]
     except KeyError:
         raise unknown_name("estimator", name, _REGISTRY) from None
+    specs = _OPTIONS[name]
+    if specs is not None:
+        passed = {k: v for k, v in options.items() if k != "config"}  # a whole config object is checked by its type
+        options = {**options, **check_options(name, passed, specs)}
     return factory(initial, **options)
 
 

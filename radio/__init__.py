@@ -46,6 +46,7 @@ from ._receiver import (
     time_domain_cir,
 )
 from ._scenario import SCENARIOS, SPEED_OF_LIGHT, Scenario, get_scenario
+from ._schema import OptionError, Spec, check_option, check_options
 from ._signal import (
     GroupedSignalSampler,
     SignalRadio,
@@ -83,6 +84,7 @@ __all__ = [
     "NlosModel",
     "Numerology",
     "Obstacle",
+    "OptionError",
     "OutputPathError",
     "PrsConfig",
     "RadioSetup",
@@ -95,10 +97,13 @@ __all__ = [
     "SignalRadio",
     "SignalSampler",
     "Snr",
+    "Spec",
     "ToaDiagnostics",
     "ToaResult",
     "UnknownNameError",
     "atomic_output",
+    "check_option",
+    "check_options",
     "check_output_path",
     "crlb_range_m",
     "detect",

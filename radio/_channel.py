@@ -10,6 +10,8 @@ from __future__ import annotations
 
 import math
 import os
+import zipfile
+import zlib
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -93,6 +95,7 @@ class MultipathChannels:
 
 
 _QUADRIGA_KEYS = ("t_s", "p_rx_W", "p_bs_W", "delays_s", "gains", "n_paths", "fc_hz")
+_QUADRIGA_NDIM = {"t_s": 1, "p_rx_W": 2, "p_bs_W": 2, "delays_s": 3, "gains": 3, "n_paths": 2, "fc_hz": 0}
 
 
 def load_quadriga(path: str | os.PathLike, t0_ns: int | None = None) -> MultipathChannels:
@@ -117,22 +120,37 @@ def load_quadriga(path: str | os.PathLike, t0_ns: int | None = None) -> Multipat
             if missing:
                 raise ChannelFileError(f"{path}: missing arrays {missing}; found {sorted(z.files)}")
             data = {k: z[k] for k in z.files}
-    except (OSError, ValueError) as exc:
+    except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile, zlib.error) as exc:  # empty, truncated, ...
         if isinstance(exc, ChannelFileError):
             raise
-        raise ChannelFileError(f"{path}: not a readable .npz channel file ({exc})") from exc
+        raise ChannelFileError(f"{path}: not a readable .npz channel file ({exc or type(exc).__name__}); expected "
+                               f"a .npz with arrays {', '.join(_QUADRIGA_KEYS)}") from None
+    for key, ndim in _QUADRIGA_NDIM.items():
+        array = data[key]
+        kind = "complex" if key == "gains" else "real"
+        shape_ok = array.size == 1 if key == "fc_hz" else array.ndim == ndim
+        if array.dtype.kind not in ("iufc" if key == "gains" else "iuf") or not shape_ok:
+            raise ChannelFileError(f"{path}: {key} must be a {ndim}-D {kind} array, got {array.ndim}-D {array.dtype}")
     t = np.asarray(data["t_s"], dtype=float)
     if t0_ns is not None:
-        if "t_ns" not in data:
-            raise ChannelFileError(f"{path}: no t_ns array, needed to put the epochs on the dataset clock")
+        if "t_ns" not in data or data["t_ns"].shape != t.shape or data["t_ns"].dtype.kind not in "iu":
+            raise ChannelFileError(f"{path}: no integer t_ns array beside t_s, needed to put the epochs on the "
+                                   "dataset clock")
         t = (np.asarray(data["t_ns"], dtype=np.int64) - np.int64(t0_ns)) * 1e-9
     delays = np.asarray(data["delays_s"], dtype=float)
     gains = np.asarray(data["gains"]).astype(complex)
     n_paths = np.asarray(data["n_paths"])
     k, n = len(data["p_bs_W"]), len(t)
-    if delays.shape[:2] != (k, n) or gains.shape != delays.shape or n_paths.shape != (k, n):
-        raise ChannelFileError(f"{path}: delays_s {delays.shape}, gains {gains.shape}, n_paths {n_paths.shape} "
-                               f"do not fit {k} BS x {n} epochs")
+    if (delays.shape[:2] != (k, n) or gains.shape != delays.shape or n_paths.shape != (k, n)
+            or data["p_rx_W"].shape != (n, 3) or data["p_bs_W"].shape[1:] != (3,)):
+        raise ChannelFileError(f"{path}: delays_s {delays.shape}, gains {gains.shape}, n_paths {n_paths.shape}, "
+                               f"p_rx_W {data['p_rx_W'].shape}, p_bs_W {data['p_bs_W'].shape} do not fit {k} BS x "
+                               f"{n} epochs")
+    if not (np.all(n_paths >= 1) and np.all(n_paths <= delays.shape[2])):
+        raise ChannelFileError(f"{path}: n_paths must be 1..{delays.shape[2]} (the paths stored) at every epoch")
+    fc_hz = float(data["fc_hz"].reshape(-1)[0])
+    if not 1e8 <= fc_hz <= 3e11:  # (NaN fails too)
+        raise ChannelFileError(f"{path}: fc_hz {fc_hz:g} is not a carrier in 0.1-300 GHz")
     valid = np.arange(delays.shape[2])[None, None, :] < n_paths[:, :, None]
     if not (np.all(np.isfinite(delays[valid])) and np.all(np.isfinite(gains[valid]))):
         raise ChannelFileError(f"{path}: NaN/inf among the valid paths (n_paths)")
@@ -147,7 +165,7 @@ def load_quadriga(path: str | os.PathLike, t0_ns: int | None = None) -> Multipat
         raise ChannelFileError(f"{path}: epoch times t_s are not increasing")
     name = f"{data.get('sequence', path.parent.name)}/{data.get('scenario', path.stem)}"
     return MultipathChannels(t, np.asarray(data["p_bs_W"], float), np.asarray(data["p_rx_W"], float),
-                             delays, gains, float(data["fc_hz"]), str(name), str(data.get("scenario", "")))
+                             delays, gains, fc_hz, str(name), str(data.get("scenario", "")))
 
 
 @dataclass(frozen=True, kw_only=True)

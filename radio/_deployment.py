@@ -368,13 +368,13 @@ def _fail(source: str, key: str, expected: str, got: Any) -> DeploymentError:
 def _unknown_keys(source: str, where: str, data: Mapping[str, Any], valid: tuple[str, ...]) -> None:
     for key in data:
         if key not in valid:
-            raise unknown_name(f"key in {source}: {where}", str(key), valid)
+            raise DeploymentError(str(unknown_name(f"key in {source}: {where}".rstrip(), str(key), valid)))
 
 
 def _name(source: str, key: str, value: Any, kind: str, valid) -> str:
     """``value`` if it is one of the names ``valid``, else an error naming the file and key (with a did-you-mean)."""
     if not isinstance(value, str) or value not in valid:
-        raise unknown_name(f"{kind} in {source}: {key}:", str(value), valid)
+        raise DeploymentError(str(unknown_name(f"{kind} in {source}: {key}:", str(value), valid)))
     return value
 
 

@@ -275,8 +275,8 @@ def test_info_carries_the_estimator_covariance_and_health():
 
 
 def test_bad_scales_and_configs_fail_at_construction_and_a_finished_episode_refuses_to_step():
-    for kwargs, message in (({"setpoint_range_m": float("nan")}, "setpoint_range_m must be a finite number > 0"),
-                            ({"max_rate_radps": 0.0}, "max_rate_radps must be a finite number > 0"),
+    for kwargs, message in (({"setpoint_range_m": float("nan")}, r"setpoint_range_m: expected a finite number > 0"),
+                            ({"max_rate_radps": 0.0}, r"max_rate_radps: expected a finite number > 0"),
                             ({"dynamics": "bogus"}, "dynamics must be a DynamicsConfig"),
                             ({"range_rate_hz": 0}, "rate_hz")):
         with pytest.raises((ValueError, TypeError), match=message):

@@ -41,7 +41,7 @@ def test_no_arguments_runs_the_builtin_default():
     (["replay", "--sequence", "/no/such/folder"], "does not exist"),
     (["replay", "--sequence", "builtin:circel"], "Did you mean 'circle'"),
     (["replay", "--imu", "real"], "needs a EuRoC sequence"),
-    (["replay", "--estimator", "graph", "--option", "lagg=2"], "unexpected keyword argument 'lagg'"),
+    (["replay", "--estimator", "graph", "--option", "lagg=2"], "unknown graph option 'lagg'"),
     (["replay", "--option", "gate"], "KEY=VALUE"),
 ])
 def test_cli_errors_are_clear(argv, message, capsys):

@@ -58,7 +58,7 @@ def test_paper_preset_is_the_papers_grid_on_the_sequences_found(euroc_dir):
     ({"estimators": ("eskff",)}, UnknownNameError, "Did you mean 'eskf'"),
     ({"scenarios": ("mmagic",)}, UnknownNameError, "Did you mean 'mmmagic'"),
     ({"sequences": ("/no/such/V9_09",)}, SweepError, "not found: /no/such/V9_09"),
-    ({"options": {"*": {"lagg": 2}}}, SweepError, "unexpected keyword argument 'lagg'"),
+    ({"options": {"*": {"lagg": 2}}}, SweepError, "unknown eskf option 'lagg'"),
     ({"options": {"graph": {"lag_s": 2}}}, SweepError, "not among the sweep's estimators"),
     ({"bs": (7,)}, SweepError, "2..5 BS, got n_bs=7"),
     ({"imu": ("real",)}, SweepError, "needs a EuRoC sequence"),
@@ -112,6 +112,44 @@ def test_killing_a_sweep_halfway_and_rerunning_completes_only_the_rest(tmp_path)
     assert all((out / "runs" / f"{i}.npz").is_file() for i in ids)
     again = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
     assert "0 ran (0 failed), 12 already recorded" in again.stdout and records.read_text() == after
+
+
+def _children(pid: int) -> list[int]:
+    """The live processes whose parent is ``pid`` (from /proc)."""
+    out = []
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = stat.read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        if int(fields[1]) == pid and fields[0] != "Z":
+            out.append(int(stat.parent.name))
+    return out
+
+
+@pytest.mark.skipif(not Path("/proc/self/stat").is_file(), reason="reads /proc")
+def test_killing_only_the_driver_ends_its_workers(tmp_path):
+    argv = _tiny_argv(tmp_path / "sweep", "--seeds", "0,1,2,3,4,5", "--backend", "process", "--workers", "2",
+                      "--no-report")
+    proc = subprocess.Popen([sys.executable, "-m", "toa5g.cli", *argv], stdout=subprocess.DEVNULL,
+                            stderr=subprocess.DEVNULL, start_new_session=True)
+    deadline = time.monotonic() + 120
+    workers: list[int] = []
+    while time.monotonic() < deadline and len(workers) < 2 and proc.poll() is None:
+        workers = [p for p in _children(proc.pid) if "spawn" in Path(f"/proc/{p}/cmdline").read_text(errors="replace")]
+        time.sleep(0.1)
+    assert len(workers) == 2, "the pool's workers did not start"
+    time.sleep(3.0)  # they are importing and running now
+    proc.kill()  # the driver only: its process group (the workers) is not signalled
+    proc.wait()
+    deadline = time.monotonic() + 15
+    while time.monotonic() < deadline and any(Path(f"/proc/{w}").exists() for w in workers):
+        time.sleep(0.1)
+    alive = [w for w in workers if Path(f"/proc/{w}").exists()
+             and Path(f"/proc/{w}/stat").read_text().rsplit(")", 1)[1].split()[0] != "Z"]
+    for w in alive:  # leave nothing behind, whatever the outcome
+        os.kill(w, signal.SIGKILL)
+    assert not alive, f"workers {alive} outlived their driver"
 
 
 def _broken_sequence(tmp_path: Path) -> Path:
@@ -264,8 +302,8 @@ def test_report_puts_the_papers_values_and_our_ratios_in_its_layout(paper_like_s
     assert all(f.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" for f in pngs)
 
 
-def test_packaged_paper_tables_equal_the_reference_copy():
-    reference = Path(__file__).resolve().parents[2] / "shared" / "reference"
+def test_packaged_paper_tables_equal_the_reference_copy(reference_dir):
+    reference = reference_dir
     if not reference.is_dir():
         if os.environ.get("TOA5G_REQUIRE_DATA") == "1":
             pytest.fail(f"{reference} is missing")

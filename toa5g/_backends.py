@@ -2,7 +2,7 @@
 
 - ``serial``: in this process, in order (debugging, profiling).
 - ``process``: a pool of local worker processes (default: one per core), started with ``spawn`` so no
-  worker inherits the driver's threads or open files.
+  worker inherits the driver's threads or open files; each exits within ``PARENT_POLL_S`` of its driver's death.
 - ``ray``: Ray tasks, on a local Ray instance or an existing cluster (``address``); an optional extra
   (``pip install "toa5g[ray]"``). Every node needs toa5g installed and the data at the same paths.
 
@@ -87,10 +87,28 @@ def execute(task: Task, items: Sequence[Any], backend: str = "process", workers:
     return _ray(task, items, workers, address)
 
 
+PARENT_POLL_S = 0.5
+
+
+def _exit_with_parent(parent: int) -> None:
+    """A worker's initializer: a daemon thread that ends the worker once its driver is gone (killed with SIGKILL
+    the driver cannot stop its pool, and the workers would otherwise run on, holding memory)."""
+    import threading
+    import time
+
+    def watch() -> None:
+        while os.getppid() == parent:
+            time.sleep(PARENT_POLL_S)
+        os._exit(1)  # reparented: the driver died; nothing of this run can be recorded any more
+
+    threading.Thread(target=watch, name="toa5g-parent-watch", daemon=True).start()
+
+
 def _process(task: Task, items: Sequence[Any], workers: int) -> Iterator[tuple[int, Any]]:
     spawn = multiprocessing.get_context("spawn")
     with _environment(worker_environment()):  # the workers are all started by the submits below
-        pool = ProcessPoolExecutor(max_workers=min(workers, len(items)), mp_context=spawn)
+        pool = ProcessPoolExecutor(max_workers=min(workers, len(items)), mp_context=spawn,
+                                   initializer=_exit_with_parent, initargs=(os.getpid(),))
         futures = {pool.submit(task, item): i for i, item in enumerate(items)}
     try:
         while futures:

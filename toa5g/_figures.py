@@ -24,7 +24,12 @@ def _figure(n_rows: int, n_cols: int, size: tuple[float, float]):
 
 
 def _slug(text: str) -> str:
-    return re.sub(r"[^A-Za-z0-9]+", "_", text).strip("_").lower()
+    return re.sub(r"[^A-Za-z0-9]+", "_", str(text)).strip("_").lower()
+
+
+def _figure_path(folder: Path, *parts: str) -> Path:
+    """``folder/<slug>_<slug>....png``: every part from a record is slugged, so no record can name a file elsewhere."""
+    return folder / ("_".join(_slug(p) for p in parts if _slug(p)) + ".png")
 
 
 def _suffix(setups: list[str], setup: str) -> str:
@@ -75,7 +80,7 @@ def _trajectories(folder: Path, rows: list[Row], suffix: str) -> list[Path]:
         ax[0, 0].set(xlabel="x [m]", ylabel="y [m]", aspect="equal", title=f"{seq}, {scenario}, {bs} BS: xy")
         ax[0, 1].set(xlabel="t [s]", ylabel="z [m]", title="height")
         ax[0, 0].legend(fontsize=7)
-        path = folder / f"trajectory_{_slug(seq)}_{scenario}{suffix}.png"
+        path = _figure_path(folder, "trajectory", seq, scenario, suffix)
         fig.savefig(path, dpi=110)
         written.append(path)
     return written
@@ -105,7 +110,7 @@ def _ate_vs_bs(folder: Path, rows: list[Row], setup: str, suffix: str) -> Path:
             panel.grid(alpha=0.3)
     ax[0, 0].legend(fontsize=7)
     fig.suptitle(f"ATE vs BS count: {setup}", fontsize=9)
-    path = folder / f"ate_vs_bs{suffix}.png"
+    path = _figure_path(folder, "ate_vs_bs", suffix)
     fig.savefig(path, dpi=110)
     return path
 
@@ -138,6 +143,6 @@ def _error_cdfs(folder: Path, rows: list[Row], setup: str, suffix: str) -> Path:
         panel.grid(alpha=0.3)
         panel.legend(fontsize=6)
     fig.suptitle(f"Position error CDF: {setup}", fontsize=9)
-    path = folder / f"error_cdf{suffix}.png"
+    path = _figure_path(folder, "error_cdf", suffix)
     fig.savefig(path, dpi=110)
     return path

@@ -8,6 +8,22 @@ _BOOLEANS = {"true": True, "yes": True, "on": True, "false": False, "no": False,
 """The words read as booleans (``quantization_aware=no`` is False: before, any non-empty string was truthy)."""
 
 
+def estimator_options_from(items: Sequence[str], estimator: str) -> dict[str, object]:
+    """``--option KEY=VALUE`` strings checked against the options ``estimator`` declares (types, ranges, names),
+    before any work is done; errors start with ``--option``."""
+    from toa5g.estimators import estimator_options
+    from toa5g.radio import check_options
+
+    options = parse_options(items)
+    specs = estimator_options(estimator)
+    if specs is None:
+        return options
+    try:
+        return {**options, **check_options(estimator, options, specs)}
+    except ValueError as exc:
+        raise type(exc)(f"--option: {exc}") from None
+
+
 def parse_options(items: Sequence[str]) -> dict[str, object]:
     """``KEY=VALUE`` strings to keyword options: numbers, true/false (also yes/no, on/off), none, else the string."""
     out: dict[str, object] = {}

@@ -16,6 +16,9 @@ from __future__ import annotations
 import fcntl
 import json
 import os
+import re
+import zipfile
+import zlib
 from pathlib import Path
 from typing import Any
 
@@ -23,6 +26,9 @@ import numpy as np
 
 RECORDS = "records.jsonl"
 ARRAYS = "runs"
+
+
+_RUN_ID = re.compile(r"[A-Za-z0-9_-]{1,128}")
 
 
 class ResultsStoreError(RuntimeError):
@@ -120,8 +126,15 @@ class ResultsStore:
 
 def load_arrays(folder: str | os.PathLike, run_id: str) -> dict[str, np.ndarray] | None:
     """The arrays a run stored beside its record (None if it stored none)."""
+    if not isinstance(run_id, str) or not _RUN_ID.fullmatch(run_id):
+        raise ResultsStoreError(f"{Path(folder) / RECORDS}: run id {run_id!r} is not a toa5g run id (letters, digits, "
+                                "- and _); the file was edited?")
     path = Path(folder) / ARRAYS / f"{run_id}.npz"
     if not path.is_file():
         return None
-    with np.load(path) as data:
-        return {k: data[k] for k in data.files}
+    try:
+        with np.load(path, allow_pickle=False) as data:
+            return {k: data[k] for k in data.files}
+    except (OSError, ValueError, EOFError, zipfile.BadZipFile, zlib.error) as exc:
+        raise ResultsStoreError(f"{path}: a damaged run file ({exc or type(exc).__name__}); delete it and its record "
+                                "line in records.jsonl, then rerun the sweep to redo that run") from None

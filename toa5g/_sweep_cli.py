@@ -9,12 +9,15 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from toa5g._backends import BACKENDS  # standard library only: cheap for every toa5g command
+from toa5g._backends import BACKENDS, check_backend  # standard library only: cheap for every toa5g command
 
 GRID_KEYS = ("sequences", "euroc", "imu", "deployments", "scenarios", "bs", "estimators", "radio", "detectors",
              "channel", "quadriga", "seeds", "option", "duration_s")
 RUN_KEYS = ("out", "backend", "workers", "address")
 CONFIG_KEYS = (*GRID_KEYS, *RUN_KEYS, "paper", "options")
+LIST_KEYS = ("sequences", "imu", "deployments", "scenarios", "estimators", "radio", "detectors", "bs", "seeds",
+             "option")
+"""The keys that hold lists (a single value is a list of one)."""
 
 
 def _items(kind: type = str):
@@ -109,34 +112,71 @@ def _flatten(value: Any) -> Any:
     return [x for part in value for x in (part if isinstance(part, list) else [part])]
 
 
+def _config_specs() -> dict:
+    """The type of each config key's value (of each item, for the list keys)."""
+    from toa5g.radio import Spec
+    from toa5g.radio._schema import positive
+
+    text = Spec(str)
+    specs = {key: text for key in CONFIG_KEYS}
+    specs.update(bs=Spec(int, 2, 64), seeds=Spec(int, 0), duration_s=positive("s"),
+                 workers=Spec(int, 1, 1024), backend=Spec(str, choices=BACKENDS), paper=Spec(bool),
+                 channel=Spec(str, choices=("model", "quadriga")), options=Spec(object))
+    return specs
+
+
+def _parse_config(path: Path, text: str) -> Any:
+    """The file's data by its suffix; a syntax error names the file and where."""
+    kind = {".toml": "TOML", ".yaml": "YAML", ".yml": "YAML", ".json": "JSON"}.get(path.suffix)
+    if kind is None:
+        raise ValueError(f"--config {path}: expected a .toml, .yaml/.yml or .json file")
+    import yaml
+
+    try:
+        if kind == "TOML":
+            import tomllib
+
+            return tomllib.loads(text)
+        if kind == "YAML":
+            return yaml.safe_load(text)
+        return json.loads(text)
+    except (ValueError, yaml.YAMLError) as exc:  # TOMLDecodeError and JSONDecodeError are ValueErrors
+        mark = getattr(exc, "problem_mark", None)
+        detail = (f"line {mark.line + 1}, column {mark.column + 1}: {exc.problem}" if mark is not None
+                  else " ".join(str(exc).split()))
+        raise ValueError(f"--config {path}: not valid {kind}: {detail}") from None
+
+
 def load_config(path: Path) -> dict[str, Any]:
-    """A sweep config file (TOML, YAML or JSON, by suffix) as a dict of the known keys."""
+    """A sweep config file (TOML, YAML or JSON, by suffix) as a dict of the known keys, each value checked."""
+    from toa5g.radio import check_option
+
     if not path.is_file():
         raise FileNotFoundError(f"--config {path}: no such file")
-    text = path.read_text()
-    if path.suffix == ".toml":
-        import tomllib
-
-        data = tomllib.loads(text)
-    elif path.suffix in (".yaml", ".yml"):
-        import yaml
-
-        data = yaml.safe_load(text)
-    elif path.suffix == ".json":
-        data = json.loads(text)
-    else:
-        raise ValueError(f"--config {path}: expected a .toml, .yaml/.yml or .json file")
+    try:
+        text = path.read_text(encoding="utf-8")
+    except UnicodeDecodeError as exc:
+        raise ValueError(f"--config {path}: not UTF-8 text (byte {exc.start}); save it as UTF-8") from None
+    data = _parse_config(path, text)
     if not isinstance(data, dict):
         raise ValueError(f"--config {path}: expected a table of keys, got {type(data).__name__}")
-    data = {k.replace("-", "_"): v for k, v in data.items()}  # duration-s as the flag, or duration_s
+    data = {str(k).replace("-", "_"): v for k, v in data.items()}  # duration-s as the flag, or duration_s
     unknown = sorted(set(data) - set(CONFIG_KEYS))
     if unknown:
         from toa5g.radio._errors import unknown_name
 
         raise unknown_name(f"key in {path.name}:", unknown[0], CONFIG_KEYS)
-    for key in ("sequences", "imu", "deployments", "scenarios", "estimators", "radio", "detectors", "bs", "seeds"):
-        if isinstance(data.get(key), str | int):
-            data[key] = [data[key]]
+    specs, owner = _config_specs(), f"--config {path}:"
+    for key, value in data.items():
+        if key in LIST_KEYS:
+            items = value if isinstance(value, list) else [value]
+            data[key] = [check_option(owner, key, item, specs[key]) for item in items]
+        else:
+            data[key] = check_option(owner, key, value, specs[key])
+    if not isinstance(data.get("options", {}), dict) or not all(
+            isinstance(v, dict) for v in data.get("options", {}).values()):
+        raise ValueError(f"{owner} options must be a table of estimator tables (options.eskf.zupt = true), "
+                         f"got {data['options']!r}")
     return data
 
 
@@ -178,6 +218,8 @@ def run_sweep_command(args: argparse.Namespace) -> int:
     out = args.out or config.get("out")
     if not out:
         raise ValueError("toa5g sweep needs --out DIR (the results folder; rerunning into it resumes)")
+    backend = args.backend or config.get("backend") or "process"
+    check_backend(backend, args.workers or config.get("workers"), args.address or config.get("address"))
     missing = grid.resolved_sequences()[1]
     if missing:
         print(f"sequences not found, skipped: {', '.join(missing)}", file=sys.stderr)
@@ -189,7 +231,6 @@ def run_sweep_command(args: argparse.Namespace) -> int:
             print(f"{s.run_id}  {status:5s}  {s.label}")
         print(f"{len(specs)} runs, {sum(s.run_id in done for s in specs)} recorded in {out}")
         return 0
-    backend = args.backend or config.get("backend") or "process"
     try:
         outcome = run_sweep(grid, out, backend=backend, workers=args.workers or config.get("workers"),
                             address=args.address or config.get("address"), retry_failed=args.retry_failed,

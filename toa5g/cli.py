@@ -5,6 +5,7 @@ placement)."""
 from __future__ import annotations
 
 import argparse
+import errno
 import os
 import sys
 from collections.abc import Sequence
@@ -12,7 +13,7 @@ from pathlib import Path
 
 from toa5g import __version__
 from toa5g import _sweep_cli as sweep_cli
-from toa5g._options import parse_options
+from toa5g._options import estimator_options_from, parse_options  # noqa: F401  (the examples import it from here)
 
 
 def _run_arguments(p: argparse.ArgumentParser, what: str) -> None:
@@ -77,11 +78,19 @@ def _run_replay(args: argparse.Namespace) -> int:
     from toa5g.env import ReplayConfig, run_replay, write_outputs
 
     _check_outputs(args, traj_out=args.traj_out)
+    _refuse_no_ops(args, args.sequence)
+    if args.no_vibration and args.imu == "real":
+        raise ValueError("--no-vibration applies to --imu sim (the simulated IMU); the real IMU is what it is")
+    deployment = _deployment(args)
+    if args.channel != "model" and deployment.radio.model != "signal":
+        raise ValueError(f"--channel {args.channel} applies to --radio signal; this run's radio is "
+                         f"{deployment.radio.model!r}")
+    options = estimator_options_from(args.option, args.estimator)
     config = ReplayConfig(sequence=args.sequence, ground_truth=args.ground_truth, imu=args.imu,
-                          vibration=not args.no_vibration, deployment=_deployment(args), channel=args.channel,
+                          vibration=not args.no_vibration, deployment=deployment, channel=args.channel,
                           estimator=args.estimator, seed=args.seed, duration_s=args.duration_s,
                           rpe_delta=args.rpe_delta)
-    result = run_replay(config, estimator_options=parse_options(args.option), record_path=args.rrd)
+    result = run_replay(config, estimator_options=options, record_path=args.rrd)
     write_outputs(result, args.json, args.traj_out)
     print(format_summary(result.summary) + _recording_line(args.rrd))
     return 0
@@ -98,14 +107,29 @@ def _check_outputs(args: argparse.Namespace, **more: str | None) -> None:
             check_output_path(path, flag, suffix)
 
 
+def _refuse_no_ops(args: argparse.Namespace, sequence: str) -> None:
+    """Flags that would do nothing with this sequence are errors, not silently ignored."""
+    if getattr(args, "ground_truth", None) and sequence.startswith("builtin:"):
+        raise ValueError(f"--ground-truth applies to a EuRoC folder; {sequence} brings its own trajectory")
+
+
 def _deployment(args: argparse.Namespace):
-    """The run's deployment: ``--deployment`` with the shorthand flags applied over it."""
+    """The run's deployment: ``--deployment`` with the shorthand flags applied over it; the signal chain's flags
+    without the signal radio are errors (they would change nothing)."""
     from toa5g.radio import get_deployment
 
     deployment = get_deployment(args.deployment)
     snr = "link_budget" if getattr(args, "link_budget", False) else getattr(args, "snr_db", None)
-    return deployment.with_radio(scenario=args.scenario, bs=args.bs, model=args.radio, detector=args.detector,
-                                 snr_db=snr, rate_hz=getattr(args, "rate_hz", None))
+    deployment = deployment.with_radio(scenario=args.scenario, bs=args.bs, model=args.radio, detector=args.detector,
+                                       snr_db=snr, rate_hz=getattr(args, "rate_hz", None))
+    if deployment.radio.model != "signal":
+        for flag, given in (("--detector", args.detector), ("--snr-db", getattr(args, "snr_db", None)),
+                            ("--link-budget", getattr(args, "link_budget", False) or None)):
+            if given is not None:
+                raise ValueError(f"{flag} applies to --radio signal (the PRS waveform chain); this run's radio is "
+                                 f"{deployment.radio.model!r} (" + ("--radio" if args.radio else
+                                 f"deployment {args.deployment}'s default") + ")")
+    return deployment
 
 
 def format_summary(s: dict) -> str:
@@ -168,8 +192,10 @@ def _run_closed_loop(args: argparse.Namespace) -> int:
     from toa5g.env import HoverConfig, TrackConfig, fly_hover, fly_track, write_json
 
     _check_outputs(args)
+    if args.command == "track":
+        _refuse_no_ops(args, args.reference)
     common = dict(estimator=args.estimator, deployment=_deployment(args), duration_s=args.seconds,
-                  seed=args.seed, estimator_options=parse_options(args.option))
+                  seed=args.seed, estimator_options=estimator_options_from(args.option, args.estimator))
     if args.command == "hover":
         r = fly_hover(HoverConfig(**common), record_path=args.rrd)
         what = ""
@@ -241,6 +267,7 @@ def _run_place(args: argparse.Namespace) -> int:
     from toa5g.env import format_placement, place_base_stations
 
     _check_outputs(args, out=args.out)
+    _refuse_no_ops(args, args.sequence)
     result = place_base_stations(args.deployment, args.candidates, args.bs, args.sequence,
                                  ground_truth=args.ground_truth, duration_s=args.duration_s, rate_hz=args.rate_hz,
                                  n_min=args.n_min, swap=not args.no_swap, beam_width=args.beam_width,
@@ -287,6 +314,8 @@ def _run_check(args: argparse.Namespace) -> int:
 def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="toa5g", description="5G ToA + IMU MAV localization toolkit.")
     parser.add_argument("--version", action="version", version=f"toa5g {__version__}")
+    parser.add_argument("--debug", action="store_true",
+                        help="show the full traceback of an error instead of its one-line message")
     sub = parser.add_subparsers(dest="command")
     _replay_parser(sub)
     _closed_loop_parser(sub, "hover")
@@ -300,7 +329,6 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 2
     from toa5g._backends import BackendError
     from toa5g._store import ResultsStoreError
-    from toa5g.radio import OutputPathError
 
     commands = {"replay": _run_replay, "hover": _run_closed_loop, "track": _run_closed_loop,
                 "sweep": sweep_cli.run_sweep_command, "report": sweep_cli.run_report_command, "check": _run_check,
@@ -310,9 +338,21 @@ def main(argv: Sequence[str] | None = None) -> int:
     except BrokenPipeError:  # `toa5g ... | head`: the reader left; nothing to say
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())  # the flush at exit would raise again
         return 0
-    except (ValueError, FileNotFoundError, KeyError, TypeError, FloatingPointError, BackendError,
-            ResultsStoreError, OutputPathError) as exc:
-        parser.exit(2, f"toa5g: error: {exc}\n")
+    except (ValueError, OSError, FloatingPointError, BackendError, ResultsStoreError) as exc:
+        if args.debug:
+            raise
+        parser.exit(2, f"toa5g: error: {_one_line(exc)}\n")
+
+
+def _one_line(exc: BaseException) -> str:
+    """The message of an expected failure (our checks' ValueErrors, OS errors on a named file) as one line."""
+    if isinstance(exc, OSError) and exc.strerror:  # PermissionError, IsADirectoryError, disk full, ...
+        where = f"{exc.filename}: " if exc.filename else ""
+        fix = {errno.ENOSPC: " (the disk is full: free space or write elsewhere)",
+               errno.EACCES: " (check the permissions, or write elsewhere)",
+               errno.EROFS: " (a read-only file system: write elsewhere)"}.get(exc.errno, "")
+        return f"{where}{exc.strerror}{fix}"
+    return " ".join(str(exc).split()) or type(exc).__name__
 
 
 if __name__ == "__main__":

@@ -243,6 +243,11 @@ class SweepGrid:
                                                   detector=detector, channel=channel, estimator=estimator,
                                                   options=options, seed=seed, duration_s=self.duration_s)
                                           for seed in self.seeds]
+        if not any(s.radio == "signal" for s in specs):
+            for given, what in ((self.detectors, "detectors"), (self.channel == "quadriga", "channel quadriga")):
+                if given:
+                    raise SweepError(f"--{what} applies to the signal radio, and no run of this grid uses it "
+                                     f"(radios: {', '.join(sorted({s.radio for s in specs}))}); add --radio signal")
         self._check(specs)
         return specs
 
