@@ -5,7 +5,8 @@ accelerometer in g, a ground-truth row hundreds of metres off. Each of these gav
 checks here compare the streams with each other and with physics, cheaply enough to run on every load:
 
 * ground truth: no jump faster than ``MAX_SPEED_MPS`` between consecutive rows;
-* gyro vs ground truth: the RMS rates agree (a ratio near 57 is a gyro in deg/s);
+* gyro vs ground truth: the RMS rates agree (a ratio near 57 is a gyro in deg/s), and each axis follows the
+  ground truth's body rate on that axis (swapped or negated columns follow another);
 * gravity vs attitude: in 1 s windows the mean accelerometer reading points where the ground-truth attitude
   puts R_WBᵀ(a_WB − g) (quaternions in the wrong order or frame put it tens of degrees off; a good ground
   truth is within a few degrees);
@@ -34,6 +35,7 @@ from ._trajectory import Motion, Trajectory, continuous_quaternions
 MAX_SPEED_MPS = 20.0  # a ground-truth step faster than this is a jump, not a flight (indoor MAVs: < 5 m/s)
 MAX_GRAVITY_ANGLE_DEG = 15.0  # EuRoC's TUM ground truth sits 2.7° off the accelerometer's gravity (vicon2gt 0.8°)
 MAX_GAP_PERIODS = 5.0
+MIN_AXIS_CORRELATION = 0.8  # gyro axis vs ground-truth body rate, 0.1 s means (the shared sequences: 1.00)
 MAX_THRUST_SPREAD_DEG = 5.0  # median angle of the 1 s specific force from the mean thrust axis (EuRoC: < 1°)
 _REORDERINGS = {"x y z w": [3, 0, 1, 2], "w x y z": [1, 2, 3, 0]}  # the file's real order -> our w x y z
 
@@ -122,6 +124,8 @@ def _against_truth(imu: ImuData, motion: Motion, where: str) -> list[Finding]:
                            f"ground truth's {rms_gt:.3g} rad/s; wrong unit, or another sequence?"))
     else:
         out.append(Finding("ok", "gyro units", f"RMS rate {rms_imu:.2f} rad/s vs ground truth {rms_gt:.2f} rad/s"))
+    if rms_gt > 0.05:
+        out.append(_gyro_axes(w, truth.w_WB_B, where))
     f_gt = np.einsum("nji,nj->ni", truth.R_WB, truth.a_WB - G_W)  # R_WBᵀ(a − g): what an ideal IMU reads
     window = max(1, round(1.0 / float(np.median(np.diff(t)))))  # 1 s means: rotor vibration averages out
     n = len(t) // window * window
@@ -138,6 +142,30 @@ def _against_truth(imu: ImuData, motion: Motion, where: str) -> list[Finding]:
         out.append(Finding("ok", "gravity vs attitude", f"median {angle:.1f}° between the accelerometer's and the "
                            "ground truth's gravity"))
     return out
+
+
+def _gyro_axes(w_imu: np.ndarray, w_gt: np.ndarray, where: str) -> Finding:
+    """Each gyro axis against the ground truth's body rates (0.1 s means, correlation): the shared sequences match
+    axis for axis at 1.00; swapped or negated columns move the 1.00 off the diagonal or flip its sign."""
+    k = 20
+    means = [np.stack([np.convolve(x[:, i], np.ones(k) / k, "valid") for i in range(3)], axis=1) for x in (w_imu, w_gt)]
+    a, b = (m - m.mean(axis=0) for m in means)
+    corr = (a.T @ b) / np.maximum(np.outer(np.linalg.norm(a, axis=0), np.linalg.norm(b, axis=0)), 1e-12)
+    names = "xyz"
+    for i in range(3):
+        j = int(np.argmax(np.abs(corr[i])))
+        if corr[i, i] < MIN_AXIS_CORRELATION and abs(corr[i, j]) >= MIN_AXIS_CORRELATION:
+            sign = "-" if corr[i, j] < 0 else ""
+            return Finding("error", "gyro axes", f"{where}the gyro's {names[i]} axis follows the ground truth's "
+                           f"{sign}{names[j]} rate (correlation {corr[i, j]:.2f}; its own {names[i]}: "
+                           f"{corr[i, i]:.2f}): gyro columns swapped or negated, or the ground truth is in another "
+                           "body frame")
+    diagonal = np.diag(corr)
+    if diagonal.min() < MIN_AXIS_CORRELATION:
+        return Finding("warning", "gyro axes", f"{where}gyro axis {names[int(np.argmin(diagonal))]} matches the ground "
+                       f"truth at correlation {diagonal.min():.2f} only (others {np.round(diagonal, 2).tolist()})")
+    return Finding("ok", "gyro axes", f"each axis follows the ground truth's (correlation "
+                   f"{', '.join(f'{c:.2f}' for c in diagonal)})")
 
 
 def _thrust_spread_deg(motion: Motion, q_WB: np.ndarray | None = None, t_q: np.ndarray | None = None) -> float:

@@ -18,7 +18,7 @@ def test_the_three_shared_sequences_are_clean(sequences, capsys):
     for name, (folder, gt) in sequences.items():
         seq = load_euroc(folder, gt)
         findings = check_sequence(seq.ground_truth, seq.imu, SplineMotion(seq.ground_truth), name)
-        assert [f.level for f in findings] == ["ok"] * 4, findings
+        assert [f.level for f in findings] == ["ok"] * 5, findings
     folder, gt = sequences["V1_01_easy"]
     assert main(["check", str(folder), "--ground-truth", str(gt)]) == 0
     assert "clean: 0 errors" in capsys.readouterr().out
@@ -48,6 +48,8 @@ def _edit_csv(path: Path, columns: slice, change) -> None:
 
 @pytest.mark.parametrize(("file", "columns", "change", "message"), [
     ("imu0", slice(1, 4), np.degrees, "it is in deg/s; multiply the gyro columns by π/180"),
+    ("imu0", slice(1, 4), lambda w: w[:, [1, 0, 2]], "the gyro's x axis follows the ground truth's y rate"),
+    ("imu0", slice(1, 4), lambda w: w * [1, 1, -1], "the gyro's z axis follows the ground truth's -z rate"),
     ("imu0", slice(4, 7), lambda a: a / 9.81, r"magnitude is 1.01; expected about 9.8 m/s² \(in g units"),
     ("state_groundtruth_estimate0", slice(4, 8), lambda q: q[:, [1, 2, 3, 0]], "quaternion columns in the wrong order"),
     ("state_groundtruth_estimate0", slice(1, 4), lambda p: p + (np.arange(len(p)) == 3000)[:, None] * [500.0, 0, 0],
