@@ -389,14 +389,18 @@ def run_sweep(grid: SweepGrid | Iterable[RunSpec], out: str | os.PathLike, backe
         failed = 0
         with tqdm(total=len(specs), initial=len(specs) - len(pending), unit="run", disable=not progress,
                   dynamic_ncols=True) as bar:
-            for i, (record, arrays) in execute(run_task, [dataclasses.asdict(s) for s in pending], backend,
-                                               workers, address):
-                store.append(record, arrays)
-                latest[record["run_id"]] = record
-                failed += record["status"] != "ok"
-                bar.set_postfix_str(f"{pending[i].label}: {record['wall_s']:.1f} s"
-                                    + ("" if record["status"] == "ok" else f" FAILED ({record['error']['type']})"))
-                bar.update()
+            try:
+                for i, (record, arrays) in execute(run_task, [dataclasses.asdict(s) for s in pending], backend,
+                                                   workers, address):
+                    store.append(record, arrays)
+                    latest[record["run_id"]] = record
+                    failed += record["status"] != "ok"
+                    bar.set_postfix_str(f"{pending[i].label}: {record['wall_s']:.1f} s"
+                                        + ("" if record["status"] == "ok" else f" FAILED ({record['error']['type']})"))
+                    bar.update()
+            except BaseException:
+                bar.leave = False  # the error's one line follows; no half-drawn bar above it
+                raise
     return SweepOutcome(records=[latest[s.run_id] for s in specs], total=len(specs),
                         skipped=len(specs) - len(pending), ran=len(pending), failed=failed,
                         wall_s=time.perf_counter() - start)
