@@ -169,9 +169,9 @@ def load_asl_imu(path: Path, t0_ns: int) -> ImuData:
     path = Path(path)
     a, lines, stamps = read_table(path, 7, "EuRoC IMU", ns_stamps=True)
     _check_stamps(path, stamps, lines, "ns", "IMU")
-    g = np.linalg.norm(a[:, 4:7], axis=1).mean()
+    g = np.median(np.linalg.norm(np.clip(a[:, 4:7], -1e6, 1e6), axis=1))  # (clipped: a 1e308 row cannot overflow)
     if not 3.0 < g < 30.0:
-        raise DatasetError(f"{path}: mean accelerometer magnitude is {g:.3g}; expected about 9.8 m/s² "
+        raise DatasetError(f"{path}: median accelerometer magnitude is {g:.3g}; expected about 9.8 m/s² "
                            "(in g units? columns swapped?)")
     return ImuData((stamps - t0_ns) * 1e-9, a[:, 1:4], a[:, 4:7])
 

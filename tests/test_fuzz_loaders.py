@@ -17,7 +17,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, event, given, settings
 from hypothesis import strategies as st
 
 from toa5g.env import DatasetError
@@ -30,11 +30,11 @@ FUZZ = settings(max_examples=EXAMPLES, deadline=3000, derandomize=True, database
 
 _T0 = 1403715273262142976
 ASL_GT = "#timestamp,p_x,p_y,p_z,q_w,q_x,q_y,q_z,v_x,v_y,v_z,b_w_x,b_w_y,b_w_z,b_a_x,b_a_y,b_a_z\n" + "".join(
-    f"{_T0 + k * 5_000_000},{0.01 * k:.4f},1.0,1.2,1.0,0.0,0.0,0.0,2.0,0,0,0,0,0,0,0,0\n" for k in range(12))
+    f"{_T0 + k * 5_000_000},{0.01 * k:.4f},1.0,1.2,1.0,0.0,0.0,0.0,2.0,0,0,0,0,0,0,0,0\n" for k in range(40))
 ASL_IMU = "#timestamp,w_x,w_y,w_z,a_x,a_y,a_z\n" + "".join(
-    f"{_T0 + k * 5_000_000},0.01,-0.02,0.003,9.79,0.1,-0.2\n" for k in range(12))
+    f"{_T0 + k * 5_000_000},0.01,-0.02,0.003,9.79,0.1,-0.2\n" for k in range(40))
 TUM = "# t x y z qx qy qz qw\n" + "".join(f"{1403715273.26 + 0.005 * k:.3f} {0.01 * k:.3f} 1.0 1.2 0 0 0 1\n"
-                                           for k in range(12))
+                                           for k in range(40))
 SENSOR_YAML = """sensor_type: imu
 comment: VI-Sensor IMU (ADIS16448)
 rate_hz: 200
@@ -125,7 +125,9 @@ def _check(load: Callable[[Path], object], name: str, content: bytes, ours: type
         path.write_bytes(content)
         try:
             load(path)
+            event("loaded")
         except ours as exc:
+            event(f"refused: {type(exc).__name__}")
             assert name in str(exc), f"{type(exc).__name__} without the file's name: {exc}"
 
 
