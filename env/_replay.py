@@ -390,7 +390,7 @@ def run_replay(config: ReplayConfig = ReplayConfig(), estimator: Estimator | Non
         "smoothed": scored_smoothed,  # ATE, E_x/E_y/E_z, RPE of the smoothed track (None without one)
         "bound_filter_m": None if bound is None else bound.filter_rms_m(),
         "bound_smooth_m": None if bound is None else bound.smooth_rms_m(),
-        "nees_mean": nees_mean(est_t, est_cov, est_p, est_q, truth),
+        **consistency(est_t, est_cov, est_p, est_q, truth),
         "nis_mean": float(np.mean(estimator.nis)) if getattr(estimator, "nis", None) else None,
         "gated_ranges": getattr(estimator, "n_rejected", None),
         "zero_velocity_updates": getattr(estimator, "n_zupt", None),
@@ -522,24 +522,42 @@ def stored_channels_for(path: str | os.PathLike, channel_model: str, motion: Mot
     return channels
 
 
-def nees_mean(t: np.ndarray, cov: list[np.ndarray | None], p_WB: np.ndarray, q_WB: np.ndarray,
-              truth: Kinematics) -> float | None:
-    """Mean NEES of attitude + position (6 dof; a consistent estimator gives ≈ 6), or None without covariances.
+def consistency(t: np.ndarray, cov: list[np.ndarray | None], p_WB: np.ndarray, q_WB: np.ndarray,
+                truth: Kinematics) -> dict[str, Any]:
+    """NEES of the estimates against the truth, with the ground truth's constant attitude offset taken out.
 
-    Estimates without a covariance (e.g. a graph before its first solve) are skipped.
-
-    The error is [δθ, δp] with q_true = q̂ ⊗ Exp(δθ) and p_true = p̂ + δp, against the [δθ, δp] block of
-    the estimator's covariance, at the estimates recorded on the truth's IMU ticks.
+    The error is [δθ, δp] with q_true = q̂ ⊗ Exp(δθ) and p_true = p̂ + δp, against the [δθ, δp] block of the
+    estimator's covariance, at the estimates recorded on the truth's IMU ticks (estimates without a covariance,
+    e.g. a graph before its first solve, are skipped). A ground truth whose body frame sits a constant rotation
+    off the IMU's (a hand-eye calibration error: EuRoC's V1_01 TUM file is 2.7° off the accelerometer's gravity,
+    its vicon2gt file 0.8°) adds that rotation to every δθ; it is estimated as the mean of the error rotations
+    (``attitude_offset_deg``), removed before ``nees_mean`` (6 dof: ≈ 6 if consistent) and
+    ``nees_attitude_mean`` (3 dof), and kept in ``nees_raw_mean``. ``nees_position_mean`` (3 dof) needs no
+    attitude at all. All None without covariances.
     """
+    none = dict.fromkeys(("nees_mean", "nees_raw_mean", "nees_position_mean", "nees_attitude_mean",
+                          "attitude_offset_deg"))
     have = np.array([c is not None for c in cov])
     if len(t) != len(truth.t) or not np.any(have):
-        return None
+        return none
     c = np.array([x for x in cov if x is not None])
     idx = np.r_[0:3, 12:15]
     block = c[:, idx][:, :, idx]
-    err = np.concatenate([quat_log(quat_mul(quat_conj(q_WB[have]), truth.q_WB[have])),
-                          truth.p_WB[have] - p_WB[have]], axis=1)
-    return float(np.mean(np.einsum("ni,ni->n", err, np.linalg.solve(block, err[:, :, None])[:, :, 0])))
+    q_err = quat_mul(quat_conj(q_WB[have]), truth.q_WB[have])
+    q_err *= np.where(q_err[:, :1] < 0, -1.0, 1.0)  # one hemisphere (small errors: w > 0)
+    q_off = q_err.mean(axis=0)
+    q_off /= np.linalg.norm(q_off)
+    dp = truth.p_WB[have] - p_WB[have]
+
+    def nees(err: np.ndarray, cov_block: np.ndarray) -> float:
+        return float(np.mean(np.einsum("ni,ni->n", err, np.linalg.solve(cov_block, err[:, :, None])[:, :, 0])))
+
+    dtheta = quat_log(quat_mul(q_err, np.broadcast_to(quat_conj(q_off), q_err.shape)))
+    return {"nees_mean": nees(np.concatenate([dtheta, dp], axis=1), block),
+            "nees_raw_mean": nees(np.concatenate([quat_log(q_err), dp], axis=1), block),
+            "nees_position_mean": nees(dp, block[:, 3:, 3:]),
+            "nees_attitude_mean": nees(dtheta, block[:, :3, :3]),
+            "attitude_offset_deg": float(np.degrees(np.linalg.norm(quat_log(q_off[None])[0])))}
 
 
 def true_ranges_m(ranges: list[RangeMeasurement], motion: Motion) -> np.ndarray:

@@ -191,3 +191,25 @@ def test_impossible_durations_are_one_line_not_an_allocation(value, capsys):
     with pytest.raises(SystemExit) as exit_info:
         main(["replay", "--duration-s", value])
     assert exit_info.value.code == 2 and "duration_s must be in (0, 86400] s" in capsys.readouterr().err
+
+
+def test_nees_takes_out_a_constant_ground_truth_attitude_offset():
+    """Errors drawn from the covariance give NEES ≈ 6; a ground truth rotated 3° in its body frame (a hand-eye
+    calibration error) inflates the raw NEES many times, and the offset is found and removed."""
+    from toa5g.env._replay import consistency
+    from toa5g.env._trajectory import Kinematics
+    from toa5g.estimators import quat_exp, quat_mul
+
+    rng = np.random.default_rng(7)
+    n = 4000
+    cov = np.diag(np.r_[np.full(3, 0.01 ** 2), np.full(9, 1.0), np.full(3, 0.1 ** 2)])
+    q_hat = quat_exp(rng.normal(0, 0.5, (n, 3)))  # any attitudes
+    p_hat = rng.normal(0, 1, (n, 3))
+    dtheta, dp = rng.normal(0, 0.01, (n, 3)), rng.normal(0, 0.1, (n, 3))
+    offset = np.radians(3.0) * np.array([0.6, 0.0, 0.8])
+    q_true = quat_mul(quat_mul(q_hat, quat_exp(dtheta)), np.broadcast_to(quat_exp(offset[None])[0], (n, 4)))
+    z = np.zeros((n, 3))
+    truth = Kinematics(np.arange(n) * 0.005, p_hat + dp, z, z, q_true, np.zeros((n, 3, 3)), z, z)
+    c = consistency(truth.t, [cov] * n, p_hat, q_hat, truth)
+    assert 5.5 < c["nees_mean"] < 6.5 and 2.7 < c["nees_position_mean"] < 3.3 and 2.7 < c["nees_attitude_mean"] < 3.3
+    assert c["nees_raw_mean"] > 30 and abs(c["attitude_offset_deg"] - 3.0) < 0.05

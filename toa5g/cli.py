@@ -150,8 +150,9 @@ def format_summary(s: dict) -> str:
         f"  timing: predict median {tp['median_ms'] * 1e3:.1f} µs, update median {tu['median_ms'] * 1e3:.1f} µs "
         f"per range" + (f", solve median {ts['median_ms']:.3f} ms ({ts['n']} solves)" if ts["n"] else ""),
         f"  smoothed ATE {_num(s['ate_smoothed_m'])} m | bound: filter {_num(s['bound_filter_m'])} m, smoother "
-        f"{_num(s['bound_smooth_m'])} m | NEES {_num(s['nees_mean'], 1)} (6 if consistent), NIS "
-        f"{_num(s['nis_mean'], 2)} (1) | gated ranges "
+        f"{_num(s['bound_smooth_m'])} m | NEES {_num(s['nees_mean'], 1)} (6 if consistent; position "
+        f"{_num(s.get('nees_position_mean'), 1)} of 3; truth's attitude offset {_num(s.get('attitude_offset_deg'), 1)}°"
+        f" removed), NIS {_num(s['nis_mean'], 2)} (1) | gated ranges "
         f"{s['gated_ranges'] if s['gated_ranges'] is not None else '–'}"
         + (f" | zero-velocity updates {s['zero_velocity_updates']}" if s.get("zero_velocity_updates") else ""),
     ])
