@@ -4,11 +4,15 @@ Position and velocity errors give the desired force F = −k_p·e_p − k_v·e_v
 projection on the body z axis is the collective thrust, its direction and the desired yaw give R_d, and
 the attitude error e_R = ½·vee(R_dᵀR − RᵀR_d) and rate error e_ω give the body torque
 τ = −k_R·e_R − k_ω·e_ω + ω × Jω. The quadrotor's mixer turns (thrust, torque) into rotor thrusts.
-It only ever sees the state it is given (the estimate, in closed loop).
+It only ever sees the state it is given (the estimate, in closed loop), so the commanded acceleration
+a = −k_p·e_p − k_v·e_v + a_d is saturated, as flight stacks do: its vertical part to
+[−max_descent_accel, max_climb_accel] and then its horizontal part so the tilt stays within max_tilt_deg. A jump of
+the estimate then turns into a bounded manoeuvre instead of a flip.
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
@@ -28,12 +32,38 @@ class GeometricGains:
     Args:
         kp, kv: position and velocity gains [1/s², 1/s] (times the mass).
         kr, kw: attitude and rate gains [1/s², 1/s] (times the inertia, per axis).
+        max_tilt_deg: the largest tilt the position loop may command [deg].
+        max_climb_accel_mps2, max_descent_accel_mps2: limits of the commanded vertical acceleration [m/s²] (the
+            descent one below free fall, so the thrust never drops to 0 on a bad estimate).
     """
 
     kp: float = 4.0
     kv: float = 3.0
     kr: float = 400.0
     kw: float = 40.0
+    max_tilt_deg: float = 35.0
+    max_climb_accel_mps2: float = 5.0
+    max_descent_accel_mps2: float = 5.0
+
+    def __post_init__(self) -> None:
+        for name in ("kp", "kv", "kr", "kw", "max_climb_accel_mps2"):
+            if not (math.isfinite(getattr(self, name)) and getattr(self, name) > 0):
+                raise ValueError(f"GeometricGains.{name} must be a finite number > 0, got {getattr(self, name)!r}")
+        if not 0 < self.max_tilt_deg < 90:
+            raise ValueError(f"GeometricGains.max_tilt_deg must be in (0, 90), got {self.max_tilt_deg!r}")
+        if not 0 < self.max_descent_accel_mps2 < -G_W[2]:
+            raise ValueError(f"GeometricGains.max_descent_accel_mps2 must be in (0, {-G_W[2]:g}) m/s² (below free "
+                             f"fall), got {self.max_descent_accel_mps2!r}")
+
+    def command(self, a: np.ndarray) -> np.ndarray:
+        """The commanded acceleration ``a`` (3,) [m/s²] within the limits: vertical first, then the tilt."""
+        out = np.array(a, float)
+        out[2] = min(max(out[2], -self.max_descent_accel_mps2), self.max_climb_accel_mps2)
+        limit = math.tan(math.radians(self.max_tilt_deg)) * (out[2] - G_W[2])
+        h = math.hypot(out[0], out[1])
+        if h > limit:
+            out[:2] *= limit / h
+        return out
 
 
 class GeometricController:
@@ -44,7 +74,9 @@ class GeometricController:
         self.inertia = np.asarray(inertia, float)
         self.gains = gains or GeometricGains()
         g = self.gains
-        self._params = np.array([self.mass, g.kp, g.kv, g.kr, g.kw, *self.inertia, G_W[2]], float)  # the kernel's
+        self._params = np.array([self.mass, g.kp, g.kv, g.kr, g.kw, *self.inertia, G_W[2],
+                                 math.tan(math.radians(g.max_tilt_deg)), -g.max_descent_accel_mps2,
+                                 g.max_climb_accel_mps2], float)  # the kernel's
 
     def __call__(self, p_WB: np.ndarray, v_WB: np.ndarray, q_WB: np.ndarray, w_WB_B: np.ndarray,
                  p_ref: np.ndarray, v_ref: np.ndarray | None = None, a_ref: np.ndarray | None = None,
@@ -54,7 +86,7 @@ class GeometricController:
         v_ref = np.zeros(3) if v_ref is None else v_ref
         a_ref = np.zeros(3) if a_ref is None else a_ref
         R = quat_to_rot_single(np.asarray(q_WB, float))
-        force = self.mass * (-g.kp * (p_WB - p_ref) - g.kv * (v_WB - v_ref) + a_ref - G_W)
+        force = self.mass * (g.command(-g.kp * (p_WB - p_ref) - g.kv * (v_WB - v_ref) + a_ref) - G_W)
         thrust = float(force @ R[:, 2])
         b3 = force / max(np.linalg.norm(force), 1e-9)
         heading = np.array([np.cos(yaw_ref), np.sin(yaw_ref), 0.0])

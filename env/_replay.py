@@ -393,6 +393,7 @@ def run_replay(config: ReplayConfig = ReplayConfig(), estimator: Estimator | Non
         **consistency(est_t, est_cov, est_p, est_q, truth),
         "nis_mean": float(np.mean(estimator.nis)) if getattr(estimator, "nis", None) else None,
         "gated_ranges": getattr(estimator, "n_rejected", None),
+        **rejection_summary(ranges, gated if hasattr(estimator, "n_rejected") else []),
         "zero_velocity_updates": getattr(estimator, "n_zupt", None),
         "n_poses": len(i_est),
         "n_ranges": len(ranges),
@@ -597,6 +598,18 @@ def link_summary(ranges: list[RangeMeasurement], true_m: np.ndarray, n_bs: int) 
             error[key] = range_error_stats([z for z, k in zip(ranges, keep, strict=True) if k], true_m[keep]) or None
     return {"nlos_fraction": float(nlos.mean()) if ranges else 0.0, "nlos_fraction_per_bs": per_bs,
             "range_error": error}
+
+
+def rejection_summary(ranges: list[RangeMeasurement], gated: list[bool]) -> dict[str, Any]:
+    """``rejected_nlos_fraction`` (of the NLOS ranges, those the estimator refused: the higher the better) and
+    ``rejected_los_fraction`` (of the LOS ranges: good ones thrown away), None where a class is empty or the
+    estimator does not say what it refused."""
+    if not ranges or len(gated) != len(ranges):
+        return {"rejected_nlos_fraction": None, "rejected_los_fraction": None}
+    nlos = np.array([z.los is False for z in ranges], bool)
+    refused = np.array(gated, bool)
+    return {"rejected_nlos_fraction": float(refused[nlos].mean()) if nlos.any() else None,
+            "rejected_los_fraction": float(refused[~nlos].mean()) if (~nlos).any() else None}
 
 
 def write_json(path: str | os.PathLike, data: dict[str, Any]) -> None:

@@ -105,6 +105,18 @@ class EskfConfig:
             a 5-sigma gate). Off by default: with a range sigma smaller than the real errors (the nominal
             sigma of the refined detector on industrial channels) a gate rejects everything once the
             filter drifts, and it never recovers (measured: V1_03 industrial, 433 m).
+        nlos_gate_sigma: refuse a range LONGER than predicted by more than this many innovation sigmas (None:
+            off): a blocked direct path only ever adds delay, so the test is one-sided; a range shorter than
+            predicted is refused only beyond 3× that (a detector's false early peak), so a filter that drifted
+            while refusing gets its shorter ranges back as its covariance grows (``gate_chi2`` can lock out). A
+            refused link
+            stays refused until its innovation has been within 1 σ for 3 epochs in a row. 5 by default: on the
+            paper's (all line-of-sight) grid it refuses nothing, so every result there is unchanged (36 ESKF runs
+            bit-identical), while in the ``factory`` hall (60 % NLOS links, excess 5-150 m) the online ATE drops
+            from 14.5 to 3.7 m on ``factory-aisle`` and 11.6 to 3.0 m on ``factory-loop`` (fusing only the LOS
+            ranges, as an oracle, gives 3.5 / 3.3 m: the LOS geometry itself is weak there). 3 σ does better in
+            the factory (4.0 / 2.1 m) but refuses 1-3 % of the LOS ranges on the paper's grid and loses up to 49 %
+            there (V1_03 3GPP 5 BS).
         joseph: use the Joseph form P ← (I − KH)P(I − KH)ᵀ + KRKᵀ for the range update.
         relinearize: linearize each range of an epoch at the state updated by the ranges before it
             (iterated); False linearizes every range of the epoch at the predicted state, which is
@@ -168,6 +180,7 @@ class EskfConfig:
     sigma_bg0_radps: float = 0.05
     sigma_ba0_mps2: float = 0.2
     gate_chi2: float | None = None
+    nlos_gate_sigma: float | None = 5.0
     joseph: bool = True
     relinearize: bool = True
     smoother: bool = True
@@ -197,7 +210,7 @@ ESKF_OPTIONS: Mapping[str, Spec] = MappingProxyType({
     "accel_noise_density": positive("m/s²/√Hz", 100.0), "accel_random_walk": positive("m/s³/√Hz", 10.0),
     "sigma_p0_m": positive("m", 1e4), "sigma_v0_mps": positive("m/s", 100.0), "sigma_theta0_rad": positive("rad", 10.0),
     "sigma_bg0_radps": positive("rad/s", 10.0), "sigma_ba0_mps2": positive("m/s²", 100.0),
-    "gate_chi2": positive(high=1e6, optional=True),
+    "gate_chi2": positive(high=1e6, optional=True), "nlos_gate_sigma": positive(high=1e3, optional=True),
     **{name: Spec(bool) for name in ("joseph", "relinearize", "smoother", "quantization_aware", "zupt")},
     "quantization_noise_floor_m": positive("m", 10.0),
     "ep_passes": nonnegative(high=1000, kind=int), "ep_damping": Spec(float, 0.0, 1.0, low_open=True),
@@ -208,6 +221,10 @@ ESKF_OPTIONS: Mapping[str, Spec] = MappingProxyType({
     "zupt_max_speed_mps": positive("m/s", 100.0),
 })
 """Every ``EskfConfig`` field's type and range: bounds far outside any IMU, and caps on the work (passes, windows)."""
+
+
+_NLOS_CLEAR_EPOCHS = 3
+_GROSS_FACTOR = 3.0
 
 
 class Eskf:
@@ -224,6 +241,7 @@ class Eskf:
         self._qc = process_noise_diagonal(config)
         self._imu: tuple[np.ndarray, np.ndarray] | None = None
         self.n_rejected = 0
+        self._nlos_links: dict[int, int] = {}  # bs_id -> consecutive in-gate epochs since it was refused as NLOS
         self.n_updates = 0
         self.nis: list[float] = []  # normalized innovation squared of each range (≈ 1 when consistent)
         # smoother records: per epoch (t, x⁻, P⁻, x⁺, P⁺, Φ from the previous epoch) and per IMU tick (t, x)
@@ -487,6 +505,9 @@ class Eskf:
         if self.config.gate_chi2 is not None and r * r / S > self.config.gate_chi2:
             self.n_rejected += 1
             return None
+        if self.config.nlos_gate_sigma is not None and self._nlos_refuses(z.bs_id, r / math.sqrt(S)):
+            self.n_rejected += 1
+            return None
         if self.config.quantization_aware and z.quantization_m > 0:
             prior_var = S - z.sigma ** 2
             moments = cell_posterior(d, prior_var, z.range, z.quantization_m,
@@ -500,6 +521,30 @@ class Eskf:
         self.n_updates += 1
         self._inject(K * r)
         return 1.0 / z.sigma ** 2, z.range / z.sigma ** 2
+
+    def _nlos_refuses(self, link: int, normalized: float) -> bool:
+        """The one-sided NLOS test of a range whose innovation is ``normalized`` σ: longer than the prediction by
+        more than ``nlos_gate_sigma`` σ is a blocked direct path (NLOS only ever adds delay; a range SHORTER than
+        predicted is fused unless it is ``_GROSS_FACTOR`` times further off, so a drifted filter, whose covariance
+        grows while it refuses, cannot lock itself out). A refused link stays refused until its
+        innovation has been within 1 σ for ``_NLOS_CLEAR_EPOCHS`` epochs in a row (blockage persists over metres;
+        a small NLOS excess that slips under the gate would otherwise move a weakly observed axis by metres)."""
+        if normalized > self.config.nlos_gate_sigma:
+            self._nlos_links[link] = 0
+            return True
+        if normalized < -_GROSS_FACTOR * self.config.nlos_gate_sigma:
+            return True  # far too short for any noise: a detector's false early peak, not a blocked link
+        if link not in self._nlos_links:
+            return False
+        if normalized < -self.config.nlos_gate_sigma:
+            del self._nlos_links[link]  # far shorter than predicted: the estimate, not the link, is off
+            return False
+        clear = self._nlos_links[link] + 1 if abs(normalized) < 1.0 else 0
+        if clear >= _NLOS_CLEAR_EPOCHS:
+            del self._nlos_links[link]
+            return False
+        self._nlos_links[link] = clear
+        return True
 
     def _update_zero_velocity(self) -> bool:
         """Update with v = 0 ± ``zupt_sigma_mps`` per axis (Joseph form), unless the filter's own velocity
@@ -575,7 +620,7 @@ class EskfPaper(Eskf):
 
     smoothed_trajectory = None  # the paper's filter has no smoother
     PAPER_FIELDS: ClassVar[Mapping[str, Any]] = MappingProxyType(
-        {"joseph": False, "gate_chi2": None, "smoother": False, "zupt": False})
+        {"joseph": False, "gate_chi2": None, "nlos_gate_sigma": None, "smoother": False, "zupt": False})
     """The ``EskfConfig`` fields of the paper's form (its default config; the registry's ``eskf-paper`` too)."""
 
     def __init__(self, initial: InitialState, config: EskfConfig | None = None) -> None:

@@ -13,7 +13,8 @@
  *   eskf_range_update  the Joseph (or plain) covariance update of one scalar range
  *   eskf_inject        x ⊕ δx, as ``_boxplus``
  *   geometric_thrusts  ``GeometricController.__call__`` then ``QuadrotorDynamics.thrusts_for`` (env/):
- *                        F = m(−k_p(p − p_ref) − k_v(v − v_ref) + a_ref − g_W),  T = F·R e_z
+ *                        a = −k_p(p − p_ref) − k_v(v − v_ref) + a_ref, a_z clipped to [params 10, 11], then
+ *                        |a_xy| to params[9]·(a_z − g_z) (the tilt limit);  F = m(a − g_W),  T = F·R e_z
  *                        b3 = F/|F|,  b2 = b3 × (cos ψ, sin ψ, 0) normalized,  b1 = b2 × b3,  R_d = [b1 b2 b3]
  *                        e_R = ½ vee(R_dᵀR − RᵀR_d),  τ = −k_R J e_R − k_ω J ω + ω × Jω
  *                        f = clip(M⁻¹ [max(T, 0), τ], 0, f_max)
@@ -363,7 +364,7 @@ PyDoc_STRVAR(geometric_thrusts_doc,
 static PyObject *geometric_thrusts(PyObject *self, PyObject *args) {
     static const Arg spec[10] = {{"out", 4, "d", 1, 0},   {"p", 3, "d", 0, 0},     {"v", 3, "d", 0, 0},
                                  {"q", 4, "d", 0, 0},     {"w", 3, "d", 0, 0},     {"p_ref", 3, "d", 0, 0},
-                                 {"v_ref", 3, "d", 0, 0}, {"a_ref", 3, "d", 0, 0}, {"params", 9, "d", 0, 0},
+                                 {"v_ref", 3, "d", 0, 0}, {"a_ref", 3, "d", 0, 0}, {"params", 12, "d", 0, 0},
                                  {"unmix", 16, "d", 0, 0}};
     PyObject *o[10];
     double yaw, fmax;
@@ -380,8 +381,16 @@ static PyObject *geometric_thrusts(PyObject *self, PyObject *args) {
     double R[9];
     rotation(q, R);
     const double g[3] = {0.0, 0.0, prm[8]};
-    double F[3];
-    for (int i = 0; i < 3; i++) F[i] = m * (-kp * (p[i] - pr[i]) - kv * (v[i] - vr[i]) + ar[i] - g[i]);
+    double a[3], F[3];
+    for (int i = 0; i < 3; i++) a[i] = -kp * (p[i] - pr[i]) - kv * (v[i] - vr[i]) + ar[i];
+    if (a[2] < prm[10]) a[2] = prm[10]; /* the vertical limits, then the tilt's (NaN passes: the env checks) */
+    if (a[2] > prm[11]) a[2] = prm[11];
+    const double axy = sqrt(a[0] * a[0] + a[1] * a[1]), axy_max = prm[9] * (a[2] - g[2]);
+    if (axy > axy_max) {
+        a[0] *= axy_max / axy;
+        a[1] *= axy_max / axy;
+    }
+    for (int i = 0; i < 3; i++) F[i] = m * (a[i] - g[i]);
     const double thrust = F[0] * R[2] + F[1] * R[5] + F[2] * R[8];
     const double nf = fmax0(sqrt(F[0] * F[0] + F[1] * F[1] + F[2] * F[2]), 1e-9);
     const double b3[3] = {F[0] / nf, F[1] / nf, F[2] / nf};

@@ -58,7 +58,9 @@ def main(argv: list[str] | None = None) -> list[dict]:
                                                 duration_s=args.seconds, seed=args.seed)).summary
                     row.update(nlos_fraction=s["nlos_fraction"], nlos_fraction_per_bs=s["nlos_fraction_per_bs"],
                                range_error=s["range_error"], **{f"{estimator}_ate_m": s["ate_m"],
-                                                                f"{estimator}_ate_smoothed_m": s["ate_smoothed_m"]})
+                                                                f"{estimator}_ate_smoothed_m": s["ate_smoothed_m"],
+                                                                f"{estimator}_refused": (s["rejected_nlos_fraction"],
+                                                                                         s["rejected_los_fraction"])})
                 sink.write(json.dumps(row) + "\n")
                 sink.flush()
                 rows.append(row)
@@ -67,16 +69,19 @@ def main(argv: list[str] | None = None) -> list[dict]:
 
 
 def format_rows(rows: list[dict], estimators: list[str]) -> str:
-    """The README's table: NLOS share, range error LOS / NLOS, each estimator's ATE online / smoothed."""
-    head = " | ".join(f"{e} ATE online / smoothed [m]" for e in estimators)
+    """The README's table: NLOS share, range error LOS / NLOS, each estimator's ATE online / smoothed and the shares
+    of the NLOS and of the LOS ranges it refused."""
+    head = " | ".join(f"{e} ATE online / smoothed [m] | {e} refused NLOS / LOS" for e in estimators)
     lines = [f"| flight | deployment | NLOS share of ranges | NLOS share per BS | range error RMS LOS / NLOS [m] | "
-             f"{head} |", "|---|---|---|---|---|" + "---|" * len(estimators)]
+             f"{head} |", "|---|---|---|---|---|" + "---|---|" * len(estimators)]
     for r in rows:
         los, nlos = r["range_error"].get("los"), r["range_error"].get("nlos")
         per_bs = " ".join(f"{x:.2f}" for x in r["nlos_fraction_per_bs"])
         errors = f"{los['rms_m']:.2f} / " + (f"{nlos['rms_m']:.1f}" if nlos else "–")
         ates = " | ".join(f"{r[f'{e}_ate_m']:.3f} / " + ("–" if r[f"{e}_ate_smoothed_m"] is None
-                                                          else f"{r[f'{e}_ate_smoothed_m']:.3f}") for e in estimators)
+                                                          else f"{r[f'{e}_ate_smoothed_m']:.3f}")
+                          + " | " + " / ".join("–" if x is None else f"{100 * x:.0f} %" for x in r[f"{e}_refused"])
+                          for e in estimators)
         lines.append(f"| {r['flight'].removeprefix('builtin:')} | {r['deployment']} | "
                      f"{100 * r['nlos_fraction']:.0f} % | {per_bs} | {errors} | {ates} |")
     return "\n".join(lines)

@@ -34,17 +34,19 @@ def test_compiled_control_law_matches_the_numpy_controller_and_mixer():
     dyn = QuadrotorDynamics()
     c = GeometricController(dyn.mass, dyn.inertia)
     rng = np.random.default_rng(5)
-    clipped = 0
+    clipped = saturated = 0
     for _ in range(200):
         q = rng.normal(size=4)
         q /= np.linalg.norm(q)
-        p, v, w, p_ref, v_ref, a_ref = (rng.normal(0, s, 3) for s in (1.0, 1.0, 2.0, 1.0, 1.0, 2.0))
+        p, v, w, p_ref, v_ref, a_ref = (rng.normal(0, s, 3) for s in (1.0, 1.0, 0.5, 1.0, 1.0, 2.0))
+        a = -c.gains.kp * (p - p_ref) - c.gains.kv * (v - v_ref) + a_ref
+        saturated += not np.allclose(c.gains.command(a), a)
         yaw = float(rng.uniform(-np.pi, np.pi))
         expected = dyn.thrusts_for(*c(p, v, q, w, p_ref, v_ref, a_ref, yaw_ref=yaw))
         np.testing.assert_allclose(c.rotor_thrusts(dyn, p, v, q, w, p_ref, v_ref, a_ref, yaw), expected,
                                    rtol=1e-12, atol=1e-12)
         clipped += np.any((expected == 0) | (expected == dyn.thrust_max_n))
-    assert 20 < clipped < 200  # both the clipped and the unclipped branches were compared
+    assert 20 < clipped < 200 and 20 < saturated < 200  # both branches of the rotor clip and the saturation
     nan = c.rotor_thrusts(dyn, p * np.nan, v, q, w, p_ref, v_ref, a_ref, yaw)
     assert np.isnan(nan).all()  # a diverged estimate stays visible to the env, which then cuts the motors
     with pytest.raises(TypeError, match="p: expected 3 float64 values"):
@@ -184,3 +186,21 @@ def test_track_cli_follows_a_euroc_reference_and_writes_json(tmp_path, sequences
     assert r["sim_s"] == 12.0 and not r["terminated"]
     assert r["rms_pos_err_settled_m"] < 0.6 and r["ate_m"] < 0.5  # measured 0.29 / 0.24 m over the whole flight
     assert "track: " in capsys.readouterr().out
+
+
+def test_the_commanded_acceleration_is_saturated_so_an_estimate_jump_cannot_flip_the_vehicle():
+    from toa5g.env import GeometricGains
+
+    dyn = QuadrotorDynamics()
+    gains = GeometricGains()
+    c = GeometricController(dyn.mass, dyn.inertia, gains)
+    level = np.array([1.0, 0.0, 0.0, 0.0])
+    for jump in ([10.0, 0.0, 0.0], [0.0, -7.0, 3.0], [3.0, 3.0, -8.0], [0.0, 0.0, 12.0]):  # the estimate leaps away
+        thrust, _ = c(np.array(jump), np.zeros(3), level, np.zeros(3), np.zeros(3))
+        a = gains.command(-gains.kp * np.array(jump))
+        tilt = np.degrees(np.arctan2(np.hypot(a[0], a[1]), a[2] + 9.81))
+        assert tilt <= gains.max_tilt_deg + 1e-9 and -gains.max_descent_accel_mps2 <= a[2] <= gains.max_climb_accel_mps2
+        assert thrust >= dyn.mass * (9.81 - gains.max_descent_accel_mps2) - 1e-9  # never cut towards free fall
+    np.testing.assert_allclose(gains.command([0.3, -0.2, 0.5]), [0.3, -0.2, 0.5])  # small commands pass unchanged
+    with pytest.raises(ValueError, match="max_tilt_deg"):
+        GeometricGains(max_tilt_deg=95.0)

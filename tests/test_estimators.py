@@ -751,3 +751,30 @@ def test_zero_velocity_updates_hold_a_vehicle_at_rest(name):
     assert out[True][2] >= 45 and out[False][2] == 0, out  # an update at each of the 50 epochs after the window
     assert out[True][0] < 0.01 and out[True][0] < 0.3 * out[False][0], out  # online velocity pinned at 0
     assert out[True][1] < out[False][1], out  # and the smoothed track stays closer to the pad
+
+
+def test_the_nlos_gate_refuses_long_ranges_only_and_keeps_a_link_out_until_it_settles():
+    """Ranges 15 m too long (a blocked link) are refused and leave the track as it was, and the link comes back after
+    3 epochs within 1 σ; a range 1 m SHORT (5 σ: NLOS never shortens a range) is fused, 15 m short is refused."""
+    import dataclasses
+
+    msgs, initial, kin = _scenario_stream(20.0)
+
+    def biased(sign: float, t_from: float, t_to: float) -> list:
+        return [dataclasses.replace(m, range=m.range + sign * 15.0)
+                if isinstance(m, RangeMeasurement) and m.bs_id == 2 and t_from <= m.t < t_to else m for m in msgs]
+
+    clean = np.max(np.linalg.norm(_run(Eskf(initial), msgs) - kin.p_WB, axis=1))
+    blocked = Eskf(initial)
+    p_blocked = _run(blocked, biased(+1.0, 5.0, 10.0))
+    assert 25 + 3 <= blocked.n_rejected <= 25 + 10  # the 25 blocked epochs, then 3 in a row within 1 σ to clear
+    assert np.max(np.linalg.norm(p_blocked - kin.p_WB, axis=1)) < clean + 0.3  # 4 BS for 5 s, no jump
+    open_gate = Eskf(initial, EskfConfig(nlos_gate_sigma=None))
+    assert np.max(np.linalg.norm(_run(open_gate, biased(+1.0, 5.0, 10.0)) - kin.p_WB, axis=1)) > 1.0
+    shorter = Eskf(initial)
+    _run(shorter, [dataclasses.replace(m, range=m.range - 1.0) if isinstance(m, RangeMeasurement) and m.bs_id == 2
+                   and 5.0 <= m.t < 6.0 else m for m in msgs])
+    assert shorter.n_rejected == 0  # 5 σ shorter than predicted (not beyond 15 σ): fused
+    gross = Eskf(initial)
+    assert np.max(np.linalg.norm(_run(gross, biased(-1.0, 5.0, 10.0)) - kin.p_WB, axis=1)) < clean + 0.3
+    assert gross.n_rejected == 25

@@ -153,9 +153,18 @@ def format_summary(s: dict) -> str:
         f"{_num(s['bound_smooth_m'])} m | NEES {_num(s['nees_mean'], 1)} (6 if consistent; position "
         f"{_num(s.get('nees_position_mean'), 1)} of 3; truth's attitude offset {_num(s.get('attitude_offset_deg'), 1)}°"
         f" removed), NIS {_num(s['nis_mean'], 2)} (1) | gated ranges "
-        f"{s['gated_ranges'] if s['gated_ranges'] is not None else '–'}"
+        f"{s['gated_ranges'] if s['gated_ranges'] is not None else '–'}" + _rejection_text(s)
         + (f" | zero-velocity updates {s['zero_velocity_updates']}" if s.get("zero_velocity_updates") else ""),
     ])
+
+
+def _rejection_text(s: dict) -> str:
+    """`` (NLOS refused 97 %, LOS refused 0.4 %)`` for a run with obstructed links, else ""."""
+    if s.get("rejected_nlos_fraction") is None:
+        return ""
+    los = s.get("rejected_los_fraction")
+    return (f" (NLOS refused {100 * s['rejected_nlos_fraction']:.0f} %, LOS refused "
+            f"{'–' if los is None else f'{100 * los:.1f}'} %)")
 
 
 def _nlos_text(s: dict) -> str:
