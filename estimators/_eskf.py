@@ -223,8 +223,42 @@ ESKF_OPTIONS: Mapping[str, Spec] = MappingProxyType({
 """Every ``EskfConfig`` field's type and range: bounds far outside any IMU, and caps on the work (passes, windows)."""
 
 
-_NLOS_CLEAR_EPOCHS = 3
-_GROSS_FACTOR = 3.0
+class NlosScreen:
+    """The one-sided NLOS test of ranges (``EskfConfig.nlos_gate_sigma``), shared by the ESKF and the graph.
+
+    A range LONGER than predicted by more than ``gate_sigma`` innovation σ is a blocked direct path (NLOS only ever
+    adds delay); one SHORTER than predicted is fused unless it is ``GROSS_FACTOR`` times further off (a detector's
+    false early peak), so a filter that drifted while refusing gets its shorter ranges back as its covariance grows
+    and cannot lock itself out. A refused link stays refused until its innovation has been within 1 σ for
+    ``CLEAR_EPOCHS`` epochs in a row: blockage persists over metres, and a small NLOS excess that slips under the
+    gate would otherwise move a weakly observed axis by metres.
+    """
+
+    CLEAR_EPOCHS = 3
+    GROSS_FACTOR = 3.0
+
+    def __init__(self, gate_sigma: float) -> None:
+        self.gate_sigma = gate_sigma
+        self._links: dict[int, int] = {}  # bs_id -> epochs in a row within 1 σ since it was refused
+
+    def refuses(self, link: int, normalized: float) -> bool:
+        """Whether to refuse link ``link``'s range whose innovation is ``normalized`` σ (measured − predicted)."""
+        if normalized > self.gate_sigma:
+            self._links[link] = 0
+            return True
+        if normalized < -self.GROSS_FACTOR * self.gate_sigma:
+            return True
+        if link not in self._links:
+            return False
+        if normalized < -self.gate_sigma:
+            del self._links[link]  # far shorter than predicted: the estimate, not the link, is off
+            return False
+        clear = self._links[link] + 1 if abs(normalized) < 1.0 else 0
+        if clear >= self.CLEAR_EPOCHS:
+            del self._links[link]
+            return False
+        self._links[link] = clear
+        return True
 
 
 class Eskf:
@@ -241,7 +275,7 @@ class Eskf:
         self._qc = process_noise_diagonal(config)
         self._imu: tuple[np.ndarray, np.ndarray] | None = None
         self.n_rejected = 0
-        self._nlos_links: dict[int, int] = {}  # bs_id -> consecutive in-gate epochs since it was refused as NLOS
+        self._nlos = NlosScreen(self.config.nlos_gate_sigma) if self.config.nlos_gate_sigma is not None else None
         self.n_updates = 0
         self.nis: list[float] = []  # normalized innovation squared of each range (≈ 1 when consistent)
         # smoother records: per epoch (t, x⁻, P⁻, x⁺, P⁺, Φ from the previous epoch) and per IMU tick (t, x)
@@ -505,7 +539,7 @@ class Eskf:
         if self.config.gate_chi2 is not None and r * r / S > self.config.gate_chi2:
             self.n_rejected += 1
             return None
-        if self.config.nlos_gate_sigma is not None and self._nlos_refuses(z.bs_id, r / math.sqrt(S)):
+        if self._nlos is not None and self._nlos.refuses(z.bs_id, r / math.sqrt(S)):
             self.n_rejected += 1
             return None
         if self.config.quantization_aware and z.quantization_m > 0:
@@ -521,30 +555,6 @@ class Eskf:
         self.n_updates += 1
         self._inject(K * r)
         return 1.0 / z.sigma ** 2, z.range / z.sigma ** 2
-
-    def _nlos_refuses(self, link: int, normalized: float) -> bool:
-        """The one-sided NLOS test of a range whose innovation is ``normalized`` σ: longer than the prediction by
-        more than ``nlos_gate_sigma`` σ is a blocked direct path (NLOS only ever adds delay; a range SHORTER than
-        predicted is fused unless it is ``_GROSS_FACTOR`` times further off, so a drifted filter, whose covariance
-        grows while it refuses, cannot lock itself out). A refused link stays refused until its
-        innovation has been within 1 σ for ``_NLOS_CLEAR_EPOCHS`` epochs in a row (blockage persists over metres;
-        a small NLOS excess that slips under the gate would otherwise move a weakly observed axis by metres)."""
-        if normalized > self.config.nlos_gate_sigma:
-            self._nlos_links[link] = 0
-            return True
-        if normalized < -_GROSS_FACTOR * self.config.nlos_gate_sigma:
-            return True  # far too short for any noise: a detector's false early peak, not a blocked link
-        if link not in self._nlos_links:
-            return False
-        if normalized < -self.config.nlos_gate_sigma:
-            del self._nlos_links[link]  # far shorter than predicted: the estimate, not the link, is off
-            return False
-        clear = self._nlos_links[link] + 1 if abs(normalized) < 1.0 else 0
-        if clear >= _NLOS_CLEAR_EPOCHS:
-            del self._nlos_links[link]
-            return False
-        self._nlos_links[link] = clear
-        return True
 
     def _update_zero_velocity(self) -> bool:
         """Update with v = 0 ± ``zupt_sigma_mps`` per axis (Joseph form), unless the filter's own velocity

@@ -29,7 +29,7 @@ import numpy as np
 from toa5g.radio import RangeMeasurement
 from toa5g.radio._schema import OptionError, Spec, check_fields, nonnegative, positive
 
-from ._eskf import G_W, EskfConfig, rest_detector, zupt_applies
+from ._eskf import G_W, EskfConfig, NlosScreen, rest_detector, zupt_applies
 from ._messages import ImuSample, InitialState, Message, StateEstimate
 from ._quantized import QuantizedSites, cell_blur_m, cell_posterior, implied_site, range_marginals
 from ._registry import check_time, checked_imu, usable_range
@@ -143,6 +143,10 @@ class FactorGraph:
         self._clocks: set[int] = set()
         self._node_sample: list[int] = []  # len(self._samples) when each node was created
         self._newest_cov: np.ndarray | None = None
+        nlos = self.config.imu.nlos_gate_sigma
+        screened = self.config.policy == "epochs" and not self.config.estimate_bs and self.config.covariance
+        self._nlos = NlosScreen(nlos) if nlos is not None and screened else None
+        self._growth = np.zeros((3, 3))  # position covariance the IMU added since the newest solved node (W) [m²]
         # expectation propagation: every factor but the ranges, and each range with its node
         self._ep = bool(config.ep_passes) and config.lag_s is None and not config.estimate_bs
         self._static = gtsam.NonlinearFactorGraph()
@@ -278,6 +282,9 @@ class FactorGraph:
         i = len(self._node_t)
         pose, vel, bias = self._node_est[-1]
         nav = self._pim.predict(g.NavState(pose, vel), bias)
+        if self._nlos is not None:  # the preintegrated position covariance (in the previous node's frame) to W
+            rot = pose.rotation().matrix()
+            self._growth = self._growth + rot @ np.asarray(self._pim.preintMeasCov())[3:6, 3:6] @ rot.T
         self._add(g.CombinedImuFactor(X(i - 1), V(i - 1), X(i), V(i), B(i - 1), B(i), self._pim))
         self._values.insert(X(i), nav.pose())
         self._values.insert(V(i), nav.velocity())
@@ -323,6 +330,9 @@ class FactorGraph:
         from gtsam.symbol_shorthand import C, L
 
         p_wa = np.asarray(z.p_WA, float)
+        if self._nlos is not None and self._newest_cov is not None and self._refused_as_nlos(i, z, p_wa):
+            self.n_rejected += 1
+            return
         if self.config.policy == "paper" or self.config.estimate_bs:
             if tuple(p_wa) not in self._landmarks:  # a new BS: its variable and prior
                 key = self._landmarks[tuple(p_wa)] = len(self._landmarks)
@@ -341,6 +351,17 @@ class FactorGraph:
             self._cells.append((i, z))  # fused at the solve, as a site
             return
         self._graph.add(self._range_factor(i, z, z.range, self._noise(z.sigma)))
+
+    def _refused_as_nlos(self, i: int, z: RangeMeasurement, p_wa: np.ndarray) -> bool:
+        """The ESKF's one-sided NLOS test (``NlosScreen``) against node ``i``'s IMU prediction, whose position
+        covariance is the newest solved node's plus what the preintegration added since."""
+        diff = np.asarray(self._node_est[i][0].translation(), float) - p_wa
+        d = float(np.linalg.norm(diff))
+        if d < 1e-6:
+            return False
+        u = diff / d
+        cov = self._newest_cov[12:15, 12:15] + self._growth
+        return self._nlos.refuses(z.bs_id, (z.range - d) / math.sqrt(float(u @ cov @ u) + z.sigma ** 2))
 
     def _range_factor(self, i: int, z: RangeMeasurement, value: float, noise):
         """The factor of range ``value`` from node ``i`` to the BS of ``z`` (a landmark or a fixed point)."""
@@ -422,6 +443,7 @@ class FactorGraph:
             idx = np.r_[0:3, 12:15]
             cov[np.ix_(idx, idx)] = block
             self._newest_cov = cov
+            self._growth = np.zeros((3, 3))
 
     def _update_solver(self, key_times: dict[int, float]) -> None:
         """Hand the pending factors and values to iSAM2 (or the fixed-lag smoother, with ``key_times``)

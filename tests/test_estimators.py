@@ -778,3 +778,19 @@ def test_the_nlos_gate_refuses_long_ranges_only_and_keeps_a_link_out_until_it_se
     gross = Eskf(initial)
     assert np.max(np.linalg.norm(_run(gross, biased(-1.0, 5.0, 10.0)) - kin.p_WB, axis=1)) < clean + 0.3
     assert gross.n_rejected == 25
+
+
+def test_the_graph_screens_nlos_ranges_against_its_imu_prediction():
+    """The same one-sided test in the graph (``epochs`` policy): 15 m too long on one link for 5 s is refused, and
+    the track stays where the clean run's is; with the test off the graph follows the biased link."""
+    import dataclasses
+
+    msgs, initial, kin = _scenario_stream(20.0)
+    biased = [dataclasses.replace(m, range=m.range + 15.0) if isinstance(m, RangeMeasurement) and m.bs_id == 2
+              and 5.0 <= m.t < 10.0 else m for m in msgs]
+    clean = np.max(np.linalg.norm(_run(make_estimator("graph", initial), msgs) - kin.p_WB, axis=1))
+    graph = make_estimator("graph", initial)
+    err = np.max(np.linalg.norm(_run(graph, biased) - kin.p_WB, axis=1))
+    assert 25 <= graph.n_rejected <= 35 and err < clean + 0.3
+    blind = make_estimator("graph", initial, nlos_gate_sigma=None)
+    assert np.max(np.linalg.norm(_run(blind, biased) - kin.p_WB, axis=1)) > 1.0
