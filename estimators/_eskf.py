@@ -109,14 +109,14 @@ class EskfConfig:
             off): a blocked direct path only ever adds delay, so the test is one-sided; a range shorter than
             predicted is refused only beyond 3× that (a detector's false early peak), so a filter that drifted
             while refusing gets its shorter ranges back as its covariance grows (``gate_chi2`` can lock out). A
-            refused link
-            stays refused until its innovation has been within 1 σ for 3 epochs in a row. 5 by default: on the
-            paper's (all line-of-sight) grid it refuses nothing, so every result there is unchanged (36 ESKF runs
-            bit-identical), while in the ``factory`` hall (60 % NLOS links, excess 5-150 m) the online ATE drops
-            from 14.5 to 3.7 m on ``factory-aisle`` and 11.6 to 3.0 m on ``factory-loop`` (fusing only the LOS
-            ranges, as an oracle, gives 3.5 / 3.3 m: the LOS geometry itself is weak there). 3 σ does better in
-            the factory (4.0 / 2.1 m) but refuses 1-3 % of the LOS ranges on the paper's grid and loses up to 49 %
-            there (V1_03 3GPP 5 BS).
+            refused link stays refused until its innovation has been within 1 σ for 3 epochs in a row
+            (``NlosScreen``; the ``graph`` applies it against its IMU prediction, ``ekf`` does not). 5 by
+            default: on the paper's (all line-of-sight) grid it refuses nothing, so every result there is
+            unchanged (36 ESKF runs bit-identical), while in the ``factory`` hall (60 % NLOS links, excess 5-150 m)
+            the online ATE drops from 14.5 to 3.7 m on ``factory-aisle`` and 11.6 to 3.0 m on ``factory-loop``
+            (fusing only the LOS ranges, as an oracle, gives 3.5 / 3.3 m: the LOS geometry itself is weak there).
+            3 σ does better in the factory (4.0 / 2.1 m) but refuses 1-3 % of the LOS ranges on the paper's grid
+            and loses up to 49 % there (V1_03 3GPP 5 BS).
         joseph: use the Joseph form P ← (I − KH)P(I − KH)ᵀ + KRKᵀ for the range update.
         relinearize: linearize each range of an epoch at the state updated by the ranges before it
             (iterated); False linearizes every range of the epoch at the predicted state, which is
