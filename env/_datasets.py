@@ -117,7 +117,8 @@ def _check_stamps(path: Path, stamps: np.ndarray, lines: np.ndarray, unit: str, 
 
 
 def _check_unit_quaternions(path: Path, q: np.ndarray, lines: np.ndarray, order: str) -> None:
-    norms = np.linalg.norm(q, axis=1)
+    with np.errstate(over="ignore"):  # a 1e308 entry: norm inf, not a warning
+        norms = np.linalg.norm(q, axis=1)
     bad = np.nonzero(np.abs(norms - 1.0) > 0.01)[0]
     if len(bad):
         k = bad[0]

@@ -224,13 +224,16 @@ def test_graph_policies_and_fixed_lag_track(options):
 def test_graph_robust_noise_resists_an_outlier_range():
     msgs, initial, kin = _scenario_stream(20.0, noise_free_imu=False)
     bad = _with_outlier(msgs, 15.0)
-    config = EskfConfig(accel_noise_density=2e-3, gyro_noise_density=1.7e-4)
+    config = EskfConfig(accel_noise_density=2e-3, gyro_noise_density=1.7e-4, nlos_gate_sigma=None)  # kernel alone
     errs = {}
     for robust in (None, "huber"):
         g = make_estimator("graph", initial, imu=config, robust=robust)
         _run(g, bad)
         errs[robust] = _rms(g.smoothed_trajectory()[1], kin)
     assert errs["huber"] < 0.5 * errs[None]
+    screened = make_estimator("graph", initial, imu=EskfConfig(accel_noise_density=2e-3, gyro_noise_density=1.7e-4))
+    _run(screened, bad)  # the default NLOS test refuses the (too long) outlier before it reaches the graph
+    assert screened.n_rejected >= 1 and _rms(screened.smoothed_trajectory()[1], kin) < 0.5 * errs[None]
 
 
 def test_graph_estimates_an_uncertain_bs_position():
@@ -579,7 +582,7 @@ def test_expectation_propagation_smoothers_beat_the_rts_on_quantized_ranges():
 def test_optional_gate_rejects_and_counts_an_outlier():
     msgs, initial, kin = _scenario_stream(20.0, noise_free_imu=False)
     bad = _with_outlier(msgs, 15.0)
-    config = dict(accel_noise_density=2e-3, gyro_noise_density=1.7e-4)
+    config = dict(accel_noise_density=2e-3, gyro_noise_density=1.7e-4, nlos_gate_sigma=None)  # the χ² gate alone
     gated, plain = Eskf(initial, EskfConfig(gate_chi2=25.0, **config)), Eskf(initial, EskfConfig(**config))
     err_g, err_p = _rms(_run(gated, bad), kin), _rms(_run(plain, bad), kin)
     assert gated.n_rejected == 1 and plain.n_rejected == 0 and err_g < err_p
