@@ -15,6 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from toa5g.radio import atomic_output
+from toa5g.radio._files import parse_config_text
 
 from ._imu import ADIS16448, ImuData, ImuProfile
 from ._trajectory import Trajectory
@@ -179,17 +180,13 @@ def load_asl_imu(path: Path, t0_ns: int) -> ImuData:
 
 def load_sensor_yaml(path: Path) -> ImuProfile:
     """The IMU noise model in an ASL ``sensor.yaml``."""
-    import yaml
-
     path = Path(path)
     try:
-        doc = yaml.safe_load(path.read_text(encoding="utf-8"))
-    except yaml.YAMLError as exc:
-        mark = getattr(exc, "problem_mark", None)
-        where = f" (line {mark.line + 1}, column {mark.column + 1}: {exc.problem})" if mark is not None else ""
-        raise DatasetError(f"{path}: not valid YAML{where}") from None
+        doc = parse_config_text(path, path.read_text(encoding="utf-8"), kind="YAML")
     except (OSError, UnicodeDecodeError) as exc:
         raise DatasetError(f"{path}: cannot be read: {_read_failure(path, exc)}") from None
+    except ValueError as exc:  # a YAML syntax error, naming the line
+        raise DatasetError(str(exc)) from None
     keys = ("gyroscope_noise_density", "gyroscope_random_walk", "accelerometer_noise_density",
             "accelerometer_random_walk", "rate_hz")
     missing = [k for k in keys if not isinstance(doc, dict) or k not in doc]

@@ -10,14 +10,13 @@ from __future__ import annotations
 
 import math
 import os
-import zipfile
-import zlib
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
 from ._errors import unknown_name
+from ._files import NPZ_READ_ERRORS
 from ._scenario import SPEED_OF_LIGHT
 
 
@@ -120,7 +119,7 @@ def load_quadriga(path: str | os.PathLike, t0_ns: int | None = None) -> Multipat
             if missing:
                 raise ChannelFileError(f"{path}: missing arrays {missing}; found {sorted(z.files)}")
             data = {k: z[k] for k in z.files}
-    except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile, zlib.error) as exc:  # empty, truncated, ...
+    except NPZ_READ_ERRORS as exc:
         if isinstance(exc, ChannelFileError):
             raise
         raise ChannelFileError(f"{path}: not a readable .npz channel file ({exc or type(exc).__name__}); expected "

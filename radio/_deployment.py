@@ -24,11 +24,11 @@ from typing import Any
 import numpy as np
 
 from ._errors import unknown_name
-from ._files import write_text_atomic
+from ._files import CONFIG_FORMATS, parse_config_text, write_text_atomic
 from ._layout import PAPER_BS_POSITIONS, BsLayout
 from ._scenario import SCENARIOS, get_scenario
 
-DEPLOYMENT_SUFFIXES = (".toml", ".yaml", ".yml", ".json")
+DEPLOYMENT_SUFFIXES = tuple(CONFIG_FORMATS)
 MAX_BS = 64
 """The most base stations a deployment holds."""
 MAX_COORDINATE_M = 1e4
@@ -223,18 +223,9 @@ class Deployment:
         except (OSError, UnicodeDecodeError) as exc:
             raise DeploymentError(f"{path}: cannot read the deployment file ({exc})") from None
         try:
-            if path.suffix.lower() == ".toml":
-                import tomllib
-
-                data = tomllib.loads(text)
-            elif path.suffix.lower() == ".json":
-                data = json.loads(text)
-            else:
-                import yaml
-
-                data = yaml.safe_load(text)
-        except Exception as exc:  # the parsers' own errors (tomllib, json, yaml) say where the syntax broke
-            raise DeploymentError(f"{path}: not valid {path.suffix.lstrip('.').upper()} ({exc})") from None
+            data = parse_config_text(path, text)
+        except ValueError as exc:  # the parsers' own errors say where the syntax broke
+            raise DeploymentError(str(exc)) from None
         if not isinstance(data, dict):
             raise DeploymentError(f"{path}: expected a table of keys at the top, got {type(data).__name__}")
         data.setdefault("name", path.stem)

@@ -1,7 +1,10 @@
-"""Output files written safely: checked before a run starts, written under a temporary name, renamed when complete.
+"""Files read and written safely.
 
-A failed or interrupted write never leaves a partial or 0-byte file where the result should be (the rename is
-atomic on POSIX and Windows), and a path that cannot be written is reported before hours of work, not after.
+Outputs are checked before a run starts, written under a temporary name and renamed when complete: a failed or
+interrupted write never leaves a partial or 0-byte file where the result should be (the rename is atomic on POSIX
+and Windows), and a path that cannot be written is reported before hours of work, not after. Inputs: one parser for
+the TOML/YAML/JSON files (deployments, sweep configs, sensor.yaml) whose syntax errors name the file and where, and
+the errors a damaged ``.npz`` raises.
 """
 
 from __future__ import annotations
@@ -9,8 +12,43 @@ from __future__ import annotations
 import contextlib
 import errno
 import os
+import zipfile
+import zlib
 from collections.abc import Iterator
 from pathlib import Path
+from typing import Any
+
+CONFIG_FORMATS = {".toml": "TOML", ".yaml": "YAML", ".yml": "YAML", ".json": "JSON"}
+"""The suffixes ``parse_config_text`` reads, and their formats."""
+
+NPZ_READ_ERRORS = (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile, zlib.error)
+"""What ``np.load`` of a damaged ``.npz`` raises: empty, truncated, not a zip, a member missing from the archive."""
+
+
+def parse_config_text(path: str | os.PathLike, text: str, kind: str | None = None) -> Any:
+    """The data of a TOML, YAML or JSON file (``kind``, default by its suffix); ValueError ``PATH: not valid YAML:
+    line 2, column 4: ...`` on a syntax error, or for another suffix."""
+    path = Path(path)
+    kind = kind or CONFIG_FORMATS.get(path.suffix.lower())
+    if kind is None:
+        raise ValueError(f"{path}: expected a .toml, .yaml/.yml or .json file, got {path.suffix or 'no suffix'!r}")
+    import yaml
+
+    try:
+        if kind == "TOML":
+            import tomllib
+
+            return tomllib.loads(text)
+        if kind == "YAML":
+            return yaml.safe_load(text)
+        import json
+
+        return json.loads(text)
+    except (ValueError, yaml.YAMLError) as exc:  # TOMLDecodeError and JSONDecodeError are ValueErrors
+        mark = getattr(exc, "problem_mark", None)
+        detail = (f"line {mark.line + 1}, column {mark.column + 1}: {exc.problem}" if mark is not None
+                  else " ".join(str(exc).split()))
+        raise ValueError(f"{path}: not valid {kind}: {detail}") from None
 
 
 class OutputPathError(ValueError):

@@ -17,8 +17,6 @@ import fcntl
 import json
 import os
 import re
-import zipfile
-import zlib
 from pathlib import Path
 from typing import Any
 
@@ -126,6 +124,8 @@ class ResultsStore:
 
 def load_arrays(folder: str | os.PathLike, run_id: str) -> dict[str, np.ndarray] | None:
     """The arrays a run stored beside its record (None if it stored none)."""
+    from toa5g.radio._files import NPZ_READ_ERRORS
+
     if not isinstance(run_id, str) or not _RUN_ID.fullmatch(run_id):
         raise ResultsStoreError(f"{Path(folder) / RECORDS}: run id {run_id!r} is not a toa5g run id (letters, digits, "
                                 "- and _); the file was edited?")
@@ -135,6 +135,6 @@ def load_arrays(folder: str | os.PathLike, run_id: str) -> dict[str, np.ndarray]
     try:
         with np.load(path, allow_pickle=False) as data:
             return {k: data[k] for k in data.files}
-    except (OSError, ValueError, EOFError, zipfile.BadZipFile, zlib.error) as exc:
+    except NPZ_READ_ERRORS as exc:
         raise ResultsStoreError(f"{path}: a damaged run file ({exc or type(exc).__name__}); delete it and its record "
                                 "line in records.jsonl, then rerun the sweep to redo that run") from None

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import sys
 from pathlib import Path
@@ -125,31 +124,10 @@ def _config_specs() -> dict:
     return specs
 
 
-def _parse_config(path: Path, text: str) -> Any:
-    """The file's data by its suffix; a syntax error names the file and where."""
-    kind = {".toml": "TOML", ".yaml": "YAML", ".yml": "YAML", ".json": "JSON"}.get(path.suffix)
-    if kind is None:
-        raise ValueError(f"--config {path}: expected a .toml, .yaml/.yml or .json file")
-    import yaml
-
-    try:
-        if kind == "TOML":
-            import tomllib
-
-            return tomllib.loads(text)
-        if kind == "YAML":
-            return yaml.safe_load(text)
-        return json.loads(text)
-    except (ValueError, yaml.YAMLError) as exc:  # TOMLDecodeError and JSONDecodeError are ValueErrors
-        mark = getattr(exc, "problem_mark", None)
-        detail = (f"line {mark.line + 1}, column {mark.column + 1}: {exc.problem}" if mark is not None
-                  else " ".join(str(exc).split()))
-        raise ValueError(f"--config {path}: not valid {kind}: {detail}") from None
-
-
 def load_config(path: Path) -> dict[str, Any]:
     """A sweep config file (TOML, YAML or JSON, by suffix) as a dict of the known keys, each value checked."""
     from toa5g.radio import check_option
+    from toa5g.radio._files import parse_config_text
 
     if not path.is_file():
         raise FileNotFoundError(f"--config {path}: no such file")
@@ -157,7 +135,10 @@ def load_config(path: Path) -> dict[str, Any]:
         text = path.read_text(encoding="utf-8")
     except UnicodeDecodeError as exc:
         raise ValueError(f"--config {path}: not UTF-8 text (byte {exc.start}); save it as UTF-8") from None
-    data = _parse_config(path, text)
+    try:
+        data = parse_config_text(path, text)
+    except ValueError as exc:  # names the file and where the syntax broke
+        raise ValueError(f"--config {exc}") from None
     if not isinstance(data, dict):
         raise ValueError(f"--config {path}: expected a table of keys, got {type(data).__name__}")
     data = {str(k).replace("-", "_"): v for k, v in data.items()}  # duration-s as the flag, or duration_s
