@@ -30,7 +30,7 @@ from toa5g.estimators import G_W, quat_to_rot
 
 from ._datasets import DatasetError
 from ._imu import ImuData
-from ._trajectory import Motion, Trajectory, continuous_quaternions
+from ._trajectory import Kinematics, Motion, Trajectory, continuous_quaternions
 
 MAX_SPEED_MPS = 20.0  # a ground-truth step faster than this is a jump, not a flight (indoor MAVs: < 5 m/s)
 MAX_GRAVITY_ANGLE_DEG = 15.0  # EuRoC's TUM ground truth sits 2.7° off the accelerometer's gravity (vicon2gt 0.8°)
@@ -128,9 +128,7 @@ def _against_truth(imu: ImuData, motion: Motion, where: str) -> list[Finding]:
         out.append(_gyro_axes(w, truth.w_WB_B, where))
     f_gt = np.einsum("nji,nj->ni", truth.R_WB, truth.a_WB - G_W)  # R_WBᵀ(a − g): what an ideal IMU reads
     window = max(1, round(1.0 / float(np.median(np.diff(t)))))  # 1 s means: rotor vibration averages out
-    n = len(t) // window * window
-    mean_imu = a[:n].reshape(-1, window, 3).mean(axis=1)
-    mean_gt = f_gt[:n].reshape(-1, window, 3).mean(axis=1)
+    mean_imu, mean_gt = _window_means(a, window), _window_means(f_gt, window)
     cos = np.sum(mean_imu * mean_gt, axis=1) / (np.linalg.norm(mean_imu, axis=1) * np.linalg.norm(mean_gt, axis=1))
     angle = float(np.degrees(np.median(np.arccos(np.clip(cos, -1.0, 1.0)))))
     if angle > MAX_GRAVITY_ANGLE_DEG:
@@ -168,18 +166,16 @@ def _gyro_axes(w_imu: np.ndarray, w_gt: np.ndarray, where: str) -> Finding:
                    f"{', '.join(f'{c:.2f}' for c in diagonal)})")
 
 
-def _thrust_spread_deg(motion: Motion, q_WB: np.ndarray | None = None, t_q: np.ndarray | None = None) -> float:
-    """Median angle [deg] of the 1 s mean specific force R_WBᵀ(a − g), in the body frame, from its mean direction
-    (``q_WB`` at ``t_q``, interpolated to the grid, replaces the motion's attitude)."""
-    t = np.arange(motion.t_start, motion.t_end, 0.005)
-    truth = motion.evaluate(t)
-    R = truth.R_WB
-    if q_WB is not None:
-        q = np.stack([np.interp(t, t_q, q_WB[:, i]) for i in range(4)], axis=1)
-        R = quat_to_rot(q / np.linalg.norm(q, axis=1, keepdims=True))
-    f = np.einsum("nji,nj->ni", R, truth.a_WB - G_W)
-    n = len(t) // 200 * 200
-    mean = f[:n].reshape(-1, 200, 3).mean(axis=1)
+def _window_means(x: np.ndarray, window: int) -> np.ndarray:
+    """(N // window, 3) means of consecutive ``window``-sample blocks of ``x`` (N, 3) (a partial last block dropped)."""
+    n = len(x) // window * window
+    return x[:n].reshape(-1, window, 3).mean(axis=1)
+
+
+def _thrust_spread_deg(truth: Kinematics, R_WB: np.ndarray) -> float:
+    """Median angle [deg] of the 1 s mean specific force R_WBᵀ(a − g), in the body frame of the attitudes ``R_WB``
+    along ``truth`` (sampled at 200 Hz), from its mean direction."""
+    mean = _window_means(np.einsum("nji,nj->ni", R_WB, truth.a_WB - G_W), 200)
     unit = mean / np.maximum(np.linalg.norm(mean, axis=1, keepdims=True), 1e-9)
     axis = unit.mean(axis=0)
     axis /= max(float(np.linalg.norm(axis)), 1e-9)
@@ -189,12 +185,18 @@ def _thrust_spread_deg(motion: Motion, q_WB: np.ndarray | None = None, t_q: np.n
 def _thrust_axis(gt: Trajectory, motion: Motion, where: str) -> Finding:
     if motion.t_end - motion.t_start < 4.0:
         return Finding("ok", "thrust axis", "flight shorter than 4 s: not checked")
-    spread = _thrust_spread_deg(motion)
+    truth = motion.evaluate(np.arange(motion.t_start, motion.t_end, 0.005))
+    spread = _thrust_spread_deg(truth, truth.R_WB)
     if spread <= MAX_THRUST_SPREAD_DEG:
         return Finding("ok", "thrust axis", f"the specific force stays {spread:.1f}° (median) from the body's "
                        "thrust axis")
     q = continuous_quaternions(gt.q_WB)
-    other = {name: _thrust_spread_deg(motion, q[:, order], gt.t) for name, order in _REORDERINGS.items()}
+
+    def reread(order: list[int]) -> np.ndarray:  # the file's attitudes in another column order, on truth's grid
+        q_t = np.stack([np.interp(truth.t, gt.t, q[:, i]) for i in order], axis=1)
+        return quat_to_rot(q_t / np.linalg.norm(q_t, axis=1, keepdims=True))
+
+    other = {name: _thrust_spread_deg(truth, reread(order)) for name, order in _REORDERINGS.items()}
     best = min(other, key=other.get)
     text = (f"{where}the specific force R_WBᵀ(a − g) wanders {spread:.0f}° (median of 1 s windows) around the "
             "body's thrust axis, where a multirotor's stays within a few degrees")
