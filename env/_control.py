@@ -20,6 +20,7 @@ import numpy as np
 
 from toa5g.estimators import G_W, quat_to_rot_single
 from toa5g.estimators._kernels import geometric_thrusts
+from toa5g.radio._schema import Spec, check_fields, positive
 
 if TYPE_CHECKING:
     from ._dynamics import QuadrotorDynamics
@@ -46,14 +47,7 @@ class GeometricGains:
     max_descent_accel_mps2: float = 5.0
 
     def __post_init__(self) -> None:
-        for name in ("kp", "kv", "kr", "kw", "max_climb_accel_mps2"):
-            if not (math.isfinite(getattr(self, name)) and getattr(self, name) > 0):
-                raise ValueError(f"GeometricGains.{name} must be a finite number > 0, got {getattr(self, name)!r}")
-        if not 0 < self.max_tilt_deg < 90:
-            raise ValueError(f"GeometricGains.max_tilt_deg must be in (0, 90), got {self.max_tilt_deg!r}")
-        if not 0 < self.max_descent_accel_mps2 < -G_W[2]:
-            raise ValueError(f"GeometricGains.max_descent_accel_mps2 must be in (0, {-G_W[2]:g}) m/s² (below free "
-                             f"fall), got {self.max_descent_accel_mps2!r}")
+        check_fields(self, _GAIN_LIMITS)
 
     def command(self, a: np.ndarray) -> np.ndarray:
         """The commanded acceleration ``a`` (3,) [m/s²] within the limits: vertical first, then the tilt."""
@@ -64,6 +58,13 @@ class GeometricGains:
         if h > limit:
             out[:2] *= limit / h
         return out
+
+
+_GAIN_LIMITS = {**{name: positive() for name in ("kp", "kv", "kr", "kw")},
+                "max_tilt_deg": Spec(float, 0.0, 90.0, low_open=True, high_open=True, unit="deg"),
+                "max_climb_accel_mps2": positive("m/s²"),
+                "max_descent_accel_mps2": Spec(float, 0.0, -G_W[2], low_open=True, high_open=True, unit="m/s²")}
+"""``GeometricGains``' ranges (the descent limit below free fall, so the thrust never drops to 0)."""
 
 
 class GeometricController:

@@ -32,7 +32,7 @@ class Spec:
 
     Args:
         kind: ``float``, ``int``, ``bool``, ``str``, or ``object`` (anything: the receiver checks it).
-        low, high: inclusive bounds of a number (None: unbounded); ``low_open`` makes ``low`` exclusive.
+        low, high: inclusive bounds of a number (None: unbounded); ``low_open`` / ``high_open`` make them exclusive.
         choices: the allowed strings of a ``str`` option.
         optional: ``None`` is allowed (it means "off" or "the default", as the option's docs say).
         unit: shown in messages (``s``, ``m``, ``Hz``).
@@ -42,6 +42,7 @@ class Spec:
     low: float | None = None
     high: float | None = None
     low_open: bool = False
+    high_open: bool = False
     choices: tuple[str, ...] | None = None
     optional: bool = False
     unit: str = ""
@@ -55,7 +56,7 @@ class Spec:
         else:
             text = "an integer" if self.kind is int else "a finite number"
             parts = ([f"{'>' if self.low_open else '>='} {self.low:g}"] if self.low is not None else []) + (
-                [f"<= {self.high:g}"] if self.high is not None else [])
+                [f"{'<' if self.high_open else '<='} {self.high:g}"] if self.high is not None else [])
             text += (" " + " and ".join(parts)) if parts else ""
             text += f" {self.unit}" if self.unit and parts else ""
         return text + (" (or none)" if self.optional else "")
@@ -117,7 +118,7 @@ def check_option(owner: str, name: str, value: Any, spec: Spec) -> Any:
         number = int(number)
     if spec.low is not None and (number <= spec.low if spec.low_open else number < spec.low):
         raise fail()
-    if spec.high is not None and number > spec.high:
+    if spec.high is not None and (number >= spec.high if spec.high_open else number > spec.high):
         raise fail(" (the upper bound keeps a run's work finite)" if spec.kind is int else "")
     return number
 
