@@ -393,7 +393,7 @@ def run_replay(config: ReplayConfig = ReplayConfig(), estimator: Estimator | Non
         **consistency(est_t, est_cov, est_p, est_q, truth),
         "nis_mean": float(np.mean(estimator.nis)) if getattr(estimator, "nis", None) else None,
         "gated_ranges": getattr(estimator, "n_rejected", None),
-        **rejection_summary(ranges, gated if hasattr(estimator, "n_rejected") else []),
+        **rejection_summary(ranges, gated if hasattr(estimator, "n_rejected") else None),
         "zero_velocity_updates": getattr(estimator, "n_zupt", None),
         "n_poses": len(i_est),
         "n_ranges": len(ranges),
@@ -600,11 +600,11 @@ def link_summary(ranges: list[RangeMeasurement], true_m: np.ndarray, n_bs: int) 
             "range_error": error}
 
 
-def rejection_summary(ranges: list[RangeMeasurement], gated: list[bool]) -> dict[str, Any]:
+def rejection_summary(ranges: list[RangeMeasurement], gated: list[bool] | None) -> dict[str, Any]:
     """``rejected_nlos_fraction`` (of the NLOS ranges, those the estimator refused: the higher the better) and
     ``rejected_los_fraction`` (of the LOS ranges: good ones thrown away), None where a class is empty or the
-    estimator does not say what it refused."""
-    if not ranges or len(gated) != len(ranges):
+    estimator does not say what it refused (``gated`` None)."""
+    if not ranges or gated is None:
         return {"rejected_nlos_fraction": None, "rejected_los_fraction": None}
     nlos = np.array([z.los is False for z in ranges], bool)
     refused = np.array(gated, bool)

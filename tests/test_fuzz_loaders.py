@@ -131,42 +131,28 @@ def _check(load: Callable[[Path], object], name: str, content: bytes, ours: type
             assert name in str(exc), f"{type(exc).__name__} without the file's name: {exc}"
 
 
-@FUZZ
-@given(files(ASL_GT))
-def test_asl_ground_truth(content):
-    _check(lambda p: load_asl_ground_truth(p), "data.csv", content, DatasetError)
-
-
-@FUZZ
-@given(files(ASL_IMU))
-def test_asl_imu(content):
-    _check(lambda p: load_asl_imu(p, _T0), "data.csv", content, DatasetError)
-
-
-@FUZZ
-@given(files(TUM))
-def test_tum(content):
-    _check(lambda p: load_tum(p), "traj.txt", content, DatasetError)
-
-
-@FUZZ
-@given(files(SENSOR_YAML))
-def test_sensor_yaml(content):
-    _check(load_sensor_yaml, "sensor.yaml", content, DatasetError)
-
-
-@FUZZ
-@given(files(DEPLOYMENT))
-def test_deployment_toml(content):
-    _check(Deployment.load, "site.toml", content, DeploymentError)
-
-
-@FUZZ
-@given(files(SWEEP_YAML))
-def test_sweep_config(content):
+def _load_config(path: Path):
     from toa5g._sweep_cli import load_config
 
-    _check(load_config, "sweep.yaml", content, ValueError)  # the CLI prints these (OptionError, ...) as one line
+    return load_config(path)
+
+
+LOADERS = {  # loader: (its valid file, the name it is written under, the loader, our exception for it)
+    "asl_ground_truth": (ASL_GT, "data.csv", load_asl_ground_truth, DatasetError),
+    "asl_imu": (ASL_IMU, "data.csv", lambda p: load_asl_imu(p, _T0), DatasetError),
+    "tum": (TUM, "traj.txt", load_tum, DatasetError),
+    "sensor_yaml": (SENSOR_YAML, "sensor.yaml", load_sensor_yaml, DatasetError),
+    "deployment_toml": (DEPLOYMENT, "site.toml", Deployment.load, DeploymentError),
+    "sweep_config": (SWEEP_YAML, "sweep.yaml", _load_config, ValueError),  # the CLI prints these as one line
+}
+
+
+@pytest.mark.parametrize("loader", sorted(LOADERS))
+@FUZZ
+@given(data=st.data())
+def test_text_loaders(loader, data):
+    base, name, load, ours = LOADERS[loader]
+    _check(load, name, data.draw(files(base), label="content"), ours)
 
 
 def _channel_arrays(n_bs: int, n: int, paths: int) -> dict[str, np.ndarray]:
