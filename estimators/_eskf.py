@@ -38,11 +38,12 @@ import numpy as np
 from toa5g.radio import RangeMeasurement
 from toa5g.radio._schema import OptionError, Spec, check_fields, nonnegative, positive
 
+from ._kernels import ep_smooth as ep_smooth_kernel
 from ._kernels import eskf_inject, eskf_propagate, eskf_propagate_covariance, eskf_range_update
 from ._messages import GroundTruth, ImuSample, InitialState, Message, StateEstimate
-from ._quantized import QuantizedSites, cell_blur_m, cell_posterior, implied_site, range_marginals
+from ._quantized import MIN_CELL_MASS, QuantizedSites, cell_blur_m, cell_posterior, implied_site, range_marginals
 from ._registry import check_time, checked_imu, usable_range
-from ._so3 import quat_conj, quat_log, quat_mul, quat_mul_exp_single, quat_to_rot_single, skew
+from ._so3 import quat_log_between_single, quat_mul_exp_single, quat_to_rot_single, skew
 from ._stationary import RestDetector
 
 G_W = np.array([0.0, 0.0, -9.81])
@@ -286,7 +287,8 @@ class Eskf:
         self._ticks_epoch: list[int] = []
         self._epoch_t, self._epoch_p = float("nan"), self._p.copy()  # linearization point of the epoch
         self._range_epoch: list[int] = []  # per fused range: its smoother epoch
-        self._ranges: list[RangeMeasurement] = []  # per fused range (smoother records)
+        self._range_rows: list[tuple] = []  # per fused range: (p_WA, range, cell, blur) (smoother records)
+        self._epoch_d: list[np.ndarray] = []  # per final smoother epoch: its update x⁺ ⊖ x⁻ (EP)
         self._site_lam: list[float] = []  # per fused range: its EP site (precision, precision·range), ...
         self._site_nu: list[float] = []  # ... first the one its own filter update implied
         self._window_due = False  # an epoch was updated and its window (``ep_window_s``) not solved yet
@@ -333,7 +335,8 @@ class Eskf:
                 self._epochs[-1][3:5] = [self._nominal(), self._P.copy()]
             if self.config.smoother and site is not None:  # a fused range (not gated)
                 self._range_epoch.append(len(self._epochs) - 1)
-                self._ranges.append(message)
+                self._range_rows.append((*message.p_WA, message.range, message.quantization_m,
+                                         cell_blur_m(message, self.config.quantization_noise_floor_m)))
                 self._site_lam.append(site[0])
                 self._site_nu.append(site[1])
                 self._window_due = self.config.ep_window_s > 0
@@ -353,7 +356,7 @@ class Eskf:
         if not self._ticks_t:
             raise RuntimeError("no IMU samples processed yet: nothing to smooth")
         n = len(self._epochs)
-        if self.config.ep_passes and any(z.quantization_m > 0 for z in self._ranges):
+        if self.config.ep_passes and any(row[4] > 0 for row in self._range_rows):
             to_post, to_pred = self._expectation_propagation()
         else:
             to_post, to_pred = self._rts()
@@ -405,11 +408,11 @@ class Eskf:
         x = _boxplus(self._epochs[-1][1], smooth[-1])
         self._b_g[:], self._v[:], self._b_a[:], self._p[:], self._q[:] = x[BG], x[V], x[BA], x[P], x[15:19]
         self._R[:] = quat_to_rot_single(self._q)
-        self._P = 0.5 * (cov[-1] + cov[-1].T)
+        self._P = 0.5 * (cov + cov.T)
         self._epochs[-1][3:5] = [self._nominal(), self._P.copy()]
 
     def _ep_solve(self, k0: int, passes: int, keep_sites: bool,
-                  newest_only: bool = False) -> tuple[list, list, list]:
+                  newest_only: bool = False) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """EP over the quantized ranges of epochs k0… on the filter's own linearization, from the predicted
         state and covariance of epoch k0 (the recorded filter: nothing after it is used before it).
 
@@ -417,68 +420,29 @@ class Eskf:
         relative to the filter's predicted state x⁻ₖ, dₖ = x⁺ₖ ⊖ x⁻ₖ its own update and Qₖ = P⁻ₖ − ΦₖP⁺ₖ₋₁Φₖᵀ.
         Each pass runs a linear Kalman filter (ranges relinearized at the last pass's smoothed positions)
         and the RTS on it with the current sites, then moves the sites (stored with ``keep_sites``); the IMU is not
-        integrated again. Returns per epoch from k0: the smoothed δ, its covariance and dₖ. ``newest_only``
-        skips the last pass's RTS: then only the newest entry (filtered = smoothed) is the smoothed one.
+        integrated again. Returns per epoch from k0: the smoothed δ (n, 15), the newest epoch's covariance and
+        dₖ (n, 15). ``newest_only`` skips the last pass's RTS: then only the newest δ is the smoothed one.
+        Compiled (``ep_smooth``; ``ep_smooth_reference`` is its NumPy reference).
         """
-        epochs, n = self._epochs[k0:], len(self._epochs) - k0
+        epochs = self._epochs[k0:]
+        while len(self._epoch_d) < len(self._epochs) - 1:  # dₖ of the epochs no update can change any more
+            e = self._epochs[len(self._epoch_d)]
+            self._epoch_d.append(_boxminus(e[3], e[1]))
+        newest = np.zeros(15) if newest_only else _boxminus(epochs[-1][3], epochs[-1][1])  # no later epoch uses it
+        d = np.array([*self._epoch_d[k0:], newest])
         b0 = bisect.bisect_left(self._range_epoch, k0)
-        ranges = self._ranges[b0:]
-        sites = QuantizedSites(ranges, self.config.quantization_noise_floor_m, self.config.ep_damping,
-                               start=(self._site_lam[b0:], self._site_nu[b0:]))
-        p_wa = np.array([z.p_WA for z in ranges]).reshape(-1, 3)
-        of_range = np.asarray(self._range_epoch[b0:], int) - k0
-        bounds = np.searchsorted(of_range, np.arange(n + 1))  # the ranges of epoch k: bounds[k]:bounds[k + 1]
-        zupt = self._epoch_zupt[k0:]
-        p_pred = np.array([e[1][12:15] for e in epochs])
-        v_pred = np.array([e[1][V] for e in epochs])
-        update = [_boxminus(e[3], e[1]) for e in epochs]
-        phi = [e[5] for e in epochs]
-        q = [None] + [epochs[k][2] - phi[k] @ epochs[k - 1][4] @ phi[k].T for k in range(1, n)]
-        p_lin = np.array([e[3][12:15] for e in epochs])
-        for it in range(passes + 1):
-            z_site, s_site = sites.measurements()
-            prior, prior_cov, post, post_cov = [], [], [], []
-            for k in range(n):
-                if k == 0:
-                    dm, pm = np.zeros(15), epochs[0][2]
-                else:
-                    dm = phi[k] @ (post[-1] - update[k - 1])
-                    pm = phi[k] @ post_cov[-1] @ phi[k].T + q[k]
-                sel = slice(bounds[k], bounds[k + 1])
-                diff = p_lin[k] - p_wa[sel]
-                dist = np.linalg.norm(diff, axis=1)
-                u = diff / dist[:, None]
-                H = np.zeros((len(dist), 15))
-                H[:, P] = u
-                innovation = z_site[sel] - dist - u @ (p_pred[k] + dm[P] - p_lin[k])
-                r_var = s_site[sel] ** 2
-                if zupt[k]:  # the zero-velocity rows: 0 − (v⁻ + δv)
-                    H = np.vstack([H, np.eye(15)[V]])
-                    innovation = np.r_[innovation, -(v_pred[k] + dm[V])]
-                    r_var = np.r_[r_var, np.full(3, self.config.zupt_sigma_mps ** 2)]
-                if len(r_var):
-                    r_cov = np.diag(r_var)
-                    gain = np.linalg.solve(H @ pm @ H.T + r_cov, H @ pm).T
-                    a = np.eye(15) - gain @ H
-                    dp, pp = dm + gain @ innovation, a @ pm @ a.T + gain @ r_cov @ gain.T
-                else:  # every range of the epoch was gated
-                    dp, pp = dm, pm
-                prior.append(dm), prior_cov.append(pm), post.append(dp), post_cov.append(pp)
-            if newest_only and it == passes:
-                smooth, smooth_cov = post, post_cov
-                break
-            smooth, smooth_cov = [None] * n, [None] * n
-            smooth[-1], smooth_cov[-1] = post[-1], post_cov[-1]
-            for k in range(n - 2, -1, -1):
-                c = np.linalg.solve(prior_cov[k + 1], phi[k + 1] @ post_cov[k]).T
-                smooth[k] = post[k] + c @ (smooth[k + 1] - prior[k + 1])
-                smooth_cov[k] = post_cov[k] + c @ (smooth_cov[k + 1] - prior_cov[k + 1]) @ c.T
-            p_lin = p_pred + np.array(smooth)[:, P]
-            if it < passes:
-                sites.update(*range_marginals(p_lin[of_range], np.array(smooth_cov)[of_range][:, P, P], p_wa))
+        rows = np.array(self._range_rows[b0:], float).reshape(-1, 6)  # [p_WA, range, cell, blur] per range
+        lam, nu = np.array(self._site_lam[b0:], float), np.array(self._site_nu[b0:], float)
+        records = (np.array([e[2] for e in epochs]), np.array([e[4] for e in epochs]),
+                   np.array([e[5] for e in epochs]), d, np.array([e[1][12:15] for e in epochs]),
+                   np.array([e[1][V] for e in epochs]), np.array([e[3][12:15] for e in epochs]),
+                   np.ascontiguousarray(rows[:, 0:3]), np.asarray(self._range_epoch[b0:], float) - k0,
+                   np.array(self._epoch_zupt[k0:], float), *(np.ascontiguousarray(rows[:, i]) for i in (3, 4, 5)))
+        smooth, cov = ep_smooth(records, lam, nu, self.config.zupt_sigma_mps ** 2, passes, self.config.ep_damping,
+                                newest_only)
         if keep_sites:
-            self._site_lam[b0:], self._site_nu[b0:] = sites.lam.tolist(), sites.nu.tolist()
-        return smooth, smooth_cov, update
+            self._site_lam[b0:], self._site_nu[b0:] = lam.tolist(), nu.tolist()
+        return smooth, cov, d
 
     # -- internals ----------------------------------------------------------------------------
     def _nominal(self) -> np.ndarray:
@@ -585,6 +549,74 @@ class Eskf:
         eskf_inject(self._x, self._R, np.ascontiguousarray(dx, float))
 
 
+def ep_smooth(records: tuple, lam: np.ndarray, nu: np.ndarray, zupt_var: float, passes: int, damping: float,
+              newest_only: bool, kernel: bool = True) -> tuple[np.ndarray, np.ndarray]:
+    """EP over recorded epochs (``Eskf._ep_solve``): (smoothed δ (n, 15), newest covariance (15, 15)); the sites
+    ``lam``/``nu`` are moved in place. ``records``: P⁻ (n, 15, 15), P⁺, Φ, d (n, 15), p⁻ (n, 3), v⁻, the positions
+    to linearize at, p_WA (m, 3), each range's epoch index, each epoch's zero-velocity flag, range, cell, blur
+    (m,). ``kernel=False``: the NumPy reference (``ep_smooth_reference``)."""
+    if not kernel:
+        return ep_smooth_reference(records, lam, nu, zupt_var, passes, damping, newest_only)
+    n, m = len(records[3]), len(records[10])
+    smooth, cov = np.empty((n, 15)), np.empty((15, 15))
+    arrays = [np.ascontiguousarray(a, float) for a in records]
+    arrays[6] = arrays[6].copy()  # the linearization points are overwritten
+    ep_smooth_kernel(n, m, *arrays, lam, nu, smooth, cov, zupt_var, passes, damping, MIN_CELL_MASS, newest_only)
+    return smooth, cov
+
+
+def ep_smooth_reference(records: tuple, lam: np.ndarray, nu: np.ndarray, zupt_var: float, passes: int,
+                        damping: float, newest_only: bool) -> tuple[np.ndarray, np.ndarray]:
+    """``ep_smooth`` in NumPy (the compiled kernel's reference; a test holds the two equal)."""
+    p_prior, p_post, phi, d, p_pred, v_pred, p_lin, p_wa, of_range, zupt, z, cell, blur = records
+    n = len(d)
+    of_range = np.asarray(of_range, int)
+    bounds = np.searchsorted(of_range, np.arange(n + 1))  # the ranges of epoch k: bounds[k]:bounds[k + 1]
+    sites = QuantizedSites.from_arrays(z, cell, blur, lam, nu, damping)
+    q = [None] + [p_prior[k] - phi[k] @ p_post[k - 1] @ phi[k].T for k in range(1, n)]
+    for it in range(passes + 1):
+        z_site, s_site = sites.measurements()
+        prior, prior_cov, post, post_cov = [], [], [], []
+        for k in range(n):
+            if k == 0:
+                dm, pm = np.zeros(15), p_prior[0]
+            else:
+                dm = phi[k] @ (post[-1] - d[k - 1])
+                pm = phi[k] @ post_cov[-1] @ phi[k].T + q[k]
+            sel = slice(bounds[k], bounds[k + 1])
+            diff = p_lin[k] - p_wa[sel]
+            dist = np.linalg.norm(diff, axis=1)
+            u = diff / dist[:, None]
+            H = np.zeros((len(dist), 15))
+            H[:, P] = u
+            innovation = z_site[sel] - dist - u @ (p_pred[k] + dm[P] - p_lin[k])
+            r_var = s_site[sel] ** 2
+            if zupt[k]:  # the zero-velocity rows: 0 − (v⁻ + δv)
+                H = np.vstack([H, np.eye(15)[V]])
+                innovation = np.r_[innovation, -(v_pred[k] + dm[V])]
+                r_var = np.r_[r_var, np.full(3, zupt_var)]
+            if len(r_var):
+                r_cov = np.diag(r_var)
+                gain = np.linalg.solve(H @ pm @ H.T + r_cov, H @ pm).T
+                a = np.eye(15) - gain @ H
+                dp, pp = dm + gain @ innovation, a @ pm @ a.T + gain @ r_cov @ gain.T
+            else:  # every range of the epoch was gated
+                dp, pp = dm, pm
+            prior.append(dm), prior_cov.append(pm), post.append(dp), post_cov.append(pp)
+        if newest_only and it == passes:
+            return np.array(post), post_cov[-1]
+        smooth, smooth_cov = [None] * n, [None] * n
+        smooth[-1], smooth_cov[-1] = post[-1], post_cov[-1]
+        for k in range(n - 2, -1, -1):
+            c = np.linalg.solve(prior_cov[k + 1], phi[k + 1] @ post_cov[k]).T
+            smooth[k] = post[k] + c @ (smooth[k + 1] - prior[k + 1])
+            smooth_cov[k] = post_cov[k] + c @ (smooth_cov[k + 1] - prior_cov[k + 1]) @ c.T
+        p_lin = p_pred + np.array(smooth)[:, P]
+        if it < passes:
+            sites.update(*range_marginals(p_lin[of_range], np.array(smooth_cov)[of_range][:, P, P], p_wa))
+    return np.array(smooth), smooth_cov[-1]
+
+
 def rest_detector(config: EskfConfig) -> RestDetector | None:
     """The quiet-IMU detector of ``config`` (None when ``zupt`` is off)."""
     if not config.zupt:
@@ -609,7 +641,7 @@ _ZEROS3 = np.zeros(3)
 def _boxminus(x: np.ndarray, y: np.ndarray) -> np.ndarray:
     """x ⊖ y in error coordinates [δθ (local), δb_g, δv, δb_a, δp] for (19,) nominal records."""
     d = x[:15] - y[:15]
-    d[TH] = quat_log(quat_mul(quat_conj(y[15:19]), x[15:19]))
+    d[TH] = quat_log_between_single(y[15:19], x[15:19])
     return d
 
 

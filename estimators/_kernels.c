@@ -458,6 +458,309 @@ static PyObject *observation(PyObject *self, PyObject *args) {
     return PyBool_FromLong(finite);
 }
 
+/* ---- expectation propagation over recorded ESKF epochs (``ep_smooth``; NumPy reference: ``ep_smooth_reference``
+ * in estimators/_eskf.py) ---- */
+
+/* out (r×c) = A (r×k) · B (k×c). */
+static void matmul(const double *A, const double *B, double *out, int r, int k, int c) {
+    memset(out, 0, sizeof(double) * r * c);
+    for (int i = 0; i < r; i++) {
+        double *o = out + i * c;
+        for (int l = 0; l < k; l++) {
+            const double a = A[i * k + l], *b = B + l * c;
+            if (a == 0.0) continue;
+            for (int j = 0; j < c; j++) o[j] += a * b[j];
+        }
+    }
+}
+
+/* out (r×c) = A (r×k) · Bᵀ (B: c×k). */
+static void matmul_t(const double *A, const double *B, double *out, int r, int k, int c) {
+    for (int i = 0; i < r; i++) {
+        for (int j = 0; j < c; j++) {
+            double s = 0.0;
+            for (int l = 0; l < k; l++) s += A[i * k + l] * B[j * k + l];
+            out[i * c + j] = s;
+        }
+    }
+}
+
+/* Solve A X = B in place (A: n×n, destroyed; B: n×m, becomes X) by Gaussian elimination with partial
+ * pivoting, as LAPACK's gesv. Returns -1 when A is singular. */
+static int solve_inplace(double *A, double *B, int n, int m) {
+    for (int c = 0; c < n; c++) {
+        int piv = c;
+        for (int i = c + 1; i < n; i++) {
+            if (fabs(A[i * n + c]) > fabs(A[piv * n + c])) piv = i;
+        }
+        if (A[piv * n + c] == 0.0) return -1;
+        if (piv != c) {
+            for (int j = 0; j < n; j++) {
+                double t = A[c * n + j]; A[c * n + j] = A[piv * n + j]; A[piv * n + j] = t;
+            }
+            for (int j = 0; j < m; j++) {
+                double t = B[c * m + j]; B[c * m + j] = B[piv * m + j]; B[piv * m + j] = t;
+            }
+        }
+        const double inv = 1.0 / A[c * n + c];
+        for (int i = c + 1; i < n; i++) {
+            const double f = A[i * n + c] * inv;
+            if (f == 0.0) continue;
+            for (int j = c + 1; j < n; j++) A[i * n + j] -= f * A[c * n + j];
+            for (int j = 0; j < m; j++) B[i * m + j] -= f * B[c * m + j];
+        }
+    }
+    for (int c = n - 1; c >= 0; c--) {
+        for (int j = 0; j < m; j++) {
+            double s = B[c * m + j];
+            for (int k = c + 1; k < n; k++) s -= A[c * n + k] * B[k * m + j];
+            B[c * m + j] = s / A[c * n + c];
+        }
+    }
+    return 0;
+}
+
+/* ``cell_posterior`` (estimators/_quantized.py): mean and variance of a range with prior N(m, P) given that
+ * range + N(0, σ_t²) lies in z ± cell/2; returns 0 when the cell's prior mass is below min_mass. */
+static int cell_moments(double m, double P, double z, double cell, double sigma_t, double min_mass, double *mean,
+                        double *var) {
+    const double tau = sqrt(P + sigma_t * sigma_t);
+    const double alpha = (z - 0.5 * cell - m) / tau, beta = (z + 0.5 * cell - m) / tau;
+    const double mass = 0.5 * (erf(beta / sqrt(2.0)) - erf(alpha / sqrt(2.0)));
+    if (mass < min_mass) return 0;
+    const double s = sqrt(2.0 * M_PI);
+    const double pa = exp(-0.5 * alpha * alpha) / s, pb = exp(-0.5 * beta * beta) / s;
+    const double ratio = (pa - pb) / mass;
+    *mean = m + P / tau * ratio;
+    double v = P - (P * P / (tau * tau)) * (ratio * ratio - (alpha * pa - beta * pb) / mass);
+    const double low = P * sigma_t * sigma_t / (P + sigma_t * sigma_t);
+    *var = fmin(fmax(v, low), P);
+    return 1;
+}
+
+PyDoc_STRVAR(ep_smooth_doc,
+"ep_smooth(n, m, P_pred, P_post, phi, d, p_pred, v_pred, p_lin, p_wa, of_range, zupt, z, cell, blur, lam, nu,\n"
+"          smooth, cov_last, zupt_var, passes, damping, min_mass, newest_only) -> None\n--\n\n"
+"EP over n recorded ESKF epochs with m ranges (see Eskf._ep_solve and its NumPy reference\n"
+"ep_smooth_reference): per epoch the predicted and updated covariances (n, 15, 15), the transition from the\n"
+"previous epoch (n, 15, 15), the filter's own update d = x⁺ ⊖ x⁻ (n, 15), the predicted position and\n"
+"velocity (n, 3), the positions to linearize the ranges at (n, 3; overwritten), whether it begins with a\n"
+"zero-velocity update (n,); per range its antenna (m, 3), epoch index (m,; non-decreasing), value, cell\n"
+"width, blur, and its site (lam, nu: (m,), updated in place). Writes the smoothed error states (n, 15) and the\n"
+"newest epoch's covariance (15, 15). Raises ValueError on a singular innovation or prior covariance.");
+
+static PyObject *ep_smooth(PyObject *self, PyObject *args) {
+    Py_ssize_t n, m;
+    PyObject *o[19];
+    double zupt_var, damping, min_mass;
+    int passes, newest_only;
+    if (!PyArg_ParseTuple(args, "nnOOOOOOOOOOOOOOOOOdiddp", &n, &m, &o[0], &o[1], &o[2], &o[3], &o[4], &o[5], &o[6],
+                          &o[7], &o[8], &o[9], &o[10], &o[11], &o[12], &o[13], &o[14], &o[15], &o[16], &zupt_var,
+                          &passes, &damping, &min_mass, &newest_only))
+        return NULL;
+    if (n < 1 || m < 0) return PyErr_Format(PyExc_ValueError, "ep_smooth: need n >= 1 epochs, got n=%zd, m=%zd", n, m);
+    const Arg spec[17] = {{"P_pred", n * N * N, "d", 0, 0}, {"P_post", n * N * N, "d", 0, 0},
+                          {"phi", n * N * N, "d", 0, 0},    {"d", n * N, "d", 0, 0},
+                          {"p_pred", n * 3, "d", 0, 0},     {"v_pred", n * 3, "d", 0, 0},
+                          {"p_lin", n * 3, "d", 1, 0},      {"p_wa", m * 3, "d", 0, 0},
+                          {"of_range", m, "d", 0, 0},       {"zupt", n, "d", 0, 0},
+                          {"z", m, "d", 0, 0},              {"cell", m, "d", 0, 0},
+                          {"blur", m, "d", 0, 0},           {"lam", m, "d", 1, 0},
+                          {"nu", m, "d", 1, 0},             {"smooth", n * N, "d", 1, 0},
+                          {"cov_last", N * N, "d", 1, 0}};
+    Py_buffer v[17];
+    if (acquire(o, spec, 17, v) < 0) return NULL;
+    const double *P_pred = v[0].buf, *P_post = v[1].buf, *phi = v[2].buf, *d = v[3].buf, *p_pred = v[4].buf,
+                 *v_pred = v[5].buf, *p_wa = v[7].buf, *of_range = v[8].buf, *zupt = v[9].buf, *z = v[10].buf,
+                 *cell = v[11].buf, *blur = v[12].buf;
+    double *p_lin = v[6].buf, *lam = v[13].buf, *nu = v[14].buf, *smooth = v[15].buf, *cov_last = v[16].buf;
+
+    /* the ranges of epoch k are bounds[k]..bounds[k+1]; the most rows of one epoch */
+    Py_ssize_t *bounds = PyMem_Malloc(sizeof(Py_ssize_t) * (n + 1));
+    int max_rows = 3;
+    if (bounds == NULL) goto nomem;
+    for (Py_ssize_t k = 0, j = 0; k <= n; k++) {
+        while (j < m && of_range[j] < (double)k) j++;
+        bounds[k] = j;
+        if (k > 0 && bounds[k] - bounds[k - 1] + 3 > max_rows) max_rows = (int)(bounds[k] - bounds[k - 1] + 3);
+    }
+    const size_t mat = sizeof(double) * N * N, vec = sizeof(double) * N;
+    double *q = PyMem_Malloc(mat * n), *prior = PyMem_Malloc(vec * n), *prior_cov = PyMem_Malloc(mat * n),
+           *post = PyMem_Malloc(vec * n), *post_cov = PyMem_Malloc(mat * n),
+           *H = PyMem_Malloc(sizeof(double) * max_rows * N), *HP = PyMem_Malloc(sizeof(double) * max_rows * N),
+           *S = PyMem_Malloc(sizeof(double) * max_rows * max_rows), *S2 = PyMem_Malloc(sizeof(double) * max_rows * max_rows),
+           *SK = PyMem_Malloc(sizeof(double) * max_rows * N), *r_var = PyMem_Malloc(sizeof(double) * max_rows),
+           *innov = PyMem_Malloc(sizeof(double) * max_rows);
+    if (!q || !prior || !prior_cov || !post || !post_cov || !H || !HP || !S || !S2 || !SK || !r_var || !innov)
+        goto nomem_all;
+    double M1[N * N], M2[N * N];
+    Sparse Phis;
+    const char *failure = NULL;
+    /* Q_k = P⁻_k − Φ_k P⁺_{k−1} Φ_kᵀ: the process noise the filter added between two epochs */
+    for (Py_ssize_t k = 1; k < n; k++) {
+        sparsify(phi + k * N * N, &Phis);
+        mul_sparse_dense(&Phis, P_post + (k - 1) * N * N, M1);
+        mul_dense_sparse_t_sym(M1, &Phis, M2);
+        for (int i = 0; i < N * N; i++) q[k * N * N + i] = P_pred[k * N * N + i] - M2[i];
+    }
+    for (int it = 0; it <= passes && failure == NULL; it++) {
+        for (Py_ssize_t k = 0; k < n; k++) { /* the linear Kalman filter with the current sites */
+            double *dm = prior + k * N, *pm = prior_cov + k * N * N, *dp = post + k * N, *pp = post_cov + k * N * N;
+            if (k == 0) {
+                memset(dm, 0, vec);
+                memcpy(pm, P_pred, mat);
+            } else {
+                double t[N];
+                for (int i = 0; i < N; i++) t[i] = post[(k - 1) * N + i] - d[(k - 1) * N + i];
+                sparsify(phi + k * N * N, &Phis);
+                for (int i = 0; i < N; i++) {
+                    double s = 0.0;
+                    for (int l = Phis.start[i]; l < Phis.start[i + 1]; l++) s += Phis.val[l] * t[Phis.col[l]];
+                    dm[i] = s;
+                }
+                mul_sparse_dense(&Phis, post_cov + (k - 1) * N * N, M1);
+                mul_dense_sparse_t_sym(M1, &Phis, pm);
+                for (int i = 0; i < N * N; i++) pm[i] += q[k * N * N + i];
+            }
+            const double *pl = p_lin + 3 * k, *pp0 = p_pred + 3 * k;
+            int rows = 0;
+            memset(H, 0, sizeof(double) * max_rows * N);
+            for (Py_ssize_t j = bounds[k]; j < bounds[k + 1]; j++, rows++) {
+                const double dx = pl[0] - p_wa[3 * j], dy = pl[1] - p_wa[3 * j + 1], dz = pl[2] - p_wa[3 * j + 2];
+                const double dist = sqrt(dx * dx + dy * dy + dz * dz), u[3] = {dx / dist, dy / dist, dz / dist};
+                double *h = H + rows * N + 12;
+                h[0] = u[0], h[1] = u[1], h[2] = u[2];
+                innov[rows] = nu[j] / lam[j] - dist - (u[0] * (pp0[0] + dm[12] - pl[0]) +
+                                                       u[1] * (pp0[1] + dm[13] - pl[1]) +
+                                                       u[2] * (pp0[2] + dm[14] - pl[2]));
+                r_var[rows] = 1.0 / lam[j];
+            }
+            if (zupt[k] != 0.0) { /* 0 − (v⁻ + δv) */
+                for (int i = 0; i < 3; i++, rows++) {
+                    H[rows * N + 6 + i] = 1.0;
+                    innov[rows] = -(v_pred[3 * k + i] + dm[6 + i]);
+                    r_var[rows] = zupt_var;
+                }
+            }
+            if (rows == 0) { /* every range of the epoch was gated */
+                memcpy(dp, dm, vec);
+                memcpy(pp, pm, mat);
+                continue;
+            }
+            matmul(H, pm, HP, rows, N, N);       /* H P⁻ */
+            matmul_t(HP, H, S, rows, N, rows);   /* H P⁻ Hᵀ + R */
+            for (int i = 0; i < rows; i++) S[i * rows + i] += r_var[i];
+            memcpy(S2, S, sizeof(double) * rows * rows);
+            memcpy(M1, HP, sizeof(double) * rows * N);
+            if (solve_inplace(S, M1, rows, N) < 0) { /* M1 = S⁻¹ H P⁻ = Kᵀ */
+                failure = "innovation covariance";
+                break;
+            }
+            for (int i = 0; i < N; i++) {
+                double s = dm[i];
+                for (int r = 0; r < rows; r++) s += M1[r * N + i] * innov[r];
+                dp[i] = s;
+            }
+            /* the Joseph form (I − KH)P⁻(I − KH)ᵀ + KRKᵀ expanded: P⁻ − K·HP⁻ − (K·HP⁻)ᵀ + K·S·Kᵀ, with K = (S⁻¹HP⁻)ᵀ
+             * (M1 holds Kᵀ) and S = HP⁻Hᵀ + R (in S2) */
+            for (int r = 0; r < rows; r++) {
+                for (int c = 0; c < N; c++) {
+                    double s = 0.0;
+                    for (int l = 0; l < rows; l++) s += S2[r * rows + l] * M1[l * N + c];
+                    SK[r * N + c] = s; /* S Kᵀ */
+                }
+            }
+            for (int i = 0; i < N; i++) {
+                for (int j = i; j < N; j++) {
+                    double s = pm[i * N + j];
+                    for (int r = 0; r < rows; r++) {
+                        s += M1[r * N + i] * (SK[r * N + j] - HP[r * N + j]) - HP[r * N + i] * M1[r * N + j];
+                    }
+                    pp[i * N + j] = s;
+                    pp[j * N + i] = s;
+                }
+            }
+        }
+        if (failure != NULL) break;
+        if (newest_only && it == passes) { /* the filtered newest epoch is its smoothed one */
+            memcpy(smooth, post, vec * n);
+            break;
+        }
+        /* RTS: C = P⁺_k Φᵀ (P⁻_{k+1})⁻¹, δs_k = δ⁺_k + C(δs_{k+1} − δ⁻_{k+1}), Σs_k = P⁺_k + C(Σs_{k+1} − P⁻_{k+1})Cᵀ;
+         * the smoothed covariances overwrite post_cov */
+        memcpy(smooth + (n - 1) * N, post + (n - 1) * N, vec);
+        for (Py_ssize_t k = n - 2; k >= 0; k--) {
+            double C[N * N], t[N], D[N * N];
+            sparsify(phi + (k + 1) * N * N, &Phis);
+            mul_sparse_dense(&Phis, post_cov + k * N * N, M1); /* Φ P⁺ = (P⁺Φᵀ)ᵀ */
+            memcpy(M2, prior_cov + (k + 1) * N * N, mat);
+            if (solve_inplace(M2, M1, N, N) < 0) { /* M1 = (P⁻)⁻¹ Φ P⁺ = Cᵀ */
+                failure = "predicted covariance";
+                break;
+            }
+            for (int i = 0; i < N; i++) {
+                for (int j = 0; j < N; j++) C[i * N + j] = M1[j * N + i];
+            }
+            for (int i = 0; i < N; i++) t[i] = smooth[(k + 1) * N + i] - prior[(k + 1) * N + i];
+            for (int i = 0; i < N; i++) {
+                double s = post[k * N + i];
+                for (int j = 0; j < N; j++) s += C[i * N + j] * t[j];
+                smooth[k * N + i] = s;
+            }
+            for (int i = 0; i < N * N; i++) D[i] = post_cov[(k + 1) * N * N + i] - prior_cov[(k + 1) * N * N + i];
+            matmul(C, D, M2, N, N, N);
+            for (int i = 0; i < N; i++) { /* + (C D) Cᵀ, symmetric: the upper triangle, mirrored */
+                for (int j = i; j < N; j++) {
+                    double s = 0.0;
+                    for (int l = 0; l < N; l++) s += M2[i * N + l] * C[j * N + l];
+                    post_cov[k * N * N + i * N + j] += s;
+                    if (j != i) post_cov[k * N * N + j * N + i] += s;
+                }
+            }
+        }
+        if (failure != NULL) break;
+        for (Py_ssize_t k = 0; k < n; k++) {
+            for (int i = 0; i < 3; i++) p_lin[3 * k + i] = p_pred[3 * k + i] + smooth[k * N + 12 + i];
+        }
+        if (it == passes) break;
+        /* the sites: cavity × cell, moment-matched at the smoothed range marginals, damped */
+        for (Py_ssize_t j = 0; j < m; j++) {
+            if (!(cell[j] > 0.0)) continue;
+            const Py_ssize_t k = (Py_ssize_t)of_range[j];
+            const double *pl = p_lin + 3 * k, *sc = post_cov + k * N * N;
+            const double dx = pl[0] - p_wa[3 * j], dy = pl[1] - p_wa[3 * j + 1], dz = pl[2] - p_wa[3 * j + 2];
+            const double dist = sqrt(dx * dx + dy * dy + dz * dz), g = fmax(dist, 1e-9);
+            const double u[3] = {dx / g, dy / g, dz / g};
+            double var = 0.0;
+            for (int a = 0; a < 3; a++) {
+                for (int b = 0; b < 3; b++) var += u[a] * sc[(12 + a) * N + 12 + b] * u[b];
+            }
+            const double lam_cav = 1.0 / var - lam[j];
+            if (!(lam_cav > 1e-12)) continue;
+            const double v_c = 1.0 / lam_cav, m_c = v_c * (dist / var - nu[j]);
+            double m_t, v_t;
+            if (!cell_moments(m_c, v_c, z[j], cell[j], blur[j], min_mass, &m_t, &v_t)) continue;
+            const double lam_new = fmax(1.0 / v_t - 1.0 / v_c, 1e-6);
+            lam[j] = (1.0 - damping) * lam[j] + damping * lam_new;
+            nu[j] = (1.0 - damping) * nu[j] + damping * (m_t / v_t - m_c / v_c);
+        }
+    }
+    if (failure == NULL) memcpy(cov_last, post_cov + (n - 1) * N * N, mat);
+    PyMem_Free(bounds), PyMem_Free(q), PyMem_Free(prior), PyMem_Free(prior_cov), PyMem_Free(post);
+    PyMem_Free(post_cov), PyMem_Free(H), PyMem_Free(HP), PyMem_Free(S), PyMem_Free(S2), PyMem_Free(SK);
+    PyMem_Free(r_var), PyMem_Free(innov);
+    release(v, 17);
+    if (failure != NULL) return PyErr_Format(PyExc_ValueError, "ep_smooth: singular %s", failure);
+    Py_RETURN_NONE;
+nomem_all:
+    PyMem_Free(q), PyMem_Free(prior), PyMem_Free(prior_cov), PyMem_Free(post), PyMem_Free(post_cov);
+    PyMem_Free(H), PyMem_Free(HP), PyMem_Free(S), PyMem_Free(S2), PyMem_Free(SK), PyMem_Free(r_var), PyMem_Free(innov);
+nomem:
+    PyMem_Free(bounds);
+    release(v, 17);
+    return PyErr_NoMemory();
+}
+
 static PyMethodDef methods[] = {
     {"eskf_propagate", eskf_propagate, METH_VARARGS, eskf_propagate_doc},
     {"eskf_propagate_covariance", eskf_propagate_covariance, METH_VARARGS, eskf_propagate_covariance_doc},
@@ -466,6 +769,7 @@ static PyMethodDef methods[] = {
     {"all_finite", all_finite, METH_VARARGS, all_finite_doc},
     {"geometric_thrusts", geometric_thrusts, METH_VARARGS, geometric_thrusts_doc},
     {"observation", observation, METH_VARARGS, observation_doc},
+    {"ep_smooth", ep_smooth, METH_VARARGS, ep_smooth_doc},
     {NULL, NULL, 0, NULL},
 };
 

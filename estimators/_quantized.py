@@ -88,6 +88,16 @@ class QuantizedSites:
         self.lam, self.nu = np.array(start[0], float), np.array(start[1], float)
         self.damping = damping
 
+    @classmethod
+    def from_arrays(cls, z: np.ndarray, cell: np.ndarray, blur: np.ndarray, lam: np.ndarray, nu: np.ndarray,
+                    damping: float) -> QuantizedSites:
+        """Sites over ranges given as arrays (value, cell width, blur) with the natural parameters ``lam``, ``nu``
+        (moved in place by ``update``)."""
+        sites = cls.__new__(cls)
+        sites.z, sites.cell, sites.blur = (np.asarray(a, float) for a in (z, cell, blur))
+        sites.lam, sites.nu, sites.damping = lam, nu, damping
+        return sites
+
     def measurements(self) -> tuple[np.ndarray, np.ndarray]:
         """(range, sigma) of each site."""
         return self.nu / self.lam, 1.0 / np.sqrt(self.lam)

@@ -129,6 +129,23 @@ def quat_mul_exp_single(q: QuatWxyz, phi: Vec3) -> QuatWxyz:
     return np.array([w / n, i / n, j / n, kk / n])
 
 
+def quat_log_between_single(q_from: QuatWxyz, q_to: QuatWxyz) -> np.ndarray:
+    """Log(q_from⁻¹ ⊗ q_to) for ONE pair of unit quaternions, in scalar float math (as ``quat_log`` of
+    ``quat_mul(quat_conj(q_from), q_to)``)."""
+    aw, ax, ay, az = float(q_from[0]), -float(q_from[1]), -float(q_from[2]), -float(q_from[3])
+    bw, bx, by, bz = float(q_to[0]), float(q_to[1]), float(q_to[2]), float(q_to[3])
+    w = aw * bw - ax * bx - ay * by - az * bz
+    x = aw * bx + ax * bw + ay * bz - az * by
+    y = aw * by - ax * bz + ay * bw + az * bx
+    z = aw * bz + ax * by - ay * bx + az * bw
+    n = math.sqrt(w * w + x * x + y * y + z * z)
+    n = -n if w < 0.0 else n  # the canonical sign (w ≥ 0), as quat_normalize
+    w, x, y, z = min(max(w / n, -1.0), 1.0), x / n, y / n, z / n
+    s = math.sqrt(x * x + y * y + z * z)
+    k = (2.0 / (w if w != 0 else 1.0)) if s < 1e-10 else 2.0 * math.atan2(s, w) / s
+    return np.array([k * x, k * y, k * z])
+
+
 def quat_to_rot_single(q: QuatWxyz) -> np.ndarray:
     """(3, 3) rotation matrix of ONE unit quaternion, in scalar float math (see quat_to_rot)."""
     w, x, y, z = float(q[0]), float(q[1]), float(q[2]), float(q[3])

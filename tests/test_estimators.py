@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import sys
+
 import numpy as np
 import pytest
 
@@ -542,6 +544,44 @@ def test_causal_ep_window_sharpens_the_online_estimate_on_quantized_ranges():
     assert np.abs(online(ep_window_s=2.0, ep_window_passes=0) - plain).max() < 0.02
     with pytest.raises(ValueError, match="smoother=True"):
         EskfConfig(ep_window_s=2.0, smoother=False)
+
+
+def test_compiled_ep_matches_the_numpy_reference(monkeypatch):
+    """``ep_smooth`` (``estimators/_kernels.c``) against ``ep_smooth_reference`` on a recorded ESKF run: the whole
+    run and a causal window, with a zero-velocity epoch and an epoch whose ranges were all gated."""
+    eskf_module = sys.modules["toa5g.estimators._eskf"]
+    ep_smooth = eskf_module.ep_smooth
+    msgs, initial, _ = _quantized_stream(8.0)
+    est = Eskf(initial, EskfConfig(quantization_aware=True, **_DATASHEET))
+    _run(est, msgs)
+    calls = []
+
+    def record(records, lam, nu, *args):
+        calls.append((tuple(np.array(r, copy=True) for r in records), lam.copy(), nu.copy(), args))
+        return ep_smooth(records, lam, nu, *args)
+
+    monkeypatch.setattr(eskf_module, "ep_smooth", record)
+    est._ep_solve(0, 3, keep_sites=False)
+    est._ep_solve(len(est._epochs) - 11, 2, keep_sites=False, newest_only=True)
+    for records, lam, nu, args in calls:
+        zupt = records[9].copy()
+        zupt[3] = 1.0  # a zero-velocity epoch
+        keep = records[8] != 5  # epoch 5 lost its ranges
+        cut = [*records[:7], records[7][keep], records[8][keep], zupt, *(r[keep] for r in records[10:])]
+        for inputs, site_lam, site_nu in ((records, lam, nu), (cut, lam[keep], nu[keep])):
+            out = {}
+            for kernel in (True, False):
+                lam_k, nu_k = site_lam.copy(), site_nu.copy()
+                smooth, cov = ep_smooth(tuple(np.array(r, copy=True) for r in inputs), lam_k, nu_k, *args,
+                                        kernel=kernel)
+                out[kernel] = smooth, cov, lam_k, nu_k
+            for a, b in zip(out[True], out[False], strict=True):
+                np.testing.assert_allclose(a, b, rtol=1e-9, atol=1e-12)
+            assert not np.allclose(out[True][2], site_lam)  # the sites moved
+    with pytest.raises(TypeError, match="p_lin: expected"):
+        records = list(calls[0][0])
+        records[6] = records[6][:-1]
+        ep_smooth(tuple(records), calls[0][1].copy(), calls[0][2].copy(), *calls[0][3])
 
 
 def test_expectation_propagation_sites_match_the_cell_posterior_in_one_undamped_pass():
