@@ -52,6 +52,10 @@ _G_Z = float(G_W[2])
 
 _CHI2_3DOF_99 = 11.34  # 99 % point of χ² with 3 degrees of freedom
 
+CELL_MIN_RANGES = 4
+"""``EskfConfig.quantization_aware=None``: an epoch fuses its quantized ranges by their cells when the epoch before
+it fused at least this many ranges (a 3-D position fix and one more), else as Gaussians."""
+
 TH, BG, V, BA, P = slice(0, 3), slice(3, 6), slice(6, 9), slice(9, 12), slice(12, 15)
 _NOMINAL = ((0, 4), (4, 7), (7, 10), (10, 13), (13, 16))  # q, b_g, v, b_a, p in ``Eskf._x``
 
@@ -126,13 +130,14 @@ class EskfConfig:
         quantization_aware: for a range with ``quantization_m`` > 0, use its real likelihood (the true
             range lies in the cell range ± quantization_m/2, blurred by the remaining noise) instead of a
             Gaussian of ``sigma``: the posterior moments of the range are matched exactly and applied as a
-            linear-Gaussian update (the ``graph`` uses it too, see ``GraphConfig.imu``). Off by default:
-            each cell-edge crossing becomes a mm-level measurement, which an imperfect IMU model cannot
-            always carry. On the real-IMU grid of the paper (seed 0), with ``zupt`` and ``ep_window_s=2``,
-            its online ATE is lower than the Gaussian update's on 17 of the 18 rows with 3-5 BS (mmMAGIC
-            5 BS: 0.19 / 0.17 / 0.16 vs 0.33 / 0.27 / 0.26 m; industrial 5 BS: 0.96 / 0.84 / 0.75 vs
-            1.83 / 1.75 / 1.87 m) but higher on all 6 rows with 2 BS (V1_01 mmMAGIC: 6.5 vs 4.2 m);
-            together with a gate it can diverge.
+            linear-Gaussian update. True: always; False: never; None (the default): an epoch uses the cells when
+            the epoch before it fused at least ``CELL_MIN_RANGES`` (4) ranges, else Gaussians. The rule comes from
+            the real-IMU grid of the paper (seed 0, with the 2 s window): the cells lower the online ATE on all 18
+            rows with 4-5 BS (0.39-0.77×, smoothed at most 1.003×) but are mixed with 3 BS (online 0.27-1.16×,
+            smoothed up to 3.8×) and lose on all rows with 2 BS: with fewer ranges than a position fix needs, the
+            prior along the weak direction is wide, and each cell-edge crossing becomes a mm-level measurement
+            that the IMU model cannot carry. Counted on fused ranges, so NLOS refusals move an epoch back to the
+            Gaussian update. (The ``graph`` uses the cells only with True, see ``GraphConfig.imu``.)
         quantization_noise_floor_m: lower bound on that remaining noise (the receiver's thermal/multipath
             jitter inside the cell) [m].
         ep_passes: expectation-propagation passes of ``smoothed_trajectory()`` over the ranges that declare
@@ -142,14 +147,16 @@ class EskfConfig:
             (about 0.05 s per pass for 145 s of flight). Offline only: the online estimate is not touched;
             nothing to do with ``smoother=False``.
         ep_damping: fraction of the new site taken per pass (natural parameters), in (0, 1].
-        ep_window_s: causal EP for the ONLINE estimate (0: off). When a range epoch is complete (at the next
+        ep_window_s: causal EP for the ONLINE estimate (0: off; None, the default: 2 s, or 0 with
+            ``smoother=False``). After a range epoch that fused a range by its cell is complete (at the next
             message of a later time), ``ep_window_passes`` EP passes run over the epochs of the last
             ``ep_window_s`` seconds, starting from the sites the filter's own updates implied (kept from one
-            window to the next), and the newest epoch takes the window's state and covariance. A range fused
-            when the prior was wide gets its cell re-read under the later, sharper data, and that reaches the
-            newest state through the IMU. Uses only past data. With ``quantization_aware`` on real EuRoC
-            (mmMAGIC, 5 BS, 5 seeds) 2 s lowers the online ATE from 0.219 / 0.174 / 0.168 to 0.195 / 0.158 /
-            0.157 m (V1_01 / V1_03 / V2_02), for about 3 ms per epoch; longer windows gave no more. Needs
+            window to the next; ranges fused as Gaussians stay Gaussian), and the newest epoch takes the window's
+            state and covariance. A range fused when the prior was wide gets its cell re-read under the later,
+            sharper data, and that reaches the newest state through the IMU. Uses only past data. With the
+            cells on real EuRoC (mmMAGIC, 5 BS, 5 seeds) 2 s lowers the online ATE from 0.219 / 0.174 / 0.168 to
+            0.195 / 0.158 / 0.157 m (V1_01 / V1_03 / V2_02); longer windows gave no more. Compiled
+            (``ep_smooth``): about 0.7 ms per epoch with 5 BS (``benchmarks/bench_estimators.py``). Needs
             ``smoother=True`` (it solves on the smoother's records).
         ep_window_passes: EP passes per window (0: only re-solve the filter's updates), an int >= 0.
         zupt: zero-velocity updates on the pad: at a range epoch where the IMU has been quiet for
@@ -185,11 +192,11 @@ class EskfConfig:
     joseph: bool = True
     relinearize: bool = True
     smoother: bool = True
-    quantization_aware: bool = False
+    quantization_aware: bool | None = None
     quantization_noise_floor_m: float = 0.005
     ep_passes: int = 6
     ep_damping: float = 0.5
-    ep_window_s: float = 0.0
+    ep_window_s: float | None = None
     ep_window_passes: int = 2
     cov_block_s: float = 0.0
     zupt: bool = False
@@ -201,9 +208,16 @@ class EskfConfig:
 
     def __post_init__(self) -> None:
         check_fields(self, ESKF_OPTIONS)
-        if self.ep_window_s > 0 and not self.smoother:
+        if self.ep_window_s is not None and self.ep_window_s > 0 and not self.smoother:
             raise OptionError("EskfConfig.ep_window_s > 0 needs smoother=True: the window is solved on the "
                               "smoother's records")
+
+    @property
+    def window_s(self) -> float:
+        """The causal EP window in force [s]: ``ep_window_s``; by default 2 s with the smoother records, 0 without."""
+        if self.ep_window_s is not None:
+            return self.ep_window_s
+        return 2.0 if self.smoother else 0.0
 
 
 ESKF_OPTIONS: Mapping[str, Spec] = MappingProxyType({
@@ -212,10 +226,11 @@ ESKF_OPTIONS: Mapping[str, Spec] = MappingProxyType({
     "sigma_p0_m": positive("m", 1e4), "sigma_v0_mps": positive("m/s", 100.0), "sigma_theta0_rad": positive("rad", 10.0),
     "sigma_bg0_radps": positive("rad/s", 10.0), "sigma_ba0_mps2": positive("m/s²", 100.0),
     "gate_chi2": positive(high=1e6, optional=True), "nlos_gate_sigma": positive(high=1e3, optional=True),
-    **{name: Spec(bool) for name in ("joseph", "relinearize", "smoother", "quantization_aware", "zupt")},
+    **{name: Spec(bool) for name in ("joseph", "relinearize", "smoother", "zupt")},
+    "quantization_aware": Spec(bool, optional=True),
     "quantization_noise_floor_m": positive("m", 10.0),
     "ep_passes": nonnegative(high=1000, kind=int), "ep_damping": Spec(float, 0.0, 1.0, low_open=True),
-    "ep_window_s": nonnegative("s", 60.0), "ep_window_passes": nonnegative(high=100, kind=int),
+    "ep_window_s": Spec(float, 0.0, 60.0, unit="s", optional=True), "ep_window_passes": nonnegative(high=100, kind=int),
     "cov_block_s": nonnegative("s", 10.0),
     "zupt_window_s": positive("s", 60.0), "zupt_accel_std_mps2": positive("m/s²", 100.0),
     "zupt_gyro_std_radps": positive("rad/s", 10.0), "zupt_sigma_mps": positive("m/s", 10.0),
@@ -291,7 +306,10 @@ class Eskf:
         self._epoch_d: list[np.ndarray] = []  # per final smoother epoch: its update x⁺ ⊖ x⁻ (EP)
         self._site_lam: list[float] = []  # per fused range: its EP site (precision, precision·range), ...
         self._site_nu: list[float] = []  # ... first the one its own filter update implied
-        self._window_due = False  # an epoch was updated and its window (``ep_window_s``) not solved yet
+        self._window_due = False  # an epoch used cells and its window (``ep_window_s``) is not solved yet
+        self._cells = self.config.quantization_aware is True  # this epoch fuses quantized ranges by their cells
+        self._epoch_fused = 0  # ranges fused in this epoch (the cell rule reads the previous epoch's count)
+        self.n_cell_updates = 0  # ranges fused by their cell likelihood (``quantization_aware``)
         self._block: list | None = None  # covariance block being accumulated: [R at its start, Σω̂Δt, ΣâΔt, ΣΔt]
         self._rest = rest_detector(config)
         self.n_zupt = 0  # zero-velocity updates applied
@@ -324,6 +342,9 @@ class Eskf:
             self._flush_covariance()
             if self._epoch_t != self._t:  # the first range of a new epoch
                 self._epoch_t, self._epoch_p = self._t, self._p.copy()
+                if self.config.quantization_aware is None:
+                    self._cells = self._epoch_fused >= CELL_MIN_RANGES
+                self._epoch_fused = 0
                 if self.config.smoother:  # the predicted state, before any update of the epoch
                     self._epochs.append([self._t, self._nominal(), self._P.copy(), None, None, self._phi_acc])
                     self._phi_acc = np.eye(15)
@@ -331,15 +352,17 @@ class Eskf:
                 if self.config.smoother:
                     self._epoch_zupt.append(zupt)
             site = self._update_range(message)
+            self._epoch_fused += site is not None
             if self.config.smoother:
                 self._epochs[-1][3:5] = [self._nominal(), self._P.copy()]
             if self.config.smoother and site is not None:  # a fused range (not gated)
+                lam, nu, by_cell = site
                 self._range_epoch.append(len(self._epochs) - 1)
                 self._range_rows.append((*message.p_WA, message.range, message.quantization_m,
-                                         cell_blur_m(message, self.config.quantization_noise_floor_m)))
-                self._site_lam.append(site[0])
-                self._site_nu.append(site[1])
-                self._window_due = self.config.ep_window_s > 0
+                                         cell_blur_m(message, self.config.quantization_noise_floor_m), by_cell))
+                self._site_lam.append(lam)
+                self._site_nu.append(nu)
+                self._window_due = self._window_due or (by_cell and self.config.window_s > 0)
 
     def estimate(self) -> StateEstimate:
         """The current state and its error covariance (copies)."""
@@ -401,18 +424,19 @@ class Eskf:
         (their sites kept from window to window), then the newest epoch takes the window's state and
         covariance, so the online estimate is the filtered marginal of the refined window."""
         k0 = len(self._epochs) - 1
-        t_from = self._epochs[-1][0] - self.config.ep_window_s
+        t_from = self._epochs[-1][0] - self.config.window_s
         while k0 > 0 and self._epochs[k0 - 1][0] >= t_from:
             k0 -= 1
-        smooth, cov, _ = self._ep_solve(k0, self.config.ep_window_passes, keep_sites=True, newest_only=True)
+        smooth, cov, _ = self._ep_solve(k0, self.config.ep_window_passes, keep_sites=True, newest_only=True,
+                                        fused_cells_only=True)
         x = _boxplus(self._epochs[-1][1], smooth[-1])
         self._b_g[:], self._v[:], self._b_a[:], self._p[:], self._q[:] = x[BG], x[V], x[BA], x[P], x[15:19]
         self._R[:] = quat_to_rot_single(self._q)
         self._P = 0.5 * (cov + cov.T)
         self._epochs[-1][3:5] = [self._nominal(), self._P.copy()]
 
-    def _ep_solve(self, k0: int, passes: int, keep_sites: bool,
-                  newest_only: bool = False) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def _ep_solve(self, k0: int, passes: int, keep_sites: bool, newest_only: bool = False,
+                  fused_cells_only: bool = False) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """EP over the quantized ranges of epochs k0… on the filter's own linearization, from the predicted
         state and covariance of epoch k0 (the recorded filter: nothing after it is used before it).
 
@@ -422,6 +446,7 @@ class Eskf:
         and the RTS on it with the current sites, then moves the sites (stored with ``keep_sites``); the IMU is not
         integrated again. Returns per epoch from k0: the smoothed δ (n, 15), the newest epoch's covariance and
         dₖ (n, 15). ``newest_only`` skips the last pass's RTS: then only the newest δ is the smoothed one.
+        ``fused_cells_only``: only the ranges the filter fused by their cells get cell sites (the online window).
         Compiled (``ep_smooth``; ``ep_smooth_reference`` is its NumPy reference).
         """
         epochs = self._epochs[k0:]
@@ -431,7 +456,9 @@ class Eskf:
         newest = np.zeros(15) if newest_only else _boxminus(epochs[-1][3], epochs[-1][1])  # no later epoch uses it
         d = np.array([*self._epoch_d[k0:], newest])
         b0 = bisect.bisect_left(self._range_epoch, k0)
-        rows = np.array(self._range_rows[b0:], float).reshape(-1, 6)  # [p_WA, range, cell, blur] per range
+        rows = np.array(self._range_rows[b0:], float).reshape(-1, 7)  # [p_WA, range, cell, blur, by cell] per range
+        if fused_cells_only:  # a quantized range the filter fused as a Gaussian stays one
+            rows[:, 4] *= rows[:, 6]
         lam, nu = np.array(self._site_lam[b0:], float), np.array(self._site_nu[b0:], float)
         records = (np.array([e[2] for e in epochs]), np.array([e[4] for e in epochs]),
                    np.array([e[5] for e in epochs]), d, np.array([e[1][12:15] for e in epochs]),
@@ -481,9 +508,9 @@ class Eskf:
         if block is not None and block[3] > 0:
             self._propagate_covariance(block[0], block[1] / block[3], block[2] / block[3], block[3])
 
-    def _update_range(self, z: RangeMeasurement) -> tuple[float, float] | None:
+    def _update_range(self, z: RangeMeasurement) -> tuple[float, float, bool] | None:
         """Fuse one range; returns the EP site its update amounts to, (precision, precision·range) in range
-        space, or None when it was not fused (gated, or the UE on the antenna)."""
+        space, and whether it was fused by its cell; None when it was not fused (gated, or the UE on the antenna)."""
         p_lin = self._p if self.config.relinearize else self._epoch_p
         diff = p_lin - z.p_WA
         dx, dy, dz = diff.tolist()
@@ -506,19 +533,20 @@ class Eskf:
         if self._nlos is not None and self._nlos.refuses(z.bs_id, r / math.sqrt(S)):
             self.n_rejected += 1
             return None
-        if self.config.quantization_aware and z.quantization_m > 0:
+        if self._cells and z.quantization_m > 0:
             prior_var = S - z.sigma ** 2
             moments = cell_posterior(d, prior_var, z.range, z.quantization_m,
                                      cell_blur_m(z, self.config.quantization_noise_floor_m))
             if moments is not None:
                 self._apply_range_posterior(PH, prior_var, d, *moments)
-                return implied_site(d, prior_var, *moments, z.range)
+                self.n_cell_updates += 1
+                return (*implied_site(d, prior_var, *moments, z.range), True)
         K = PH / S
         # (I − KH)P(I − KH)ᵀ + K R Kᵀ with ``joseph``, else (I − KH)P; then symmetrized (compiled)
         eskf_range_update(self._P, K, u, z.sigma ** 2, self.config.joseph)
         self.n_updates += 1
         self._inject(K * r)
-        return 1.0 / z.sigma ** 2, z.range / z.sigma ** 2
+        return 1.0 / z.sigma ** 2, z.range / z.sigma ** 2, False
 
     def _update_zero_velocity(self) -> bool:
         """Update with v = 0 ± ``zupt_sigma_mps`` per axis (Joseph form), unless the filter's own velocity

@@ -65,7 +65,8 @@ class GraphConfig:
             online with its cell likelihood, as the ESKF does: the node is first solved without its quantized
             ranges, then each of them, in turn, becomes the Gaussian site that moves the node's position
             marginal to its posterior under the cell (moment matching), and the sites are added as range
-            factors (two iSAM2 updates and one marginal covariance per epoch).
+            factors (two iSAM2 updates and one marginal covariance per epoch). None, the ESKF's automatic
+            rule, is off here: the rule is measured for the filter only.
     """
 
     policy: str = "epochs"

@@ -522,10 +522,26 @@ def test_quantization_aware_update_beats_the_gaussian_one_on_quantized_ranges(na
         est = make_estimator(name, initial, quantization_aware=aware, **options, **_DATASHEET)
         out[aware] = _rms(_run(est, msgs), kin)
     assert out[True] < 0.8 * out[False], out
-    assert not EskfConfig().quantization_aware  # opt-in: it can diverge with weak geometry (see its docstring)
     if name == "graph":  # the online sites need the unary range factors
         with pytest.raises(ValueError, match="policy='epochs'"):
             make_estimator("graph", initial, quantization_aware=True, policy="paper")
+
+
+def test_cells_are_used_by_default_only_after_an_epoch_that_fixed_the_position():
+    """``quantization_aware=None`` (the default): the cell likelihood once the epoch before fused >= 4 ranges."""
+    msgs, initial, _ = _quantized_stream(10.0)
+    three = [m for m in msgs if not isinstance(m, RangeMeasurement) or m.bs_id < 3]
+    n_epochs = sum(isinstance(m, RangeMeasurement) for m in msgs) // 5
+    counts = {}
+    for label, stream, aware in (("5 auto", msgs, None), ("3 auto", three, None), ("3 on", three, True),
+                                 ("5 off", msgs, False)):
+        est = Eskf(initial, EskfConfig(quantization_aware=aware, **_DATASHEET))
+        _run(est, stream)
+        counts[label] = est.n_cell_updates, est.n_updates
+    assert counts["5 auto"][0] == counts["5 auto"][1] - 5 == 5 * (n_epochs - 1)  # all but the first epoch's
+    assert counts["3 auto"][0] == counts["5 off"][0] == 0
+    assert counts["3 on"][0] == counts["3 on"][1] == 3 * n_epochs
+    assert EskfConfig().window_s == 2.0 and EskfConfig(smoother=False).window_s == 0.0
 
 
 def test_causal_ep_window_sharpens_the_online_estimate_on_quantized_ranges():
@@ -534,7 +550,8 @@ def test_causal_ep_window_sharpens_the_online_estimate_on_quantized_ranges():
     def online(**options):
         return _run(Eskf(initial, EskfConfig(quantization_aware=True, **_DATASHEET, **options)), msgs)
 
-    plain, window = online(), online(ep_window_s=2.0)
+    plain, window = online(ep_window_s=0.0), online(ep_window_s=2.0)
+    assert np.array_equal(online(), window)  # the default window
     assert _rms(window, kin) < 0.97 * _rms(plain, kin), (_rms(window, kin), _rms(plain, kin))
     # causal: the track up to the middle of the stream is the same when the stream ends there
     half = len(msgs) // 2
