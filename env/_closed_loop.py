@@ -8,6 +8,7 @@ and the estimator's ATE over the flight.
 
 from __future__ import annotations
 
+import dataclasses
 import os
 import time
 from dataclasses import InitVar, dataclass
@@ -92,7 +93,7 @@ def fly_hover(config: HoverConfig = HoverConfig(), dynamics: DynamicsConfig | No
     wall0 = time.perf_counter()
     env = ToA5GHoverEnv(episode_s=config.duration_s, target=config.target,
                         **_env_kwargs(config, dynamics, gains, record_path))
-    return _fly(env, config, wall0)
+    return _fly(env, config, gains, wall0)
 
 
 def fly_track(config: TrackConfig = TrackConfig(), dynamics: DynamicsConfig | None = None,
@@ -104,10 +105,10 @@ def fly_track(config: TrackConfig = TrackConfig(), dynamics: DynamicsConfig | No
     wall0 = time.perf_counter()
     env = ToA5GTrackEnv(reference=config.reference, ground_truth=config.ground_truth, episode_s=config.duration_s,
                         **_env_kwargs(config, dynamics, gains, record_path))
-    return {"reference": config.reference, **_fly(env, config, wall0)}
+    return {"reference": config.reference, **_fly(env, config, gains, wall0)}
 
 
-def _fly(env: ToA5GHoverEnv, config: HoverConfig, wall0: float) -> dict[str, Any]:
+def _fly(env: ToA5GHoverEnv, config: HoverConfig, gains: GeometricGains | None, wall0: float) -> dict[str, Any]:
     _, info = env.reset(seed=config.seed)
     hold = np.zeros(4, dtype=np.float32)
     true_p, est_p, ref_p, reason = [], [], [], ""
@@ -134,6 +135,7 @@ def _fly(env: ToA5GHoverEnv, config: HoverConfig, wall0: float) -> dict[str, Any
         "bs": len(site.bs), "radio": site.radio.model,
         "detector": site.radio.detector if site.radio.model == "signal" else None,
         "seed": config.seed, "estimator_options": config.estimator_options or {},
+        "gains": dataclasses.asdict(gains or GeometricGains()),
         "rms_pos_err_m": float(np.sqrt(np.mean(err ** 2))), "max_pos_err_m": float(err.max()),
         "rms_pos_err_settled_m": float(np.sqrt(np.mean(settled ** 2))) if settled.size else None,
         "ate_m": ate(est_p[finite], true_p[finite]) if finite.any() else None,

@@ -7,7 +7,9 @@ the attitude error e_R = ½·vee(R_dᵀR − RᵀR_d) and rate error e_ω give t
 It only ever sees the state it is given (the estimate, in closed loop), so the commanded acceleration
 a = −k_p·e_p − k_v·e_v + a_d is saturated, as flight stacks do: its vertical part to
 [−max_descent_accel, max_climb_accel] and then its horizontal part so the tilt stays within max_tilt_deg. A jump of
-the estimate then turns into a bounded manoeuvre instead of a flip.
+the estimate then turns into a bounded manoeuvre instead of a flip. With max_jump_rate_mps the position the
+loop sees (``EstimateFollower``) moves with the estimated velocity plus the estimate's jumps at no more than
+that rate, so a burst of bad range updates reaches the setpoint error slowly instead of at once.
 """
 
 from __future__ import annotations
@@ -36,6 +38,12 @@ class GeometricGains:
         max_tilt_deg: the largest tilt the position loop may command [deg].
         max_climb_accel_mps2, max_descent_accel_mps2: limits of the commanded vertical acceleration [m/s²] (the
             descent one below free fall, so the thrust never drops to 0 on a bad estimate).
+        max_jump_rate_mps: how fast the estimate's jumps (its position change beyond what its own velocity
+            explains: the range updates) may reach the position loop [m/s]; None (the default): at once.
+            Measured on ``builtin:figure8``, industrial, 5 BS, quantized, 30 s, seeds 0-7: 1 m/s turns the
+            default ESKF's one crash in 8 into none, but its RMS error grows (0.58 → 0.68 m; mmMAGIC 0.196 →
+            0.203 m), and the graph (4 → 5 crashes) and the EKF (3 → 3) do not gain, so it is off by default.
+            ``truth`` is not affected (its position moves with its velocity).
     """
 
     kp: float = 4.0
@@ -45,6 +53,7 @@ class GeometricGains:
     max_tilt_deg: float = 35.0
     max_climb_accel_mps2: float = 5.0
     max_descent_accel_mps2: float = 5.0
+    max_jump_rate_mps: float | None = None
 
     def __post_init__(self) -> None:
         check_fields(self, _GAIN_LIMITS)
@@ -63,8 +72,39 @@ class GeometricGains:
 _GAIN_LIMITS = {**{name: positive() for name in ("kp", "kv", "kr", "kw")},
                 "max_tilt_deg": Spec(float, 0.0, 90.0, low_open=True, high_open=True, unit="deg"),
                 "max_climb_accel_mps2": positive("m/s²"),
-                "max_descent_accel_mps2": Spec(float, 0.0, -G_W[2], low_open=True, high_open=True, unit="m/s²")}
+                "max_descent_accel_mps2": Spec(float, 0.0, -G_W[2], low_open=True, high_open=True, unit="m/s²"),
+                "max_jump_rate_mps": positive("m/s", 1e3, optional=True)}
 """``GeometricGains``' ranges (the descent limit below free fall, so the thrust never drops to 0)."""
+
+
+class EstimateFollower:
+    """The position a controller flies on: it moves with the estimated velocity, and towards the estimated
+    position at no more than ``max_rate_mps`` (None: it is the estimate). ``reset()`` starts it at the next
+    estimate."""
+
+    def __init__(self, max_rate_mps: float | None) -> None:
+        self.max_rate_mps = max_rate_mps
+        self._p: list[float] | None = None
+        self._v: list[float] = [0.0, 0.0, 0.0]
+
+    def reset(self) -> None:
+        self._p = None
+
+    def __call__(self, p_WB: np.ndarray, v_WB: np.ndarray, dt: float) -> np.ndarray:
+        """The followed position (3,) for the estimate (p_WB, v_WB), ``dt`` [s] after the last call."""
+        p, v = [float(x) for x in p_WB], [float(x) for x in v_WB]
+        if not math.isfinite(sum(p) + sum(v)):  # a diverged estimate goes through (the env ends the episode)
+            self._p = None
+            return np.asarray(p_WB, float)
+        if self.max_rate_mps is None or self._p is None:
+            self._p, self._v = p, v
+            return np.asarray(p_WB, float)
+        pred = [a + 0.5 * (b + c) * dt for a, b, c in zip(self._p, self._v, v, strict=True)]
+        jump = [a - b for a, b in zip(p, pred, strict=True)]
+        size, step = math.sqrt(sum(j * j for j in jump)), self.max_rate_mps * dt
+        scale = 1.0 if size <= step else step / size
+        self._p, self._v = [a + scale * j for a, j in zip(pred, jump, strict=True)], v
+        return np.array(self._p)
 
 
 class GeometricController:

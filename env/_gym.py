@@ -56,7 +56,7 @@ from toa5g.radio import (
 )
 from toa5g.radio._schema import check_option, positive
 
-from ._control import GeometricController, GeometricGains, _cross
+from ._control import EstimateFollower, GeometricController, GeometricGains, _cross
 from ._dynamics import DynamicsConfig, QuadrotorDynamics
 from ._imu import ADIS16448, ImuData, ImuNoiseModel, ImuProfile, VibrationModel
 from ._recording import EpisodeRecorder
@@ -216,6 +216,7 @@ class ToA5GHoverEnv(gym.Env):
             raise TypeError(f"gains must be a GeometricGains or None, got {gains!r}")
         self.setpoint_range_m, self.max_rate_radps = float(setpoint_range_m), float(max_rate_radps)
         self._controller = GeometricController(self._dyn.mass, self._dyn.inertia, gains)
+        self._follow = EstimateFollower(self._controller.gains.max_jump_rate_mps)
         self.render_mode = render_mode
         self._renderer = None
         self.action_space = spaces.Box(-1.0, 1.0, (4,), dtype=np.float32)
@@ -263,6 +264,7 @@ class ToA5GHoverEnv(gym.Env):
                                         self.deployment.nlos if self._line_of_sight is not None else None)
         self._estimator = self._factory(InitialState(t=0.0, p_WB=p0, q_WB=q0, v_WB=v_ref))
         self._feed_truth = bool(getattr(self._estimator, "uses_ground_truth", False))
+        self._follow.reset()
         self._gyro = np.zeros(3)
         self._last_action = np.zeros(4, dtype=np.float32)
         self._k_imu = self._step = 0
@@ -400,7 +402,8 @@ class ToA5GHoverEnv(gym.Env):
             torque = J * self._controller.gains.kw * (rate_ref - w_est) + _cross(w_est, J * w_est)
             return dyn.thrusts_for(collective, torque)
         p_ref, v_ref, a_ref = self.reference(dyn.t)
-        vectors = (s.p_WB, s.v_WB, s.q_WB, w_est, p_ref + a[:3] * self.setpoint_range_m, v_ref, a_ref)
+        p_seen = self._follow(s.p_WB, s.v_WB, 1.0 / self.control_hz)  # estimate jumps rate-limited
+        vectors = (p_seen, s.v_WB, s.q_WB, w_est, p_ref + a[:3] * self.setpoint_range_m, v_ref, a_ref)
         yaw = float(a[3]) * math.pi
         try:
             return self._controller.rotor_thrusts(dyn, *vectors, yaw)

@@ -13,8 +13,9 @@ import numpy as np
 
 from toa5g.radio import RangeMeasurement
 
-from ._eskf import G_W, EskfConfig
+from ._eskf import CELL_MIN_RANGES, G_W, EskfConfig
 from ._messages import ImuSample, InitialState, Message, StateEstimate
+from ._quantized import cell_blur_m, cell_posterior, implied_site
 from ._registry import check_time, checked_imu, usable_range
 from ._so3 import quat_conj, quat_mul_exp_single, skew
 
@@ -97,6 +98,9 @@ class DirectEkf:
         self._imu: tuple[np.ndarray, np.ndarray] | None = None
         self.n_rejected = 0
         self.nis: list[float] = []  # normalized innovation squared of each range (≈ 1 when consistent)
+        self.n_cell_updates = 0  # ranges fused by their cell likelihood (``quantization_aware``, as the ESKF)
+        self._cells = config.quantization_aware is True
+        self._epoch_t, self._epoch_fused = float("nan"), 0
 
     def process(self, message: Message) -> None:
         if isinstance(message, ImuSample):
@@ -110,7 +114,12 @@ class DirectEkf:
                 self.n_rejected += 1
                 return
             self._predict_to(message.t)
+            if message.t != self._epoch_t:  # a new epoch: the ESKF's cell rule on the epoch before
+                if self.config.quantization_aware is None:
+                    self._cells = self._epoch_fused >= CELL_MIN_RANGES
+                self._epoch_t, self._epoch_fused = message.t, 0
             self._update(message)
+            self._epoch_fused += 1
 
     def estimate(self) -> StateEstimate:
         """The state with its covariance mapped to the ESKF's error order [δθ, δb_g, δv, δb_a, δp]."""
@@ -156,6 +165,18 @@ class DirectEkf:
         def h(x: np.ndarray) -> np.ndarray:
             return np.array([np.linalg.norm(x[PX] - p_wa)])
 
-        self._kf.update(np.array([z.range]), h_jacobian, h, R=np.array([[z.sigma ** 2]]))
+        value, var = z.range, z.sigma ** 2
+        if self._cells and z.quantization_m > 0:  # the cell posterior, as the Gaussian site that gives it
+            diff = self._kf.x[PX] - p_wa
+            d = float(np.linalg.norm(diff))
+            u = diff / max(d, 1e-9)
+            prior_var = float(u @ self._kf.P[PX, PX] @ u)
+            moments = cell_posterior(d, prior_var, z.range, z.quantization_m,
+                                     cell_blur_m(z, self.config.quantization_noise_floor_m))
+            if moments is not None:
+                lam, nu = implied_site(d, prior_var, *moments, z.range)
+                value, var = nu / lam, 1.0 / lam
+                self.n_cell_updates += 1
+        self._kf.update(np.array([value]), h_jacobian, h, R=np.array([[var]]))
         self.nis.append(float(self._kf.y @ np.linalg.solve(self._kf.S, self._kf.y)))
         self._kf.x[QX] /= np.linalg.norm(self._kf.x[QX])

@@ -57,6 +57,27 @@ def test_bad_flags_fail_before_the_run_in_one_line(capsys, argv, message):
     assert re.search(message, line), line
 
 
+@pytest.mark.parametrize(("argv", "message"), [
+    (["--gain", "max_jump=1"], r"--gain: unknown GeometricGains option 'max_jump'.*Did you mean 'max_jump_rate_mps'"),
+    (["--gain", "max_tilt_deg=95"], r"--gain: GeometricGains.max_tilt_deg: expected a finite number > 0 and < 90"),
+    (["--gain", "kp"], r"--gain expects KEY=VALUE"),
+])
+def test_bad_controller_gains_fail_in_one_line(capsys, argv, message):
+    import re
+
+    for command in ("hover", "track"):
+        line = _error_line(capsys, [command, *argv])
+        assert re.search(message, line), line
+
+
+def test_gains_reach_the_flight_and_its_json(tmp_path):
+    out = tmp_path / "hover.json"
+    assert main(["hover", "--seconds", "2", "--gain", "max_jump_rate_mps=0.5", "--gain", "kp=5", "--json",
+                 str(out)]) == 0
+    gains = json.loads(out.read_text())["gains"]
+    assert gains["max_jump_rate_mps"] == 0.5 and gains["kp"] == 5.0 and gains["kv"] == 3.0
+
+
 def test_booleans_are_strict_words():
     from toa5g._options import estimator_options_from
 

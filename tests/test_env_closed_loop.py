@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from toa5g.env._closed_loop import HoverConfig, fly_hover
-from toa5g.env._control import GeometricController
+from toa5g.env._control import EstimateFollower, GeometricController
 from toa5g.env._dynamics import DynamicsConfig, QuadrotorDynamics
 from toa5g.estimators import StateEstimate
 
@@ -51,6 +51,25 @@ def test_compiled_control_law_matches_the_numpy_controller_and_mixer():
     assert np.isnan(nan).all()  # a diverged estimate stays visible to the env, which then cuts the motors
     with pytest.raises(TypeError, match="p: expected 3 float64 values"):
         c.rotor_thrusts(dyn, np.zeros(4), v, q, w, p_ref, v_ref, a_ref, yaw)
+
+
+def test_the_follower_passes_motion_and_spreads_jumps_at_its_rate():
+    dt, follow = 0.01, EstimateFollower(1.0)
+    v = np.array([0.5, -0.2, 0.1])
+    seen = [follow(v * k * dt, v, dt) for k in range(100)]  # motion the velocity explains: followed exactly
+    np.testing.assert_allclose(seen[-1], v * 99 * dt, atol=1e-12)
+    follow.reset()
+    follow(np.zeros(3), np.zeros(3), dt)
+    jump = np.array([0.0, 0.0, 0.3])  # a 0.3 m update at rest: 1 cm per 10 ms at 1 m/s
+    path = [follow(jump, np.zeros(3), dt) for _ in range(40)]
+    steps = np.linalg.norm(np.diff([np.zeros(3), *path], axis=0), axis=1)
+    np.testing.assert_allclose(steps[:30], dt, rtol=1e-9)
+    np.testing.assert_allclose(path[-1], jump, atol=1e-12)  # caught up after 0.3 s, then still
+    assert np.array_equal(EstimateFollower(None)(jump, v, dt), jump)
+    follow(np.full(3, np.nan), v, dt)  # a diverged estimate passes through, and the next one restarts it
+    np.testing.assert_array_equal(follow(np.ones(3), v, dt), np.ones(3))
+    follow.reset()
+    np.testing.assert_array_equal(follow(np.zeros(3), v, dt), np.zeros(3))
 
 
 def test_drag_pulls_the_vehicle_to_the_wind_speed():

@@ -544,6 +544,20 @@ def test_cells_are_used_by_default_only_after_an_epoch_that_fixed_the_position()
     assert EskfConfig().window_s == 2.0 and EskfConfig(smoother=False).window_s == 0.0
 
 
+@pytest.mark.parametrize("name", ["ekf", "graph"])
+def test_ekf_and_graph_follow_the_eskf_cell_rule(name):
+    msgs, initial, kin = _quantized_stream(6.0)
+    three = [m for m in msgs if not isinstance(m, RangeMeasurement) or m.bs_id < 3]
+    n_epochs = sum(isinstance(m, RangeMeasurement) for m in msgs) // 5
+    counts, rms = {}, {}
+    for label, stream, aware in (("5", msgs, None), ("3", three, None), ("3 on", three, True), ("5 off", msgs, False)):
+        est = make_estimator(name, initial, quantization_aware=aware, **_DATASHEET)
+        rms[label] = _rms(_run(est, stream), kin)
+        counts[label] = est.n_cell_updates
+    assert counts == {"5": 5 * (n_epochs - 1), "3": 0, "3 on": 3 * n_epochs, "5 off": 0}
+    assert rms["5"] < rms["5 off"], rms
+
+
 def test_causal_ep_window_sharpens_the_online_estimate_on_quantized_ranges():
     msgs, initial, kin = _quantized_stream(40.0)
 

@@ -24,13 +24,28 @@ def estimator_options_from(items: Sequence[str], estimator: str) -> dict[str, ob
         raise type(exc)(f"--option: {exc}") from None
 
 
-def parse_options(items: Sequence[str]) -> dict[str, object]:
+def gains_from(items: Sequence[str]):
+    """``--gain KEY=VALUE`` strings as a ``GeometricGains`` (None when there are none); errors start with ``--gain``."""
+    from toa5g.env import GeometricGains
+    from toa5g.env._control import _GAIN_LIMITS
+    from toa5g.radio import check_options
+
+    if not items:
+        return None
+    values = parse_options(items, "--gain")
+    try:
+        return GeometricGains(**check_options("GeometricGains", values, _GAIN_LIMITS))
+    except ValueError as exc:
+        raise type(exc)(f"--gain: {exc}") from None
+
+
+def parse_options(items: Sequence[str], flag: str = "--option") -> dict[str, object]:
     """``KEY=VALUE`` strings to keyword options: numbers, true/false (also yes/no, on/off), none, else the string."""
     out: dict[str, object] = {}
     for item in items:
         key, sep, raw = item.partition("=")
         if not sep or not key.isidentifier():
-            raise ValueError(f"--option expects KEY=VALUE with a Python name as KEY, got {item!r}")
+            raise ValueError(f"{flag} expects KEY=VALUE with a Python name as KEY, got {item!r}")
         low = raw.lower()
         if low in _BOOLEANS:
             out[key] = _BOOLEANS[low]

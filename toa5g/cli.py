@@ -13,7 +13,7 @@ from pathlib import Path
 
 from toa5g import __version__
 from toa5g import _sweep_cli as sweep_cli
-from toa5g._options import estimator_options_from, parse_options  # noqa: F401  (the examples import it from here)
+from toa5g._options import estimator_options_from, gains_from, parse_options  # noqa: F401  (the examples import it from here)
 
 
 def _run_arguments(p: argparse.ArgumentParser, what: str) -> None:
@@ -195,6 +195,9 @@ def _closed_loop_parser(sub: argparse._SubParsersAction, name: str) -> None:
                             "[default: %(default)s]")
         _ground_truth_argument(p)
         p.add_argument("--seconds", type=float, default=None, help="flight time [s] [default: the whole reference]")
+    p.add_argument("--gain", action="append", default=[], metavar="KEY=VALUE",
+                   help="geometric controller setting, repeatable: kp, kv, kr, kw, max_tilt_deg, "
+                        "max_climb_accel_mps2, max_descent_accel_mps2, max_jump_rate_mps (e.g. max_jump_rate_mps=1)")
     _run_arguments(p, "flight")
 
 
@@ -206,12 +209,13 @@ def _run_closed_loop(args: argparse.Namespace) -> int:
         _refuse_no_ops(args, args.reference)
     common = dict(estimator=args.estimator, deployment=_deployment(args), duration_s=args.seconds,
                   seed=args.seed, estimator_options=estimator_options_from(args.option, args.estimator))
+    gains = gains_from(args.gain)
     if args.command == "hover":
-        r = fly_hover(HoverConfig(**common), record_path=args.rrd)
+        r = fly_hover(HoverConfig(**common), gains=gains, record_path=args.rrd)
         what = ""
     else:
         r = fly_track(TrackConfig(reference=args.reference, ground_truth=args.ground_truth, **common),
-                      record_path=args.rrd)
+                      gains=gains, record_path=args.rrd)
         what = f" {r['reference']} |"
     if args.json:
         write_json(args.json, r)
