@@ -29,7 +29,7 @@ import numpy as np
 from toa5g.radio import RangeMeasurement
 from toa5g.radio._schema import OptionError, Spec, check_fields, nonnegative, positive
 
-from ._eskf import CELL_MIN_RANGES, G_W, EskfConfig, NlosScreen, rest_detector, zupt_applies
+from ._eskf import G_W, EskfConfig, NlosScreen, rest_detector, zupt_applies
 from ._messages import ImuSample, InitialState, Message, StateEstimate
 from ._quantized import QuantizedSites, cell_blur_m, cell_posterior, implied_site, range_marginals
 from ._registry import check_time, checked_imu, usable_range
@@ -65,8 +65,11 @@ class GraphConfig:
             online with its cell likelihood, as the ESKF does: the node is first solved without its quantized
             ranges, then each of them, in turn, becomes the Gaussian site that moves the node's position
             marginal to its posterior under the cell (moment matching), and the sites are added as range
-            factors (two iSAM2 updates and one marginal covariance per epoch). None (the default): the
-            ESKF's rule, on a node after one that fused at least 4 ranges (``epochs`` policy with known BS only).
+            factors (two iSAM2 updates and one marginal covariance per epoch). Only with True: None (the
+            default) is off here, because the ESKF's automatic rule, without the ESKF's EP window, loses on the
+            coarse cells of the rougher scenarios (paper grid, V1_01, 5 BS: industrial's 2.44 m cells, smoothed
+            ATE 0.50 → 2.29 m, online 1.88 → 2.79 m; 3GPP online 0.74 → 1.26 m), though it wins on mmMAGIC
+            (online 0.33 → 0.21 m, smoothed equal).
     """
 
     policy: str = "epochs"
@@ -153,7 +156,6 @@ class FactorGraph:
         self._static = gtsam.NonlinearFactorGraph()
         self._ranges: list[tuple[int, RangeMeasurement]] = []
         self._cells: list[tuple[int, RangeMeasurement]] = []  # quantized ranges of the open epoch (online sites)
-        self._fused: dict[int, int] = {}  # ranges fused per node (the automatic cell rule reads the node before)
         self.n_cell_updates = 0  # ranges fused by their cell likelihood
         self._ep_nodes: tuple[int, list[tuple]] | None = None
         self.n_rejected = 0
@@ -350,22 +352,11 @@ class FactorGraph:
             self._clocks.add(i)
         if self._ep:
             self._ranges.append((i, z))
-        self._fused[i] = self._fused.get(i, 0) + 1
-        if z.quantization_m > 0 and self._uses_cells(i):
+        if z.quantization_m > 0 and self.config.imu.quantization_aware:  # None (the default) is off here
             self._cells.append((i, z))  # fused at the solve, as a site
             self.n_cell_updates += 1
             return
         self._graph.add(self._range_factor(i, z, z.range, self._noise(z.sigma)))
-
-    def _uses_cells(self, i: int) -> bool:
-        """Whether node ``i`` fuses its quantized ranges by their cells: ``imu.quantization_aware``, or with None the
-        ESKF's rule (the node before fused at least ``CELL_MIN_RANGES``) where the sites apply (``epochs`` policy,
-        known BS)."""
-        aware = self.config.imu.quantization_aware
-        if aware is None:
-            return (self.config.policy == "epochs" and not self.config.estimate_bs
-                    and self._fused.get(i - 1, 0) >= CELL_MIN_RANGES)
-        return aware
 
     def _refused_as_nlos(self, i: int, z: RangeMeasurement, p_wa: np.ndarray) -> bool:
         """The ESKF's one-sided NLOS test (``NlosScreen``) against node ``i``'s IMU prediction, whose position

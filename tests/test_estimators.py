@@ -545,7 +545,7 @@ def test_cells_are_used_by_default_only_after_an_epoch_that_fixed_the_position()
 
 
 @pytest.mark.parametrize("name", ["ekf", "graph"])
-def test_ekf_and_graph_follow_the_eskf_cell_rule(name):
+def test_ekf_follows_the_eskf_cell_rule_and_the_graph_uses_cells_only_when_asked(name):
     msgs, initial, kin = _quantized_stream(6.0)
     three = [m for m in msgs if not isinstance(m, RangeMeasurement) or m.bs_id < 3]
     n_epochs = sum(isinstance(m, RangeMeasurement) for m in msgs) // 5
@@ -554,8 +554,10 @@ def test_ekf_and_graph_follow_the_eskf_cell_rule(name):
         est = make_estimator(name, initial, quantization_aware=aware, **_DATASHEET)
         rms[label] = _rms(_run(est, stream), kin)
         counts[label] = est.n_cell_updates
-    assert counts == {"5": 5 * (n_epochs - 1), "3": 0, "3 on": 3 * n_epochs, "5 off": 0}
-    assert rms["5"] < rms["5 off"], rms
+    auto = 5 * (n_epochs - 1) if name == "ekf" else 0
+    assert counts == {"5": auto, "3": 0, "3 on": 3 * n_epochs, "5 off": 0}
+    if name == "ekf":
+        assert rms["5"] < rms["5 off"], rms
 
 
 def test_causal_ep_window_sharpens_the_online_estimate_on_quantized_ranges():
