@@ -4,6 +4,7 @@ or a built-in trajectory, per scenario.
     python examples/track_estimators.py --reference ../shared/euroc/V1_01_easy \
         --ground-truth ../shared/euroc/V1_01_easy/groundtruth_tum/V1_01_easy_original.txt
     python examples/track_estimators.py --estimators truth eskf --scenarios mmmagic --seconds 30
+    python examples/track_estimators.py --reference builtin:figure8 --radio signal --detector refined --seeds 0 1 2
 
 Prints the RMS tracking error after a 5 s settle beside each estimator's ATE over the flight; rows are
 appended to ``--out`` (JSONL) as they finish.
@@ -15,6 +16,7 @@ import argparse
 import json
 from pathlib import Path
 
+from toa5g.cli import gains_from
 from toa5g.env import TrackConfig, fly_track, format_flights
 
 REPO = Path(__file__).resolve().parents[1]
@@ -26,23 +28,30 @@ def main(argv: list[str] | None = None) -> list[dict]:
     parser.add_argument("--ground-truth", default=None, help="ground-truth file for the folder")
     parser.add_argument("--estimators", nargs="+", default=["truth", "eskf", "ekf", "graph"])
     parser.add_argument("--scenarios", nargs="+", default=["mmmagic", "3gpp", "industrial"])
-    parser.add_argument("--radio", default="quantized", choices=("gaussian", "quantized"))
+    parser.add_argument("--radio", default="quantized", choices=("gaussian", "quantized", "signal"))
+    parser.add_argument("--detector", default="paper", help="ToA detector of --radio signal")
     parser.add_argument("--seconds", type=float, default=None, help="flight time [s] (default: the whole reference)")
-    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--seeds", type=int, nargs="+", default=[0])
+    parser.add_argument("--gain", action="append", default=[], metavar="KEY=VALUE",
+                        help="controller setting for every flight (as toa5g track --gain)")
     parser.add_argument("--out", type=Path, default=REPO / "results" / "track.jsonl")
     args = parser.parse_args(argv)
+    gains = gains_from(args.gain)
+    detector = {"detector": args.detector} if args.radio == "signal" else {}
     args.out.parent.mkdir(parents=True, exist_ok=True)
     rows = []
     with open(args.out, "a") as sink:
         for scenario in args.scenarios:
             for name in args.estimators:
-                r = fly_track(TrackConfig(reference=args.reference, ground_truth=args.ground_truth, estimator=name,
-                                          scenario=scenario, radio=args.radio, duration_s=args.seconds,
-                                          seed=args.seed))
-                sink.write(json.dumps(r) + "\n")
-                sink.flush()
-                rows.append(r)
-    print(format_flights(rows, f"track {Path(args.reference).name}, 5 BS, {args.radio} ranges, seed {args.seed}: "
+                for seed in args.seeds:
+                    r = fly_track(TrackConfig(reference=args.reference, ground_truth=args.ground_truth, estimator=name,
+                                              scenario=scenario, radio=args.radio, duration_s=args.seconds, seed=seed,
+                                              **detector), gains=gains)
+                    sink.write(json.dumps(r) + "\n")
+                    sink.flush()
+                    rows.append(r)
+    radio = args.radio + (f"/{args.detector}" if detector else "")
+    print(format_flights(rows, f"track {Path(args.reference).name}, 5 BS, {radio} ranges: "
                                "geometric controller on the estimate"))
     return rows
 

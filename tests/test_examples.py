@@ -74,9 +74,10 @@ def test_track_estimators_example(tmp_path, sequences, capsys):
     folder, gt = sequences["V1_01_easy"]
     rows = _load("track_estimators").main(["--reference", str(folder), "--ground-truth", str(gt), "--seconds", "10",
                                            "--scenarios", "mmmagic", "--estimators", "truth", "eskf",
-                                           "--out", str(tmp_path / "t.jsonl")])
+                                           "--gain", "max_jump_rate_mps=2", "--out", str(tmp_path / "t.jsonl")])
     by = {r["estimator"]: r for r in rows}
     assert by["truth"]["rms_pos_err_settled_m"] < 0.05 and by["truth"]["ate_m"] == 0.0
+    assert by["eskf"]["gains"]["max_jump_rate_mps"] == 2.0
     assert not by["eskf"]["terminated"] and by["eskf"]["ate_m"] > 0.0
     assert "| mmmagic | eskf | 0 | 10.0 |" in capsys.readouterr().out
     assert len((tmp_path / "t.jsonl").read_text().splitlines()) == 2
