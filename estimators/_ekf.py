@@ -4,7 +4,10 @@ State x = [p_WB (3), v_WB (3), q_WB (4, wxyz), b_g (3), b_a (3)]: the quaternion
 (renormalized after each step), as in a textbook EKF, rather than a 3-dof error as in the ESKF. The
 prediction is the same held-sample integration as the ESKF with its analytic 16x16 Jacobian; ranges are
 scalar EKF updates through ``filterpy.kalman.ExtendedKalmanFilter``. filterpy is imported when a filter
-is built (it takes about 2 s).
+is built (it takes about 2 s). With ``quantization_aware=True`` a quantized range is fused as the Gaussian
+pseudo-range that moves its marginal to the cell posterior (as the ESKF); None (the default) is off here:
+without the ESKF's EP window the cells lose on the coarse cells of the rougher scenarios (V2_02 industrial
+5 BS, real IMU, seed 0: online ATE 1.70 → 3.69 m), though they win on mmMAGIC (0.26 → 0.18 m).
 """
 
 from __future__ import annotations
@@ -13,7 +16,7 @@ import numpy as np
 
 from toa5g.radio import RangeMeasurement
 
-from ._eskf import CELL_MIN_RANGES, G_W, EskfConfig
+from ._eskf import G_W, EskfConfig
 from ._messages import ImuSample, InitialState, Message, StateEstimate
 from ._quantized import cell_blur_m, cell_posterior, implied_site
 from ._registry import check_time, checked_imu, usable_range
@@ -98,9 +101,7 @@ class DirectEkf:
         self._imu: tuple[np.ndarray, np.ndarray] | None = None
         self.n_rejected = 0
         self.nis: list[float] = []  # normalized innovation squared of each range (≈ 1 when consistent)
-        self.n_cell_updates = 0  # ranges fused by their cell likelihood (``quantization_aware``, as the ESKF)
-        self._cells = config.quantization_aware is True
-        self._epoch_t, self._epoch_fused = float("nan"), 0
+        self.n_cell_updates = 0  # ranges fused by their cell likelihood (``quantization_aware=True``)
 
     def process(self, message: Message) -> None:
         if isinstance(message, ImuSample):
@@ -114,12 +115,7 @@ class DirectEkf:
                 self.n_rejected += 1
                 return
             self._predict_to(message.t)
-            if message.t != self._epoch_t:  # a new epoch: the ESKF's cell rule on the epoch before
-                if self.config.quantization_aware is None:
-                    self._cells = self._epoch_fused >= CELL_MIN_RANGES
-                self._epoch_t, self._epoch_fused = message.t, 0
             self._update(message)
-            self._epoch_fused += 1
 
     def estimate(self) -> StateEstimate:
         """The state with its covariance mapped to the ESKF's error order [δθ, δb_g, δv, δb_a, δp]."""
@@ -166,7 +162,7 @@ class DirectEkf:
             return np.array([np.linalg.norm(x[PX] - p_wa)])
 
         value, var = z.range, z.sigma ** 2
-        if self._cells and z.quantization_m > 0:  # the cell posterior, as the Gaussian site that gives it
+        if self.config.quantization_aware and z.quantization_m > 0:  # the cell posterior, as the site giving it
             diff = self._kf.x[PX] - p_wa
             d = float(np.linalg.norm(diff))
             u = diff / max(d, 1e-9)

@@ -39,7 +39,7 @@ from toa5g.radio import RangeMeasurement
 from toa5g.radio._schema import OptionError, Spec, check_fields, nonnegative, positive
 
 from ._kernels import ep_smooth as ep_smooth_kernel
-from ._kernels import eskf_inject, eskf_propagate, eskf_propagate_covariance, eskf_range_update
+from ._kernels import eskf_inject, eskf_propagate, eskf_propagate_covariance, eskf_range_fuse, eskf_range_geometry
 from ._messages import GroundTruth, ImuSample, InitialState, Message, StateEstimate
 from ._quantized import MIN_CELL_MASS, QuantizedSites, cell_blur_m, cell_posterior, implied_site, range_marginals
 from ._registry import check_time, checked_imu, usable_range
@@ -288,6 +288,7 @@ class Eskf:
         self._q, self._b_g, self._v, self._b_a, self._p = (self._x[i:j] for i, j in _NOMINAL)
         self._R = quat_to_rot_single(self._q)
         self._P = prior_covariance(config)
+        self._geometry = np.zeros(20)  # the compiled range update's scratch: [d, uᵀP_pp u, u, P Hᵀ]
         self._qc = process_noise_diagonal(config)
         self._imu: tuple[np.ndarray, np.ndarray] | None = None
         self.n_rejected = 0
@@ -510,18 +511,20 @@ class Eskf:
 
     def _update_range(self, z: RangeMeasurement) -> tuple[float, float, bool] | None:
         """Fuse one range; returns the EP site its update amounts to, (precision, precision·range) in range
-        space, and whether it was fused by its cell; None when it was not fused (gated, or the UE on the antenna)."""
-        p_lin = self._p if self.config.relinearize else self._epoch_p
-        diff = p_lin - z.p_WA
-        dx, dy, dz = diff.tolist()
-        d = math.sqrt(dx * dx + dy * dy + dz * dz)
-        if d < 1e-6:
+        space, and whether it was fused by its cell; None when it was not fused (gated, or the UE on the antenna).
+
+        Compiled in two calls (``estimators/_kernels.c``): the linearization h(x⁻) + H(x − x⁻) with P Hᵀ, then the
+        gain, the covariance update (Joseph form, plain, or to the cell posterior's moments) and x ⊕ K·r.
+        """
+        geo, p_lin = self._geometry, self._p if self.config.relinearize else self._epoch_p
+        try:
+            eskf_range_geometry(self._x, self._P, p_lin, z.p_WA, geo)
+        except TypeError:  # an antenna position that is not a float64 array (a tuple, say)
+            eskf_range_geometry(self._x, self._P, p_lin, np.ascontiguousarray(z.p_WA, float), geo)
+        d, prior_var = geo[:2].tolist()
+        if d != d:
             return None  # the UE sits on the antenna: no direction, no information
-        u = diff / d  # H[P] = uᵀ
-        if not self.config.relinearize:
-            d += float(u @ (self._p - p_lin))  # h(x⁻) + H (x − x⁻): the linearization of the epoch
-        PH = self._P[:, P] @ u
-        S = float(u @ PH[P]) + z.sigma**2
+        S = prior_var + z.sigma ** 2
         if not (math.isfinite(S) and S > 0 and math.isfinite(sum(self._p.tolist()))):
             raise FloatingPointError(f"ESKF diverged before the range at t={z.t:.6f} s (innovation variance {S!r}, "
                                      f"position {self._p}); check the IMU data and the noise settings")
@@ -533,19 +536,16 @@ class Eskf:
         if self._nlos is not None and self._nlos.refuses(z.bs_id, r / math.sqrt(S)):
             self.n_rejected += 1
             return None
+        self.n_updates += 1
         if self._cells and z.quantization_m > 0:
-            prior_var = S - z.sigma ** 2
             moments = cell_posterior(d, prior_var, z.range, z.quantization_m,
                                      cell_blur_m(z, self.config.quantization_noise_floor_m))
-            if moments is not None:
-                self._apply_range_posterior(PH, prior_var, d, *moments)
+            if moments is not None:  # x | r Gaussian: the range's marginal becomes N(mean, var)
+                mean, var = moments
+                eskf_range_fuse(self._x, self._R, self._P, geo, prior_var, mean - d, 1.0 - var / prior_var, 2)
                 self.n_cell_updates += 1
-                return (*implied_site(d, prior_var, *moments, z.range), True)
-        K = PH / S
-        # (I − KH)P(I − KH)ᵀ + K R Kᵀ with ``joseph``, else (I − KH)P; then symmetrized (compiled)
-        eskf_range_update(self._P, K, u, z.sigma ** 2, self.config.joseph)
-        self.n_updates += 1
-        self._inject(K * r)
+                return (*implied_site(d, prior_var, mean, var, z.range), True)
+        eskf_range_fuse(self._x, self._R, self._P, geo, S, r, z.sigma ** 2, 0 if self.config.joseph else 1)
         return 1.0 / z.sigma ** 2, z.range / z.sigma ** 2, False
 
     def _update_zero_velocity(self) -> bool:
@@ -562,15 +562,6 @@ class Eskf:
         self.n_zupt += 1
         self._inject(K @ -self._v)
         return True
-
-    def _apply_range_posterior(self, PH: np.ndarray, prior_var: float, prior_mean: float, mean: float,
-                               var: float) -> None:
-        """Update so the range's marginal becomes N(mean, var), the rest following linearly (x | r Gaussian)."""
-        K = PH / prior_var
-        self._P = self._P - (1.0 - var / prior_var) * np.outer(K, PH)
-        self._P = 0.5 * (self._P + self._P.T)
-        self.n_updates += 1
-        self._inject(K * (mean - prior_mean))
 
     def _inject(self, dx: np.ndarray) -> None:
         """x ← x ⊕ δx (compiled; ``_boxplus`` is the same on records)."""

@@ -11,6 +11,9 @@
  *                      only, and ΦPΦᵀ is computed as a symmetric matrix (its upper triangle, mirrored)
  *   eskf_propagate_covariance  its covariance part alone (the posterior bound, covariance blocks)
  *   eskf_range_update  the Joseph (or plain) covariance update of one scalar range
+ *   eskf_range_geometry, eskf_range_fuse  ``Eskf._update_range`` in two calls: a range's linearization and P Hᵀ,
+ *                      then the gain, the Joseph / plain / given-posterior covariance update and the injection
+ *   ep_smooth          ``ep_smooth_reference``: expectation propagation over recorded epochs (the EP window)
  *   eskf_inject        x ⊕ δx, as ``_boxplus``
  *   geometric_thrusts  ``GeometricController.__call__`` then ``QuadrotorDynamics.thrusts_for`` (env/):
  *                        a = −k_p(p − p_ref) − k_v(v − v_ref) + a_ref, a_z clipped to [params 10, 11], then
@@ -303,6 +306,96 @@ static PyObject *eskf_range_update(PyObject *self, PyObject *args) {
         }
     }
     release(views, 3);
+    Py_RETURN_NONE;
+}
+
+PyDoc_STRVAR(eskf_range_geometry_doc,
+"eskf_range_geometry(x, P, p_lin, p_wa, out) -> None\n--\n\n"
+"One range's linearization, into out (20,): [d, uᵀP_pp u, u (3), P Hᵀ (15)] with u = (p_lin − p_wa)/‖·‖ and\n"
+"d = ‖p_lin − p_wa‖ + u·(p − p_lin) (x: (16,) [q, b_g, v, b_a, p]; P: (15, 15)); d = NaN when p_lin is on the\n"
+"antenna (no direction: the caller skips the range).");
+
+static PyObject *eskf_range_geometry(PyObject *self, PyObject *args) {
+    static const Arg spec[5] = {{"x", 16, "d", 0, 0}, {"P", N * N, "d", 0, 0}, {"p_lin", 3, "d", 0, 0},
+                                {"p_wa", 3, "d", 0, 0}, {"out", 20, "d", 1, 0}};
+    PyObject *o[5];
+    if (!PyArg_ParseTuple(args, "OOOOO", &o[0], &o[1], &o[2], &o[3], &o[4])) return NULL;
+    Py_buffer v[5];
+    if (acquire(o, spec, 5, v) < 0) return NULL;
+    const double *x = v[0].buf, *P = v[1].buf, *pl = v[2].buf, *pa = v[3].buf;
+    double *out = v[4].buf;
+    const double dx = pl[0] - pa[0], dy = pl[1] - pa[1], dz = pl[2] - pa[2];
+    double d = sqrt(dx * dx + dy * dy + dz * dz);
+    memset(out, 0, sizeof(double) * 20);
+    out[0] = NAN;
+    if (d >= 1e-6) {
+        const double u[3] = {dx / d, dy / d, dz / d};
+        const double *p = x + 13;
+        d += u[0] * (p[0] - pl[0]) + u[1] * (p[1] - pl[1]) + u[2] * (p[2] - pl[2]);
+        for (int i = 0; i < N; i++) {
+            const double *row = P + i * N + 12;
+            out[5 + i] = row[0] * u[0] + row[1] * u[1] + row[2] * u[2];
+        }
+        out[0] = d;
+        out[1] = u[0] * out[5 + 12] + u[1] * out[5 + 13] + u[2] * out[5 + 14];
+        out[2] = u[0], out[3] = u[1], out[4] = u[2];
+    }
+    release(v, 5);
+    Py_RETURN_NONE;
+}
+
+PyDoc_STRVAR(eskf_range_fuse_doc,
+"eskf_range_fuse(x, R, P, geometry, divisor, innovation, var, mode) -> None\n--\n\n"
+"Fuse one range in place from its eskf_range_geometry output: K = P Hᵀ / divisor, then mode 0: the Joseph form\n"
+"(I − KH)P(I − KH)ᵀ + var·KKᵀ; mode 1: (I − KH)P; mode 2: P − var·K(P Hᵀ)ᵀ (a posterior of given moments,\n"
+"var = 1 − posterior/prior variance); P symmetrized, then x ⊕ K·innovation (x: (16,), R: (3, 3) of x's q).");
+
+static PyObject *eskf_range_fuse(PyObject *self, PyObject *args) {
+    static const Arg spec[4] = {{"x", 16, "d", 1, 0}, {"R", 9, "d", 1, 0}, {"P", N * N, "d", 1, 0},
+                                {"geometry", 20, "d", 0, 0}};
+    PyObject *o[4];
+    double divisor, innovation, var;
+    int mode;
+    if (!PyArg_ParseTuple(args, "OOOOdddi", &o[0], &o[1], &o[2], &o[3], &divisor, &innovation, &var, &mode))
+        return NULL;
+    if (mode < 0 || mode > 2) return PyErr_Format(PyExc_ValueError, "eskf_range_fuse: mode must be 0, 1 or 2, got %d", mode);
+    Py_buffer v[4];
+    if (acquire(o, spec, 4, v) < 0) return NULL;
+    double *x = v[0].buf, *P = v[2].buf;
+    const double *geo = v[3].buf, *u = geo + 2, *PH = geo + 5;
+    double K[N], A[N * N], dx[N];
+    for (int i = 0; i < N; i++) K[i] = PH[i] / divisor;
+    if (mode == 2) {
+        for (int i = 0; i < N; i++) {
+            for (int j = 0; j < N; j++) A[i * N + j] = P[i * N + j] - var * K[i] * PH[j];
+        }
+    } else {
+        for (int i = 0; i < N; i++) {
+            for (int j = 0; j < N; j++) A[i * N + j] = P[i * N + j] - K[i] * PH[j]; /* (I − KH)P */
+        }
+        if (mode == 0) {
+            double AH[N];
+            for (int i = 0; i < N; i++) {
+                const double *row = A + i * N + 12;
+                AH[i] = row[0] * u[0] + row[1] * u[1] + row[2] * u[2]; /* (I − KH)P Hᵀ */
+            }
+            for (int i = 0; i < N; i++) {
+                for (int j = 0; j < N; j++) A[i * N + j] = A[i * N + j] - AH[i] * K[j] + var * K[i] * K[j];
+            }
+        }
+    }
+    for (int i = 0; i < N; i++) {
+        for (int j = i; j < N; j++) {
+            double s = 0.5 * (A[i * N + j] + A[j * N + i]);
+            P[i * N + j] = s;
+            P[j * N + i] = s;
+        }
+    }
+    for (int i = 0; i < N; i++) dx[i] = K[i] * innovation;
+    quat_mul_exp(x, dx);
+    rotation(x, v[1].buf);
+    for (int i = 3; i < N; i++) x[i + 1] += dx[i];
+    release(v, 4);
     Py_RETURN_NONE;
 }
 
@@ -766,6 +859,8 @@ static PyMethodDef methods[] = {
     {"eskf_propagate_covariance", eskf_propagate_covariance, METH_VARARGS, eskf_propagate_covariance_doc},
     {"eskf_range_update", eskf_range_update, METH_VARARGS, eskf_range_update_doc},
     {"eskf_inject", eskf_inject, METH_VARARGS, eskf_inject_doc},
+    {"eskf_range_geometry", eskf_range_geometry, METH_VARARGS, eskf_range_geometry_doc},
+    {"eskf_range_fuse", eskf_range_fuse, METH_VARARGS, eskf_range_fuse_doc},
     {"all_finite", all_finite, METH_VARARGS, all_finite_doc},
     {"geometric_thrusts", geometric_thrusts, METH_VARARGS, geometric_thrusts_doc},
     {"observation", observation, METH_VARARGS, observation_doc},

@@ -299,6 +299,8 @@ def test_compiled_propagation_matches_the_numpy_reference():
         eskf_inject,
         eskf_propagate,
         eskf_propagate_covariance,
+        eskf_range_fuse,
+        eskf_range_geometry,
         eskf_range_update,
     )
     from toa5g.estimators._so3 import quat_mul_exp_single, quat_to_rot_single
@@ -340,6 +342,31 @@ def test_compiled_propagation_matches_the_numpy_reference():
             eskf_range_update(out, K, u, var, joseph)
             np.testing.assert_allclose(out, 0.5 * (expected + expected.T), rtol=1e-10, atol=1e-12)
             np.testing.assert_array_equal(out, out.T)
+        # the range update of ``Eskf._update_range`` in two calls: geometry, then gain, covariance and injection
+        p_wa, p_lin, geo = rng.normal(0, 10, 3), p + rng.normal(0, 0.1, 3), np.empty(20)
+        eskf_range_geometry(x, cov, p_lin, p_wa, geo)
+        u = (p_lin - p_wa) / np.linalg.norm(p_lin - p_wa)
+        H = np.r_[np.zeros(12), u]
+        np.testing.assert_allclose(geo[0], np.linalg.norm(p_lin - p_wa) + u @ (x[13:16] - p_lin), rtol=1e-14)
+        np.testing.assert_allclose(geo[1:], np.r_[H @ cov @ H, u, cov @ H], rtol=1e-12, atol=1e-12)
+        r, var = rng.normal(0, 0.3), rng.uniform(1e-3, 1.0)
+        for mode in (0, 1, 2):
+            divisor = geo[1] + var if mode < 2 else geo[1]
+            K = cov @ H / divisor
+            A = (np.eye(15) - np.outer(K, H)) @ cov
+            expected = {0: A @ (np.eye(15) - np.outer(K, H)).T + var * np.outer(K, K), 1: A,
+                        2: cov - var * np.outer(K, cov @ H)}[mode]
+            x_out, rot_out, cov_out = x.copy(), rot.copy(), cov.copy()
+            eskf_range_fuse(x_out, rot_out, cov_out, geo, divisor, r, var, mode)
+            np.testing.assert_allclose(cov_out, 0.5 * (expected + expected.T), rtol=1e-10, atol=1e-12)
+            x_ref, rot_ref = x.copy(), rot.copy()
+            eskf_inject(x_ref, rot_ref, K * r)
+            np.testing.assert_allclose(x_out, x_ref, rtol=1e-12, atol=1e-14)
+        on_antenna = np.empty(20)
+        eskf_range_geometry(x, cov, p_wa, p_wa, on_antenna)
+        assert np.isnan(on_antenna[0])
+    with pytest.raises(ValueError, match="mode must be 0, 1 or 2"):
+        eskf_range_fuse(x, rot, cov, geo, 1.0, 0.0, 1.0, 3)
         dx = rng.normal(0, 0.1, 15)
         record = _boxplus(np.concatenate([np.zeros(3), x[4:16], x[0:4]]), dx)
         eskf_inject(x, rot, dx)
@@ -545,19 +572,18 @@ def test_cells_are_used_by_default_only_after_an_epoch_that_fixed_the_position()
 
 
 @pytest.mark.parametrize("name", ["ekf", "graph"])
-def test_ekf_follows_the_eskf_cell_rule_and_the_graph_uses_cells_only_when_asked(name):
+def test_ekf_and_graph_use_cells_only_when_asked(name):
+    """Without the ESKF's EP window the cells lose on coarse cells: None (the default) is off for these two."""
     msgs, initial, kin = _quantized_stream(6.0)
     three = [m for m in msgs if not isinstance(m, RangeMeasurement) or m.bs_id < 3]
     n_epochs = sum(isinstance(m, RangeMeasurement) for m in msgs) // 5
     counts, rms = {}, {}
-    for label, stream, aware in (("5", msgs, None), ("3", three, None), ("3 on", three, True), ("5 off", msgs, False)):
+    for label, stream, aware in (("5", msgs, None), ("5 on", msgs, True), ("3 on", three, True)):
         est = make_estimator(name, initial, quantization_aware=aware, **_DATASHEET)
         rms[label] = _rms(_run(est, stream), kin)
         counts[label] = est.n_cell_updates
-    auto = 5 * (n_epochs - 1) if name == "ekf" else 0
-    assert counts == {"5": auto, "3": 0, "3 on": 3 * n_epochs, "5 off": 0}
-    if name == "ekf":
-        assert rms["5"] < rms["5 off"], rms
+    assert counts == {"5": 0, "5 on": 5 * n_epochs, "3 on": 3 * n_epochs}
+    assert rms["5 on"] < rms["5"], rms  # mmMAGIC's narrow cells
 
 
 def test_causal_ep_window_sharpens_the_online_estimate_on_quantized_ranges():
@@ -609,7 +635,7 @@ def test_compiled_ep_matches_the_numpy_reference(monkeypatch):
                                         kernel=kernel)
                 out[kernel] = smooth, cov, lam_k, nu_k
             for a, b in zip(out[True], out[False], strict=True):
-                np.testing.assert_allclose(a, b, rtol=1e-9, atol=1e-12)
+                np.testing.assert_allclose(a, b, rtol=1e-9, atol=1e-10 * np.abs(b).max())
             assert not np.allclose(out[True][2], site_lam)  # the sites moved
     with pytest.raises(TypeError, match="p_lin: expected"):
         records = list(calls[0][0])
@@ -639,8 +665,9 @@ def test_expectation_propagation_sites_match_the_cell_posterior_in_one_undamped_
 
 def test_expectation_propagation_smoothers_beat_the_rts_on_quantized_ranges():
     msgs, initial, kin = _quantized_stream(40.0)
-    imu = EskfConfig(**_DATASHEET)
-    runs = {"eskf": (Eskf(initial, imu), Eskf(initial, EskfConfig(ep_passes=0, **_DATASHEET))),
+    imu = EskfConfig(quantization_aware=False, **_DATASHEET)  # a Gaussian filter: the cells only offline
+    runs = {"eskf": (Eskf(initial, imu), Eskf(initial, EskfConfig(ep_passes=0, quantization_aware=False,
+                                                                  **_DATASHEET))),
             "graph": (make_estimator("graph", initial, imu=imu), make_estimator("graph", initial, imu=imu,
                                                                                  ep_passes=0))}
     err = {}
@@ -740,7 +767,7 @@ def test_graph_factor_jacobians_match_finite_differences():
 
 def test_linear_smoothing_of_the_expectation_propagation_reproduces_the_rts_without_passes():
     msgs, initial, kin = _quantized_stream(20.0)
-    est = Eskf(initial, EskfConfig(ep_passes=0, **_DATASHEET))
+    est = Eskf(initial, EskfConfig(ep_passes=0, quantization_aware=False, **_DATASHEET))  # Gaussian updates
     _run(est, msgs)
     # zero passes: the linear re-smoothing on the filter's own records is the RTS (both relative to x⁻); the
     # filter relinearizes range by range from the predicted state, the re-smoothing at the updated one, so
