@@ -308,6 +308,7 @@ class Eskf:
         self._site_lam: list[float] = []  # per fused range: its EP site (precision, precision·range), ...
         self._site_nu: list[float] = []  # ... first the one its own filter update implied
         self._window_due = False  # an epoch used cells and its window (``ep_window_s``) is not solved yet
+        self._post_due = False  # the newest epoch's updated record (x⁺, P⁺) is not taken yet
         self._cells = self.config.quantization_aware is True  # this epoch fuses quantized ranges by their cells
         self._epoch_fused = 0  # ranges fused in this epoch (the cell rule reads the previous epoch's count)
         self.n_cell_updates = 0  # ranges fused by their cell likelihood (``quantization_aware``)
@@ -319,9 +320,11 @@ class Eskf:
     # -- protocol -----------------------------------------------------------------------------
     def process(self, message: Message) -> None:
         """Propagate with an IMU sample or update with a range; other messages are ignored."""
-        if self._window_due and message.t > self._epoch_t:
-            self._window_due = False
-            self._solve_window()
+        if message.t > self._epoch_t and (self._post_due or self._window_due):  # the epoch is complete
+            self._close_epoch()
+            if self._window_due:
+                self._window_due = False
+                self._solve_window()
         if isinstance(message, ImuSample):
             if message.t < self._t:
                 check_time(self._t, message.t, "IMU sample")
@@ -354,16 +357,23 @@ class Eskf:
                     self._epoch_zupt.append(zupt)
             site = self._update_range(message)
             self._epoch_fused += site is not None
-            if self.config.smoother:
-                self._epochs[-1][3:5] = [self._nominal(), self._P.copy()]
+            self._post_due = self.config.smoother  # the epoch's updated record is taken when it is complete
             if self.config.smoother and site is not None:  # a fused range (not gated)
                 lam, nu, by_cell = site
+                cell = message.quantization_m
+                blur = cell_blur_m(message, self.config.quantization_noise_floor_m) if cell > 0 else 0.0
                 self._range_epoch.append(len(self._epochs) - 1)
-                self._range_rows.append((*message.p_WA, message.range, message.quantization_m,
-                                         cell_blur_m(message, self.config.quantization_noise_floor_m), by_cell))
+                self._range_rows.append((*np.asarray(message.p_WA, float).tolist(), message.range, cell, blur,
+                                         by_cell))
                 self._site_lam.append(lam)
                 self._site_nu.append(nu)
                 self._window_due = self._window_due or (by_cell and self.config.window_s > 0)
+
+    def _close_epoch(self) -> None:
+        """Record the newest epoch's updated state and covariance (after its last range)."""
+        if self._post_due:
+            self._epochs[-1][3:5] = [self._nominal(), self._P.copy()]
+            self._post_due = False
 
     def estimate(self) -> StateEstimate:
         """The current state and its error covariance (copies)."""
@@ -379,6 +389,7 @@ class Eskf:
             raise RuntimeError("this ESKF was built with smoother=False: nothing recorded to smooth")
         if not self._ticks_t:
             raise RuntimeError("no IMU samples processed yet: nothing to smooth")
+        self._close_epoch()
         n = len(self._epochs)
         if self.config.ep_passes and any(row[4] > 0 for row in self._range_rows):
             to_post, to_pred = self._expectation_propagation()
