@@ -47,7 +47,13 @@ class GraphConfig:
         policy: ``epochs`` or ``paper`` (see the module docstring).
         node_interval_s: node spacing of the ``paper`` policy [s].
         lag_s: fixed-lag window [s] (None: full iSAM2 over the whole run).
-        robust: None, ``huber`` or ``tukey`` range noise; robust_k: its threshold [sigmas].
+        robust: None, ``huber``, ``tukey``, ``cauchy`` or ``dcs`` (dynamic covariance scaling) range noise;
+            robust_k: its threshold [sigmas] (None: ``ROBUST_K``'s usual one). On top of the default NLOS test, in
+            the ``factory`` (60 s, simulated IMU, quantized, seed 0; online / smoothed ATE [m]): none 4.34 / 5.00
+            (factory-aisle) and 5.54 / 4.79 (factory-loop); huber 3.28 / 2.79 and 3.45 / 3.09; cauchy 3.32 / 2.79
+            and 3.61 / 3.01; tukey 3.91 / 3.55 and 5.64 / 3.01; dcs diverges (628 and 1216 m online). Off by
+            default: not measured on the paper's line-of-sight grid, where a quantized range's honest error
+            reaches 1.7 σ (half a cell) and a 1.345 σ Huber threshold would down-weight it.
         estimate_bs: BS positions as variables with priors of ``bs_prior_sigma_m``.
         bs_prior_sigma_m: landmark prior sigma [m] (the paper's tight prior when not estimating).
         integration_sigma: preintegration integration-noise sigma (its square ≥ 1e-7 keeps the solves determinate).
@@ -76,7 +82,7 @@ class GraphConfig:
     node_interval_s: float = 0.2
     lag_s: float | None = None
     robust: str | None = None
-    robust_k: float = 1.345
+    robust_k: float | None = None
     estimate_bs: bool = False
     bs_prior_sigma_m: float = 1e-3
     integration_sigma: float = 1e-3
@@ -96,10 +102,14 @@ class GraphConfig:
                              f"estimate_bs=False, got policy={self.policy!r}, estimate_bs={self.estimate_bs!r}")
 
 
+ROBUST_K: Mapping[str, float] = MappingProxyType({"huber": 1.345, "tukey": 4.685, "cauchy": 2.3849, "dcs": 1.0})
+"""``GraphConfig.robust`` kernels and their usual thresholds (95 % efficiency on Gaussian noise; DCS's Φ = 1)."""
+_MESTIMATORS = {"huber": "Huber", "tukey": "Tukey", "cauchy": "Cauchy", "dcs": "DCS"}
+
 GRAPH_OPTIONS: Mapping[str, Spec] = MappingProxyType({
     "policy": Spec(str, choices=("epochs", "paper")), "node_interval_s": positive("s", 60.0),
     "lag_s": positive("s", 86_400.0, optional=True),
-    "robust": Spec(str, choices=("huber", "tukey"), optional=True), "robust_k": positive(high=100.0),
+    "robust": Spec(str, choices=tuple(ROBUST_K), optional=True), "robust_k": positive(high=100.0, optional=True),
     "estimate_bs": Spec(bool), "bs_prior_sigma_m": positive("m", 1e4), "integration_sigma": positive(high=1.0),
     "relinearize_threshold": positive(high=1e3), "relinearize_skip": Spec(int, 1, 10_000), "covariance": Spec(bool),
     "ep_passes": nonnegative(high=100, kind=int), "ep_damping": Spec(float, 0.0, 1.0, low_open=True),
@@ -310,8 +320,9 @@ class FactorGraph:
         base = g.noiseModel.Isotropic.Sigma(1, sigma)
         if self.config.robust is None:
             return base
-        est = (g.noiseModel.mEstimator.Huber if self.config.robust == "huber" else g.noiseModel.mEstimator.Tukey)
-        return g.noiseModel.Robust.Create(est.Create(self.config.robust_k), base)
+        kernel = getattr(g.noiseModel.mEstimator, _MESTIMATORS[self.config.robust])
+        k = ROBUST_K[self.config.robust] if self.config.robust_k is None else self.config.robust_k
+        return g.noiseModel.Robust.Create(kernel.Create(k), base)
 
     def _attach(self, z: RangeMeasurement) -> None:
         if self.config.policy == "epochs":

@@ -228,11 +228,11 @@ def test_graph_robust_noise_resists_an_outlier_range():
     bad = _with_outlier(msgs, 15.0)
     config = EskfConfig(accel_noise_density=2e-3, gyro_noise_density=1.7e-4, nlos_gate_sigma=None)  # kernel alone
     errs = {}
-    for robust in (None, "huber"):
+    for robust in (None, "huber", "cauchy", "dcs"):
         g = make_estimator("graph", initial, imu=config, robust=robust)
         _run(g, bad)
         errs[robust] = _rms(g.smoothed_trajectory()[1], kin)
-    assert errs["huber"] < 0.5 * errs[None]
+    assert errs["huber"] < 0.5 * errs[None] and max(errs["cauchy"], errs["dcs"]) < 0.6 * errs[None], errs
     screened = make_estimator("graph", initial, imu=EskfConfig(accel_noise_density=2e-3, gyro_noise_density=1.7e-4))
     _run(screened, bad)  # the default NLOS test refuses the (too long) outlier before it reaches the graph
     assert screened.n_rejected >= 1 and _rms(screened.smoothed_trajectory()[1], kin) < 0.5 * errs[None]
@@ -254,7 +254,7 @@ def test_graph_estimates_an_uncertain_bs_position():
 def test_graph_config_validation():
     from toa5g.estimators import GraphConfig
 
-    for bad, match in (({"policy": "nearest"}, "policy"), ({"robust": "cauchy"}, "robust"), ({"lag_s": 0.0}, "lag_s")):
+    for bad, match in (({"policy": "nearest"}, "policy"), ({"robust": "welsch"}, "robust"), ({"lag_s": 0.0}, "lag_s")):
         with pytest.raises(ValueError, match=match):
             GraphConfig(**bad)
 
