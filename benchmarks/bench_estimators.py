@@ -69,10 +69,10 @@ def main() -> None:
     n_epochs = sum(isinstance(m, RangeMeasurement) for m in msgs) // 5
     print(f"\n{'estimator':30s} {'predict µs':>11s} {'(mean)':>7s} {'update µs (5 ranges)':>21s} "
           f"{'predict + update µs':>20s} {'paper cycle µs':>15s}")
-    for label, name, options in (("eskf", "eskf", {}), ("eskf-paper", "eskf-paper", {}),
-                                 ("eskf, 40 ms covariance blocks", "eskf", {"cov_block_s": 0.04}),
-                                 ("eskf, cells + 2 s EP window", "eskf",
-                                  {"quantization_aware": True, "ep_window_s": 2.0})):
+    for label, name, options in (("eskf (cells + 2 s EP window)", "eskf", {}),
+                                 ("eskf, Gaussian update", "eskf", {"quantization_aware": False}),
+                                 ("eskf-paper", "eskf-paper", {}),
+                                 ("eskf, 40 ms covariance blocks", "eskf", {"cov_block_s": 0.04})):
         t = timed_run(name, msgs, initial, **options)
         pred, upd = np.median(t["predict"]) * 1e6, np.median(t["epoch"]) * 1e6
         print(f"{label:30s} {pred:11.1f} {np.mean(t['predict']) * 1e6:7.1f} {upd:21.1f} {pred + upd:20.1f} "

@@ -7,9 +7,9 @@ the attitude error e_R = ½·vee(R_dᵀR − RᵀR_d) and rate error e_ω give t
 It only ever sees the state it is given (the estimate, in closed loop), so the commanded acceleration
 a = −k_p·e_p − k_v·e_v + a_d is saturated, as flight stacks do: its vertical part to
 [−max_descent_accel, max_climb_accel] and then its horizontal part so the tilt stays within max_tilt_deg. A jump of
-the estimate then turns into a bounded manoeuvre instead of a flip. With max_jump_rate_mps the position the
-loop sees (``EstimateFollower``) moves with the estimated velocity plus the estimate's jumps at no more than
-that rate, so a burst of bad range updates reaches the setpoint error slowly instead of at once.
+the estimate then turns into a bounded manoeuvre instead of a flip. And the position the loop sees
+(``EstimateFollower``) moves with the estimated velocity plus the estimate's jumps at no more than
+max_jump_rate_mps, so a burst of bad range updates reaches the setpoint error slowly instead of at once.
 """
 
 from __future__ import annotations
@@ -39,11 +39,11 @@ class GeometricGains:
         max_climb_accel_mps2, max_descent_accel_mps2: limits of the commanded vertical acceleration [m/s²] (the
             descent one below free fall, so the thrust never drops to 0 on a bad estimate).
         max_jump_rate_mps: how fast the estimate's jumps (its position change beyond what its own velocity
-            explains: the range updates) may reach the position loop [m/s]; None (the default): at once.
-            Measured on ``builtin:figure8``, industrial, 5 BS, quantized, 30 s, seeds 0-7: 1 m/s turns the
-            default ESKF's one crash in 8 into none, but its RMS error grows (0.58 → 0.68 m; mmMAGIC 0.196 →
-            0.203 m), and the graph (4 → 5 crashes) and the EKF (3 → 3) do not gain, so it is off by default.
-            ``truth`` is not affected (its position moves with its velocity).
+            explains: the range updates) may reach the position loop [m/s]; None: at once. 1 m/s by default:
+            on ``builtin:figure8``, industrial, 5 BS, quantized, 30 s, seeds 0-7, it cuts the crashes from 1 to 0
+            (ESKF), 8 to 5 (graph) and 7 to 6 (EKF), for an RMS tracking error 3.5 % higher on mmMAGIC (ESKF,
+            0.196 → 0.203 m) and 17 % higher on the industrial flights that survived either way. ``truth`` is not
+            affected (its position moves with its velocity).
     """
 
     kp: float = 4.0
@@ -53,7 +53,7 @@ class GeometricGains:
     max_tilt_deg: float = 35.0
     max_climb_accel_mps2: float = 5.0
     max_descent_accel_mps2: float = 5.0
-    max_jump_rate_mps: float | None = None
+    max_jump_rate_mps: float | None = 1.0
 
     def __post_init__(self) -> None:
         check_fields(self, _GAIN_LIMITS)
