@@ -118,8 +118,9 @@ class EskfConfig:
             (``NlosScreen``; the ``graph`` applies it against its IMU prediction, ``ekf`` does not). 5 by
             default: on the paper's (all line-of-sight) grid it refuses nothing, so every result there is
             unchanged (36 ESKF runs bit-identical), while in the ``factory`` hall (60 % NLOS links, excess 5-150 m)
-            the online ATE drops from 14.5 to 3.7 m on ``factory-aisle`` and 11.6 to 3.0 m on ``factory-loop``
-            (fusing only the LOS ranges, as an oracle, gives 3.5 / 3.3 m: the LOS geometry itself is weak there).
+            the online ATE (Gaussian update) drops from 14.5 to 3.7 m on ``factory-aisle`` and 11.6 to 3.0 m on
+            ``factory-loop`` (fusing only the LOS ranges, as an oracle, gives 3.5 / 3.3 m: the LOS geometry itself
+            is weak there).
             3 σ does better in the factory (4.0 / 2.1 m) but refuses 1-3 % of the LOS ranges on the paper's grid
             and loses up to 49 % there (V1_03 3GPP 5 BS).
         joseph: use the Joseph form P ← (I − KH)P(I − KH)ᵀ + KRKᵀ for the range update.

@@ -33,7 +33,7 @@ FLAG_CASES = [
     (["--option", "ep_passes=1000000000"], r"--option: eskf.ep_passes: expected an integer >= 0 and <= 1000"),
     (["--option", "accel_noise_density=1e200"], r"accel_noise_density: expected a finite number > 0 and <= 100"),
     (["--option", "gate_chi2=abc"], r"gate_chi2: expected a finite number > 0 .* got 'abc'"),
-    (["--option", "quantization_aware=maybe"], r"quantization_aware: expected true or false, got 'maybe'"),
+    (["--option", "quantization_aware=maybe"], r"quantization_aware: expected true or false \(or none\), got 'maybe'"),
     (["--option", "gate_chi=9"], r"unknown eskf option 'gate_chi'.*Did you mean 'gate_chi2'"),
     (["--estimator", "graph", "--option", "ep_passes=2.5"], r"graph.ep_passes: .* \(not a whole number\)"),
     (["--estimator", "multilat", "--option", "zupt=true"], r"multilat takes no options"),
