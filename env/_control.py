@@ -42,8 +42,9 @@ class GeometricGains:
             explains: the range updates) may reach the position loop [m/s]; None: at once. 1 m/s by default:
             on ``builtin:figure8``, industrial, 5 BS, quantized, 30 s, seeds 0-7, it cuts the crashes from 1 to 0
             (ESKF), 8 to 5 (graph) and 7 to 6 (EKF), for an RMS tracking error 3.5 % higher on mmMAGIC (ESKF,
-            0.196 → 0.203 m) and 17 % higher on the industrial flights that survived either way. ``truth`` is not
-            affected (its position moves with its velocity).
+            0.196 → 0.203 m), 17 % higher on the industrial flights that survived either way and 3-6 % higher
+            on the 10-seed hovers; single flights elsewhere can go either way (see the README's closed-loop
+            table). ``truth`` is not affected (its position moves with its velocity).
     """
 
     kp: float = 4.0
