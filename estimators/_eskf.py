@@ -56,6 +56,11 @@ CELL_MIN_RANGES = 4
 """``EskfConfig.quantization_aware=None``: an epoch fuses its quantized ranges by their cells when the epoch before
 it fused at least this many ranges (a 3-D position fix and one more), else as Gaussians."""
 
+CELL_QUIET_S = 10.0
+"""``quantization_aware=None`` also needs the NLOS test to have refused no range in the last this many seconds: the
+cell likelihood assumes every fused range's error lies in its cell, and where ranges are being refused, NLOS ranges
+that slip under the test are about."""
+
 TH, BG, V, BA, P = slice(0, 3), slice(3, 6), slice(6, 9), slice(9, 12), slice(12, 15)
 _NOMINAL = ((0, 4), (4, 7), (7, 10), (10, 13), (13, 16))  # q, b_g, v, b_a, p in ``Eskf._x``
 
@@ -137,8 +142,13 @@ class EskfConfig:
             rows with 4-5 BS (0.39-0.77×, smoothed at most 1.003×) but are mixed with 3 BS (online 0.27-1.16×,
             smoothed up to 3.8×) and lose on all rows with 2 BS: with fewer ranges than a position fix needs, the
             prior along the weak direction is wide, and each cell-edge crossing becomes a mm-level measurement
-            that the IMU model cannot carry. Counted on fused ranges, so NLOS refusals move an epoch back to the
-            Gaussian update. (The ``graph`` uses the cells only with True, see ``GraphConfig.imu``.)
+            that the IMU model cannot carry. And only after ``CELL_QUIET_S`` (10 s) without an NLOS refusal: in the
+            ``factory`` (5 seeds, 60 s) the cells alone were worse than Gaussians (factory-aisle 5.29 vs 3.94 m,
+            factory-loop 3.99 vs 3.26 m online), as NLOS ranges that slip under the test meet the cells' hard
+            edges; the quiet period gives the Gaussian numbers back there (refusing the cells only to the refused
+            links did not: 5.09 / 3.77 m), at the price of the lab file's gain (lissajous / circle online 0.29 /
+            0.23 m with the cells, 0.53 / 0.41 m without). The EKF and the ``graph`` use the cells only with True
+            (see ``GraphConfig.imu``).
         quantization_noise_floor_m: lower bound on that remaining noise (the receiver's thermal/multipath
             jitter inside the cell) [m].
         ep_passes: expectation-propagation passes of ``smoothed_trajectory()`` over the ranges that declare
@@ -313,6 +323,7 @@ class Eskf:
         self._cells = self.config.quantization_aware is True  # this epoch fuses quantized ranges by their cells
         self._epoch_fused = 0  # ranges fused in this epoch (the cell rule reads the previous epoch's count)
         self.n_cell_updates = 0  # ranges fused by their cell likelihood (``quantization_aware``)
+        self._refused_t = -math.inf  # when the NLOS test last refused a range
         self._block: list | None = None  # covariance block being accumulated: [R at its start, Σω̂Δt, ΣâΔt, ΣΔt]
         self._rest = rest_detector(config)
         self.n_zupt = 0  # zero-velocity updates applied
@@ -547,9 +558,10 @@ class Eskf:
             return None
         if self._nlos is not None and self._nlos.refuses(z.bs_id, r / math.sqrt(S)):
             self.n_rejected += 1
+            self._refused_t = z.t
             return None
         self.n_updates += 1
-        if self._cells and z.quantization_m > 0:
+        if self._cells and z.quantization_m > 0 and z.t - self._refused_t > CELL_QUIET_S:
             moments = cell_posterior(d, prior_var, z.range, z.quantization_m,
                                      cell_blur_m(z, self.config.quantization_noise_floor_m))
             if moments is not None:  # x | r Gaussian: the range's marginal becomes N(mean, var)

@@ -188,18 +188,58 @@ static void quat_mul_exp(double *q, const double *phi) {
 
 static double fmax0(double a, double b) { return a > b ? a : b; }
 
-/* P ← ΦPΦᵀ + diag(qc)Δt and (if given) Φ_acc ← ΦΦ_acc, for Φ of attitude R, ω̂ = w and â = a. */
+/* out[3 rows] += Phi[row0:row0+3, col0:col0+3] · X[col0:col0+3, :] (X: N×N; out: 3 rows of N). */
+static void add_block_rows(double *out, const double *Phi, int row0, int col0, const double *X) {
+    for (int i = 0; i < 3; i++) {
+        double *o = out + i * N;
+        for (int l = 0; l < 3; l++) {
+            const double m = Phi[(row0 + i) * N + col0 + l], *x = X + (col0 + l) * N;
+            for (int j = 0; j < N; j++) o[j] += m * x[j];
+        }
+    }
+}
+
+/* out = Φ·X for Φ of ``transition``, by its blocks: θ rows A·X_θ + B·X_g; g rows X_g; v rows C·X_θ + D·X_g + X_v
+ * + E·X_a; a rows X_a; p rows F·X_θ + Δt·X_v + G·X_a + X_p (its other blocks are 0, I or Δt·I). */
+static void phi_left(const double *Phi, const double *X, double *out) {
+    const double dt = Phi[12 * N + 6];
+    memset(out, 0, sizeof(double) * 3 * N);                  /* θ */
+    add_block_rows(out, Phi, 0, 0, X);
+    add_block_rows(out, Phi, 0, 3, X);
+    memcpy(out + 3 * N, X + 3 * N, sizeof(double) * 3 * N);  /* g */
+    memcpy(out + 6 * N, X + 6 * N, sizeof(double) * 3 * N);  /* v */
+    add_block_rows(out + 6 * N, Phi, 6, 0, X);
+    add_block_rows(out + 6 * N, Phi, 6, 3, X);
+    add_block_rows(out + 6 * N, Phi, 6, 9, X);
+    memcpy(out + 9 * N, X + 9 * N, sizeof(double) * 3 * N);  /* a */
+    for (int i = 12; i < N; i++) {                           /* p */
+        for (int j = 0; j < N; j++) out[i * N + j] = X[i * N + j] + dt * X[(i - 6) * N + j];
+    }
+    add_block_rows(out + 12 * N, Phi, 12, 0, X);
+    add_block_rows(out + 12 * N, Phi, 12, 9, X);
+}
+
+/* P ← ΦPΦᵀ + diag(qc)Δt and (if given) Φ_acc ← ΦΦ_acc, for Φ of attitude R, ω̂ = w and â = a: ΦPΦᵀ as Φ·(Φ·P)ᵀ
+ * (P symmetric), symmetrized. */
 static void propagate_covariance(double *P, double *phi_acc, const double *R, const double *w, const double *a,
                                  double dt, const double *qc) {
-    double Phi[N * N], M[N * N];
-    Sparse Phis;
+    double Phi[N * N], M[N * N], T[N * N];
     transition(R, w, a, dt, Phi);
-    sparsify(Phi, &Phis);
-    mul_sparse_dense(&Phis, P, M);
-    mul_dense_sparse_t_sym(M, &Phis, P);
-    for (int i = 0; i < N; i++) P[i * N + i] += qc[i] * dt;
+    phi_left(Phi, P, M);
+    for (int i = 0; i < N; i++) {
+        for (int j = 0; j < N; j++) T[i * N + j] = M[j * N + i];
+    }
+    phi_left(Phi, T, M);
+    for (int i = 0; i < N; i++) {
+        for (int j = i; j < N; j++) {
+            const double v = 0.5 * (M[i * N + j] + M[j * N + i]);
+            P[i * N + j] = v;
+            P[j * N + i] = v;
+        }
+        P[i * N + i] += qc[i] * dt;
+    }
     if (phi_acc != NULL) {
-        mul_sparse_dense(&Phis, phi_acc, M);
+        phi_left(Phi, phi_acc, M);
         memcpy(phi_acc, M, sizeof M);
     }
 }

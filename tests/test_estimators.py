@@ -20,6 +20,7 @@ from toa5g.estimators import (
     make_estimator,
     register_estimator,
 )
+from toa5g.estimators._eskf import CELL_QUIET_S
 from toa5g.radio import BsLayout, RangeMeasurement, RangeModel, UnknownNameError, simulate_ranges
 
 
@@ -569,6 +570,19 @@ def test_cells_are_used_by_default_only_after_an_epoch_that_fixed_the_position()
     assert counts["3 auto"][0] == counts["5 off"][0] == 0
     assert counts["3 on"][0] == counts["3 on"][1] == 3 * n_epochs
     assert EskfConfig().window_s == 2.0 and EskfConfig(smoother=False).window_s == 0.0
+    # an NLOS refusal (a range 20 m too long at 4 s) turns the cells off for the next 10 s
+    long_run, _, _ = _quantized_stream(20.0)
+    est = Eskf(initial, EskfConfig(**_DATASHEET))
+    bad = _with_outlier(long_run, 20.0, after_s=4.0)
+    t_bad = next(m.t for m in bad if isinstance(m, RangeMeasurement) and m.t > 4.0)
+    _run(est, bad)
+    assert 1 <= est.n_rejected <= 10 and t_bad <= est._refused_t < t_bad + 3.0  # the link is held out a while
+    t_epochs = np.unique([m.t for m in bad if isinstance(m, RangeMeasurement)])
+    before = np.sum(t_epochs < t_bad) - 1  # all but the first epoch; then none until 10 s after the last refusal
+    after = np.sum(t_epochs > est._refused_t + CELL_QUIET_S)
+    assert after > 0
+    expected = 5 * (before + after)  # a few ranges may fall back to the Gaussian (cell implausible under the prior)
+    assert expected - 10 <= est.n_cell_updates <= expected, (est.n_cell_updates, before, after)
 
 
 @pytest.mark.parametrize("name", ["ekf", "graph"])
