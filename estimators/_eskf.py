@@ -314,7 +314,7 @@ class Eskf:
         self._ticks_epoch: list[int] = []
         self._epoch_t, self._epoch_p = float("nan"), self._p.copy()  # linearization point of the epoch
         self._range_epoch: list[int] = []  # per fused range: its smoother epoch
-        self._range_rows: list[tuple] = []  # per fused range: (p_WA, range, cell, blur) (smoother records)
+        self._range_rows: list[tuple] = []  # per fused range: (p_WA, range, cell, blur, by its cell) (smoother)
         self._epoch_d: list[np.ndarray] = []  # per final smoother epoch: its update x⁺ ⊖ x⁻ (EP)
         self._site_lam: list[float] = []  # per fused range: its EP site (precision, precision·range), ...
         self._site_nu: list[float] = []  # ... first the one its own filter update implied
