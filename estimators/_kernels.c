@@ -304,6 +304,46 @@ static PyObject *eskf_propagate_covariance(PyObject *self, PyObject *args) {
     Py_RETURN_NONE;
 }
 
+/* The covariance update of one scalar range with H = [0 … uᵀ], gain K and P Hᵀ = PH, in place: mode 0 the Joseph
+ * form (I − KH)P(I − KH)ᵀ + var·KKᵀ, mode 1 (I − KH)P, mode 2 P − var·K PHᵀ (var: the shrink factor); then
+ * P ← ½(P + Pᵀ). */
+static void range_covariance(double *P, const double *K, const double *PH, const double *u, double var, int mode) {
+    double A[N * N];
+    if (mode == 2) {
+        for (int i = 0; i < N; i++) {
+            for (int j = 0; j < N; j++) A[i * N + j] = P[i * N + j] - var * K[i] * PH[j];
+        }
+    } else {
+        for (int i = 0; i < N; i++) {
+            for (int j = 0; j < N; j++) A[i * N + j] = P[i * N + j] - K[i] * PH[j]; /* (I − KH)P */
+        }
+        if (mode == 0) {
+            double AH[N];
+            for (int i = 0; i < N; i++) {
+                const double *row = A + i * N + 12;
+                AH[i] = row[0] * u[0] + row[1] * u[1] + row[2] * u[2]; /* (I − KH)P Hᵀ */
+            }
+            for (int i = 0; i < N; i++) {
+                for (int j = 0; j < N; j++) A[i * N + j] = A[i * N + j] - AH[i] * K[j] + var * K[i] * K[j];
+            }
+        }
+    }
+    for (int i = 0; i < N; i++) {
+        for (int j = i; j < N; j++) {
+            double s = 0.5 * (A[i * N + j] + A[j * N + i]);
+            P[i * N + j] = s;
+            P[j * N + i] = s;
+        }
+    }
+}
+
+/* x ⊕ dx in place for x (16,) [q, b_g, v, b_a, p] and dx (15,) [δθ, δb_g, δv, δb_a, δp]; R ← R(q). */
+static void inject(double *x, double *R, const double *dx) {
+    quat_mul_exp(x, dx);
+    rotation(x, R);
+    for (int i = 3; i < N; i++) x[i + 1] += dx[i];
+}
+
 PyDoc_STRVAR(eskf_range_update_doc,
 "eskf_range_update(P, K, u, var, joseph) -> None\n--\n\n"
 "The covariance update of one scalar range with H = [0 … uᵀ] (u: (3,)) and gain K (15,), in place:\n"
@@ -317,34 +357,14 @@ static PyObject *eskf_range_update(PyObject *self, PyObject *args) {
     if (!PyArg_ParseTuple(args, "OOOdp", &o[0], &o[1], &o[2], &var, &joseph)) return NULL;
     Py_buffer views[3];
     if (acquire(o, spec, 3, views) < 0) return NULL;
-    Py_buffer bP = views[0], bK = views[1], bu = views[2];
-    double *P = bP.buf;
-    const double *K = bK.buf, *u = bu.buf;
-    double PH[N], A[N * N];
+    double *P = views[0].buf;
+    const double *K = views[1].buf, *u = views[2].buf;
+    double PH[N];
     for (int i = 0; i < N; i++) {
         const double *row = P + i * N + 12;
         PH[i] = row[0] * u[0] + row[1] * u[1] + row[2] * u[2];
     }
-    for (int i = 0; i < N; i++) {
-        for (int j = 0; j < N; j++) A[i * N + j] = P[i * N + j] - K[i] * PH[j]; /* (I − KH)P */
-    }
-    if (joseph) {
-        double AH[N];
-        for (int i = 0; i < N; i++) {
-            const double *row = A + i * N + 12;
-            AH[i] = row[0] * u[0] + row[1] * u[1] + row[2] * u[2]; /* (I − KH)P Hᵀ */
-        }
-        for (int i = 0; i < N; i++) {
-            for (int j = 0; j < N; j++) A[i * N + j] = A[i * N + j] - AH[i] * K[j] + var * K[i] * K[j];
-        }
-    }
-    for (int i = 0; i < N; i++) {
-        for (int j = i; j < N; j++) {
-            double s = 0.5 * (A[i * N + j] + A[j * N + i]);
-            P[i * N + j] = s;
-            P[j * N + i] = s;
-        }
-    }
+    range_covariance(P, K, PH, u, var, joseph ? 0 : 1);
     release(views, 3);
     Py_RETURN_NONE;
 }
@@ -403,38 +423,11 @@ static PyObject *eskf_range_fuse(PyObject *self, PyObject *args) {
     if (acquire(o, spec, 4, v) < 0) return NULL;
     double *x = v[0].buf, *P = v[2].buf;
     const double *geo = v[3].buf, *u = geo + 2, *PH = geo + 5;
-    double K[N], A[N * N], dx[N];
+    double K[N], dx[N];
     for (int i = 0; i < N; i++) K[i] = PH[i] / divisor;
-    if (mode == 2) {
-        for (int i = 0; i < N; i++) {
-            for (int j = 0; j < N; j++) A[i * N + j] = P[i * N + j] - var * K[i] * PH[j];
-        }
-    } else {
-        for (int i = 0; i < N; i++) {
-            for (int j = 0; j < N; j++) A[i * N + j] = P[i * N + j] - K[i] * PH[j]; /* (I − KH)P */
-        }
-        if (mode == 0) {
-            double AH[N];
-            for (int i = 0; i < N; i++) {
-                const double *row = A + i * N + 12;
-                AH[i] = row[0] * u[0] + row[1] * u[1] + row[2] * u[2]; /* (I − KH)P Hᵀ */
-            }
-            for (int i = 0; i < N; i++) {
-                for (int j = 0; j < N; j++) A[i * N + j] = A[i * N + j] - AH[i] * K[j] + var * K[i] * K[j];
-            }
-        }
-    }
-    for (int i = 0; i < N; i++) {
-        for (int j = i; j < N; j++) {
-            double s = 0.5 * (A[i * N + j] + A[j * N + i]);
-            P[i * N + j] = s;
-            P[j * N + i] = s;
-        }
-    }
+    range_covariance(P, K, PH, u, var, mode);
     for (int i = 0; i < N; i++) dx[i] = K[i] * innovation;
-    quat_mul_exp(x, dx);
-    rotation(x, v[1].buf);
-    for (int i = 3; i < N; i++) x[i + 1] += dx[i];
+    inject(x, v[1].buf, dx);
     release(v, 4);
     Py_RETURN_NONE;
 }
@@ -450,11 +443,7 @@ static PyObject *eskf_inject(PyObject *self, PyObject *args) {
     if (!PyArg_ParseTuple(args, "OOO", &o[0], &o[1], &o[2])) return NULL;
     Py_buffer views[3];
     if (acquire(o, spec, 3, views) < 0) return NULL;
-    double *x = views[0].buf;
-    const double *dx = views[2].buf;
-    quat_mul_exp(x, dx);
-    rotation(x, views[1].buf);
-    for (int i = 3; i < N; i++) x[i + 1] += dx[i];
+    inject(views[0].buf, views[1].buf, views[2].buf);
     release(views, 3);
     Py_RETURN_NONE;
 }

@@ -110,6 +110,13 @@ def rotation_angle(q: QuatWxyz) -> np.ndarray:
     return np.linalg.norm(quat_log(q), axis=-1)
 
 
+def _hamilton(aw: float, ax: float, ay: float, az: float,
+              bw: float, bx: float, by: float, bz: float) -> tuple[float, float, float, float]:
+    """The Hamilton product a ⊗ b of two quaternions given as scalars (wxyz)."""
+    return (aw * bw - ax * bx - ay * by - az * bz, aw * bx + ax * bw + ay * bz - az * by,
+            aw * by - ax * bz + ay * bw + az * bx, aw * bz + ax * by - ay * bx + az * bw)
+
+
 def quat_mul_exp_single(q: QuatWxyz, phi: Vec3) -> QuatWxyz:
     """normalize(q ⊗ Exp(phi)) for ONE quaternion, in scalar float math.
 
@@ -119,12 +126,8 @@ def quat_mul_exp_single(q: QuatWxyz, phi: Vec3) -> QuatWxyz:
     x, y, z = float(phi[0]), float(phi[1]), float(phi[2])
     angle = math.sqrt(x * x + y * y + z * z)
     k = 0.5 - angle * angle / 48.0 if angle < 1e-8 else math.sin(0.5 * angle) / angle
-    bw, bx, by, bz = math.cos(0.5 * angle), k * x, k * y, k * z
-    aw, ax, ay, az = float(q[0]), float(q[1]), float(q[2]), float(q[3])
-    w = aw * bw - ax * bx - ay * by - az * bz
-    i = aw * bx + ax * bw + ay * bz - az * by
-    j = aw * by - ax * bz + ay * bw + az * bx
-    kk = aw * bz + ax * by - ay * bx + az * bw
+    w, i, j, kk = _hamilton(float(q[0]), float(q[1]), float(q[2]), float(q[3]),
+                            math.cos(0.5 * angle), k * x, k * y, k * z)
     n = math.sqrt(w * w + i * i + j * j + kk * kk)
     return np.array([w / n, i / n, j / n, kk / n])
 
@@ -132,12 +135,8 @@ def quat_mul_exp_single(q: QuatWxyz, phi: Vec3) -> QuatWxyz:
 def quat_log_between_single(q_from: QuatWxyz, q_to: QuatWxyz) -> np.ndarray:
     """Log(q_from⁻¹ ⊗ q_to) for ONE pair of unit quaternions, in scalar float math (as ``quat_log`` of
     ``quat_mul(quat_conj(q_from), q_to)``)."""
-    aw, ax, ay, az = float(q_from[0]), -float(q_from[1]), -float(q_from[2]), -float(q_from[3])
-    bw, bx, by, bz = float(q_to[0]), float(q_to[1]), float(q_to[2]), float(q_to[3])
-    w = aw * bw - ax * bx - ay * by - az * bz
-    x = aw * bx + ax * bw + ay * bz - az * by
-    y = aw * by - ax * bz + ay * bw + az * bx
-    z = aw * bz + ax * by - ay * bx + az * bw
+    w, x, y, z = _hamilton(float(q_from[0]), -float(q_from[1]), -float(q_from[2]), -float(q_from[3]),
+                           float(q_to[0]), float(q_to[1]), float(q_to[2]), float(q_to[3]))
     n = math.sqrt(w * w + x * x + y * y + z * z)
     n = -n if w < 0.0 else n  # the canonical sign (w ≥ 0), as quat_normalize
     w, x, y, z = min(max(w / n, -1.0), 1.0), x / n, y / n, z / n
