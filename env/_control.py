@@ -15,7 +15,9 @@ max_jump_rate_mps, so a burst of bad range updates reaches the setpoint error sl
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass
+from types import MappingProxyType
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -57,7 +59,7 @@ class GeometricGains:
     max_jump_rate_mps: float | None = 1.0
 
     def __post_init__(self) -> None:
-        check_fields(self, _GAIN_LIMITS)
+        check_fields(self, GAIN_OPTIONS)
 
     def command(self, a: np.ndarray) -> np.ndarray:
         """The commanded acceleration ``a`` (3,) [m/s²] within the limits: vertical first, then the tilt."""
@@ -70,11 +72,12 @@ class GeometricGains:
         return out
 
 
-_GAIN_LIMITS = {**{name: positive() for name in ("kp", "kv", "kr", "kw")},
-                "max_tilt_deg": Spec(float, 0.0, 90.0, low_open=True, high_open=True, unit="deg"),
-                "max_climb_accel_mps2": positive("m/s²"),
-                "max_descent_accel_mps2": Spec(float, 0.0, -G_W[2], low_open=True, high_open=True, unit="m/s²"),
-                "max_jump_rate_mps": positive("m/s", 1e3, optional=True)}
+GAIN_OPTIONS: Mapping[str, Spec] = MappingProxyType({
+    **{name: positive() for name in ("kp", "kv", "kr", "kw")},
+    "max_tilt_deg": Spec(float, 0.0, 90.0, low_open=True, high_open=True, unit="deg"),
+    "max_climb_accel_mps2": positive("m/s²"),
+    "max_descent_accel_mps2": Spec(float, 0.0, -G_W[2], low_open=True, high_open=True, unit="m/s²"),
+    "max_jump_rate_mps": positive("m/s", 1e3, optional=True)})
 """``GeometricGains``' ranges (the descent limit below free fall, so the thrust never drops to 0)."""
 
 

@@ -27,14 +27,14 @@ def estimator_options_from(items: Sequence[str], estimator: str) -> dict[str, ob
 def gains_from(items: Sequence[str]):
     """``--gain KEY=VALUE`` strings as a ``GeometricGains`` (None when there are none); errors start with ``--gain``."""
     from toa5g.env import GeometricGains
-    from toa5g.env._control import _GAIN_LIMITS
+    from toa5g.env._control import GAIN_OPTIONS
     from toa5g.radio import check_options
 
     if not items:
         return None
     values = parse_options(items, "--gain")
     try:
-        return GeometricGains(**check_options("GeometricGains", values, _GAIN_LIMITS))
+        return GeometricGains(**check_options("GeometricGains", values, GAIN_OPTIONS))
     except ValueError as exc:
         raise type(exc)(f"--gain: {exc}") from None
 
