@@ -27,6 +27,8 @@ from ._imu import (
     allan_deviation,
     fit_allan_noise,
     hf_std,
+    noise_at_rest,
+    sensor_options,
 )
 from ._physics import QuadrotorPhysics
 from ._place import PlacementResult, PlacementStep, deployment_bound, format_placement, place_base_stations
@@ -116,6 +118,7 @@ __all__ = [
     "load_tum",
     "los_range_sigma_m",
     "nlos_range_sigma_m",
+    "noise_at_rest",
     "place_base_stations",
     "placement_flight",
     "range_error_stats",
@@ -123,6 +126,7 @@ __all__ = [
     "run_replay",
     "save_tum",
     "scene_model",
+    "sensor_options",
     "simulate_replay_ranges",
     "stored_channels_for",
     "synthesize_imu",

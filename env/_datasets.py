@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import gzip
 import zlib
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -253,4 +253,6 @@ def load_euroc(folder: str | Path, ground_truth: str | Path | None = None) -> Eu
         imu = raw.select(keep)
     yaml_path = mav0 / "imu0" / "sensor.yaml"
     profile = load_sensor_yaml(yaml_path) if yaml_path.is_file() else ADIS16448
+    if imu is not None:
+        imu = replace(imu, profile=profile)
     return EurocSequence(name, gt, imu, profile)

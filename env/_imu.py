@@ -8,7 +8,7 @@ configured value; defaults are the mean of that statistic over V1_01, V1_03 and 
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 from scipy.ndimage import uniform_filter1d
@@ -19,11 +19,19 @@ from toa5g.estimators import ImuSample
 
 @dataclass(frozen=True)
 class ImuData:
-    """An IMU stream as arrays: t (N,) [s], w_WB_B (N, 3) [rad/s], aproper_WB_B (N, 3) [m/s²]."""
+    """An IMU stream as arrays: t (N,) [s], w_WB_B (N, 3) [rad/s], aproper_WB_B (N, 3) [m/s²].
+
+    What the stream declares about its sensor, for the estimators' defaults (``sensor_options``): ``profile``, its
+    noise densities (a dataset's sensor.yaml, or the simulated IMU's profile; None: unknown), and
+    ``vibration_free``, True only for a simulated IMU without rotor vibration (quiet in smooth flight, so no rest
+    test can work on it).
+    """
 
     t: np.ndarray
     w_WB_B: np.ndarray
     aproper_WB_B: np.ndarray
+    profile: ImuProfile | None = None
+    vibration_free: bool = False
 
     def __post_init__(self) -> None:
         n = len(self.t)
@@ -35,7 +43,7 @@ class ImuData:
         return len(self.t)
 
     def select(self, mask: np.ndarray) -> ImuData:
-        return ImuData(self.t[mask], self.w_WB_B[mask], self.aproper_WB_B[mask])
+        return ImuData(self.t[mask], self.w_WB_B[mask], self.aproper_WB_B[mask], self.profile, self.vibration_free)
 
     def samples(self) -> list[ImuSample]:
         return [ImuSample(float(t), w, a) for t, w, a in zip(self.t, self.w_WB_B, self.aproper_WB_B, strict=True)]
@@ -146,6 +154,11 @@ class ImuNoiseModel:
     gyro_bias0_sigma: float = 0.03
     accel_bias0_sigma: float = 0.1
 
+    def declared(self) -> ImuData:
+        """An empty stream with what this model's streams declare (profile, vibration-free or not)."""
+        empty = np.zeros((0, 3))
+        return ImuData(np.zeros(0), empty, empty, self.profile, self.vibration is None)
+
     def apply(self, ideal: ImuData, rng: np.random.Generator) -> tuple[ImuData, np.ndarray]:
         """Noisy copy of ``ideal`` and the true biases (N, 6) [gyro, accel] at each sample."""
         n = len(ideal)
@@ -164,7 +177,7 @@ class ImuNoiseModel:
         if self.vibration is not None:
             vg, va = self.vibration.sample(n, rate, rng)
             w, a = w + vg, a + va
-        return ImuData(ideal.t.copy(), w, a), bias
+        return ImuData(ideal.t.copy(), w, a, p, self.vibration is None), bias
 
 
 def allan_deviation(x: np.ndarray, rate_hz: float, taus: np.ndarray) -> np.ndarray:
@@ -208,3 +221,62 @@ def fit_allan_noise(taus: np.ndarray, adev: np.ndarray, n_samples: int, rate_hz:
         model = np.maximum(A @ coef, 1e-300)
     n_density, k_walk = np.sqrt(np.maximum(coef, 0.0))
     return float(n_density), float(k_walk)
+
+
+REST_QUIET_FACTOR = 2.0
+"""A window counts as rest for ``noise_at_rest`` when both spreads are within this factor of the prior's white floor."""
+
+
+def noise_at_rest(imu: ImuData, prior: ImuProfile, window_s: float = 0.5) -> ImuProfile | None:
+    """The prior with its white-noise densities measured on the stream's rest windows, or None when it shows none.
+
+    The stream is cut into ``window_s`` windows; those whose accelerometer and gyro spreads (norm of the per-axis
+    standard deviations) are both within ``REST_QUIET_FACTOR`` of what the prior's densities give at the stream's
+    rate are rest with the rotors off (idling rotors vibrate several times above the floor, see ``RestDetector``).
+    Their pooled per-axis variance gives the densities (σ_d = N·√rate); the random walks stay the prior's (seconds
+    of rest cannot measure them). EuRoC V1_03 (2.5 s on the pad at its start): 1.90e-3 m/s²/√Hz and 1.44e-4
+    rad/s/√Hz measured, against the sensor.yaml's 2.0e-3 and 1.70e-4; V1_01 and V2_02 idle their rotors on the pad
+    and show no such window. These are the sensor's floor, which the rest test is calibrated on; they are not the
+    filters' process noise, which must also cover the rotor vibration of flight (about 1 m/s², see
+    ``EskfConfig``): even 0.03 m/s²/√Hz, 15× the floor, loses the 2-BS rows of V1_01.
+    """
+    if len(imu) < 3:
+        return None
+    rate = (len(imu) - 1) / float(imu.t[-1] - imu.t[0])
+    n = max(3, round(window_s * rate))
+    k = len(imu) // n
+    if k == 0:
+        return None
+    cut = slice(0, k * n)
+    var_w = imu.w_WB_B[cut].reshape(k, n, 3).var(axis=1)
+    var_a = imu.aproper_WB_B[cut].reshape(k, n, 3).var(axis=1)
+    floor = REST_QUIET_FACTOR ** 2 * 3.0 * rate
+    rest = ((var_a.sum(axis=1) < floor * prior.accelerometer_noise_density ** 2)
+            & (var_w.sum(axis=1) < floor * prior.gyroscope_noise_density ** 2))
+    if not rest.any():
+        return None
+    return replace(prior, gyroscope_noise_density=float(np.sqrt(var_w[rest].mean() / rate)),
+                   accelerometer_noise_density=float(np.sqrt(var_a[rest].mean() / rate)),
+                   name=f"{prior.name}, white noise measured at rest ({rest.sum() * n / rate:.1f} s)")
+
+
+def sensor_options(estimator: str, options: dict | None, imu: ImuData, profile: ImuProfile | None = None) -> dict:
+    """``options`` for the registered ``estimator`` plus what the IMU stream declares, where it takes them and the
+    caller did not set them: ``zupt=False`` for a vibration-free simulated IMU, and the sensor's white-noise
+    densities (``profile``, else the stream's own) as the rest test's floor. A whole ``config``/``imu`` object is
+    left alone."""
+    from toa5g.estimators import estimator_options
+
+    out = dict(options or {})
+    specs = estimator_options(estimator)
+    if specs is None or "config" in out or "imu" in out:
+        return out
+    if imu.vibration_free and "zupt" in specs:
+        out.setdefault("zupt", False)
+    profile = profile or imu.profile
+    if profile is not None:
+        for key, value in (("sensor_accel_noise_density", profile.accelerometer_noise_density),
+                           ("sensor_gyro_noise_density", profile.gyroscope_noise_density)):
+            if key in specs and value > 0:
+                out.setdefault(key, value)
+    return out

@@ -44,7 +44,7 @@ from ._messages import GroundTruth, ImuSample, InitialState, Message, StateEstim
 from ._quantized import MIN_CELL_MASS, QuantizedSites, cell_blur_m, cell_posterior, implied_site, range_marginals
 from ._registry import check_time, checked_imu, usable_range
 from ._so3 import quat_log_between_single, quat_mul_exp_single, quat_to_rot_single, skew
-from ._stationary import RestDetector
+from ._stationary import SENSOR_NOISE_DENSITIES, RestDetector
 
 G_W = np.array([0.0, 0.0, -9.81])
 """Gravity in W [m/s²]."""
@@ -104,7 +104,7 @@ class EskfConfig:
     accelerometer residual below 10 Hz is 0.002-0.045 m/s²/√Hz on V1_03/V2_02, and
     ``accel_noise_density=0.03`` smooths 19 of the 24 real-IMU rows of the paper's grid (graph, quantized,
     seed 0) better, but loses V1_01 with 2-3 BS badly (2 BS: 4.4 vs 1.4 m), so it is not the default.
-    Together with ``zupt=True`` it gives the best 5-BS results on real EuRoC data (see the README).
+    With the default zero-velocity updates it gives the best 5-BS results on real EuRoC data (see the README).
 
     Args:
         gyro_noise_density: [rad/s/√Hz]. gyro_random_walk: [rad/s²/√Hz].
@@ -171,16 +171,24 @@ class EskfConfig:
             ``smoother=True`` (it solves on the smoother's records).
         ep_window_passes: EP passes per window (0: only re-solve the filter's updates), an int >= 0.
         zupt: zero-velocity updates on the pad: at a range epoch where the IMU has been quiet for
-            ``zupt_window_s`` (accelerometer spread below ``zupt_accel_std_mps2`` and gyro spread below
-            ``zupt_gyro_std_radps``, see ``RestDetector``: rotors idle or off) and the estimated speed is below
+            ``zupt_window_s`` (see ``RestDetector``: its spreads below ``zupt_accel_std_mps2`` and
+            ``zupt_gyro_std_radps``, by default 12× the white-noise spread of ``sensor_accel_noise_density`` and
+            ``sensor_gyro_noise_density`` at the stream's rate: rotors idle or off) and the estimated speed is below
             ``zupt_max_speed_mps``, the velocity is updated with 0 ± ``zupt_sigma_mps`` per axis before the ranges
             (the ESKF also skips it when its velocity is more than 3.4σ from 0: a χ² test at 99 %). Used by
             ``eskf`` and by ``graph`` with its ``epochs`` policy (a velocity prior on the node, speed test only);
-            not by the paper's formulations. Off by default because a vibration-free synthetic IMU looks quiet
-            in smooth flight too (the datasheet-noise Lissajous flights of the tests get false updates at their
-            slow turning points); on real EuRoC data it helps (5 seeds, mmMAGIC 5 BS, smoothed ATE: V1_01
-            0.092 → 0.090, V1_03 0.087 → 0.077, V2_02 0.072 → 0.067 m), as in VIO tools that enable
-            zero-velocity updates for EuRoC.
+            not by the paper's formulations. None (the default) is on: the rest test arms itself only on an IMU
+            that shows rotor vibration (``RestDetector``), so a vibration-free synthetic IMU, which looks as quiet
+            in smooth flight as on the pad, gets no update (forced on, the datasheet-noise Lissajous flight of the
+            tests ends 5.9 m off), nor does the vibrating simulated IMU of the replay and the envs (never quiet);
+            the replay and the envs also pass False for a vibration-free simulated IMU. On real EuRoC data it fires
+            on the pad (5 seeds, mmMAGIC 5 BS, ESKF smoothed ATE: V1_01 0.090 → 0.083, V1_03 0.083 → 0.074,
+            V2_02 0.070 → 0.065 m; online 0.201 → 0.195, 0.183 → 0.172, 0.164 → 0.154 m), as in VIO tools that
+            enable zero-velocity updates for EuRoC.
+        sensor_accel_noise_density, sensor_gyro_noise_density: the IMU's own white-noise densities [m/s²/√Hz,
+            rad/s/√Hz] (datasheet or sensor.yaml; the replay passes the ones measured at rest when it finds rest),
+            only for the rest test's floor; the filter's process noise is ``accel_noise_density`` /
+            ``gyro_noise_density``. Defaults: the EuRoC ADIS16448's.
         cov_block_s: propagate the covariance in blocks of this length [s] (one Φ per block, from the block's
             first attitude and its mean ω̂ and â; flushed before every range update) instead of at every IMU
             sample (0). The nominal state is still integrated per sample. ``estimate().cov`` is then the
@@ -210,10 +218,12 @@ class EskfConfig:
     ep_window_s: float | None = None
     ep_window_passes: int = 2
     cov_block_s: float = 0.0
-    zupt: bool = False
+    zupt: bool | None = None
     zupt_window_s: float = 0.5
-    zupt_accel_std_mps2: float = 0.6
-    zupt_gyro_std_radps: float = 0.04
+    zupt_accel_std_mps2: float | None = None
+    zupt_gyro_std_radps: float | None = None
+    sensor_accel_noise_density: float = SENSOR_NOISE_DENSITIES[0]
+    sensor_gyro_noise_density: float = SENSOR_NOISE_DENSITIES[1]
     zupt_sigma_mps: float = 0.01
     zupt_max_speed_mps: float = 0.3
 
@@ -237,15 +247,16 @@ ESKF_OPTIONS: Mapping[str, Spec] = MappingProxyType({
     "sigma_p0_m": positive("m", 1e4), "sigma_v0_mps": positive("m/s", 100.0), "sigma_theta0_rad": positive("rad", 10.0),
     "sigma_bg0_radps": positive("rad/s", 10.0), "sigma_ba0_mps2": positive("m/s²", 100.0),
     "gate_chi2": positive(high=1e6, optional=True), "nlos_gate_sigma": positive(high=1e3, optional=True),
-    **{name: Spec(bool) for name in ("joseph", "relinearize", "smoother", "zupt")},
-    "quantization_aware": Spec(bool, optional=True),
+    **{name: Spec(bool) for name in ("joseph", "relinearize", "smoother")},
+    **{name: Spec(bool, optional=True) for name in ("quantization_aware", "zupt")},
     "quantization_noise_floor_m": positive("m", 10.0),
     "ep_passes": nonnegative(high=1000, kind=int), "ep_damping": Spec(float, 0.0, 1.0, low_open=True),
     "ep_window_s": Spec(float, 0.0, 60.0, unit="s", optional=True), "ep_window_passes": nonnegative(high=100, kind=int),
     "cov_block_s": nonnegative("s", 10.0),
-    "zupt_window_s": positive("s", 60.0), "zupt_accel_std_mps2": positive("m/s²", 100.0),
-    "zupt_gyro_std_radps": positive("rad/s", 10.0), "zupt_sigma_mps": positive("m/s", 10.0),
+    "zupt_window_s": positive("s", 60.0), "zupt_accel_std_mps2": positive("m/s²", 100.0, optional=True),
+    "zupt_gyro_std_radps": positive("rad/s", 10.0, optional=True), "zupt_sigma_mps": positive("m/s", 10.0),
     "zupt_max_speed_mps": positive("m/s", 100.0),
+    "sensor_accel_noise_density": positive("m/s²/√Hz", 10.0), "sensor_gyro_noise_density": positive("rad/s/√Hz", 1.0),
 })
 """Every ``EskfConfig`` field's type and range: bounds far outside any IMU, and caps on the work (passes, windows)."""
 
@@ -661,16 +672,18 @@ def ep_smooth_reference(records: tuple, lam: np.ndarray, nu: np.ndarray, zupt_va
 
 
 def rest_detector(config: EskfConfig) -> RestDetector | None:
-    """The quiet-IMU detector of ``config`` (None when ``zupt`` is off)."""
-    if not config.zupt:
+    """The quiet-IMU detector of ``config`` (None when ``zupt`` is False)."""
+    if config.zupt is False:
         return None
-    return RestDetector(config.zupt_window_s, config.zupt_accel_std_mps2, config.zupt_gyro_std_radps)
+    return RestDetector(config.zupt_window_s, config.zupt_accel_std_mps2, config.zupt_gyro_std_radps,
+                        accel_noise_density=config.sensor_accel_noise_density,
+                        gyro_noise_density=config.sensor_gyro_noise_density)
 
 
 def zupt_applies(detector: RestDetector | None, v_W: np.ndarray, config: EskfConfig) -> bool:
     """Whether a zero-velocity update is due now: a quiet IMU and an estimated speed below the limit."""
-    return (detector is not None and float(np.linalg.norm(v_W)) < config.zupt_max_speed_mps
-            and detector.at_rest())
+    return (detector is not None and detector.at_rest()  # first: the detector arms itself there
+            and float(np.linalg.norm(v_W)) < config.zupt_max_speed_mps)
 
 
 def _record(x: np.ndarray) -> np.ndarray:

@@ -16,6 +16,8 @@ from toa5g.env import (
     fit_allan_noise,
     hf_std,
     load_euroc,
+    noise_at_rest,
+    sensor_options,
 )
 
 
@@ -70,3 +72,44 @@ def test_synthetic_imu_matches_real_high_frequency_content(sequences, name):
     residual = seq.imu.aproper_WB_B - ideal.aproper_WB_B
     assert np.all(np.abs(np.median(residual, axis=0)) < 0.3)  # biases are ≈ 0.2 m/s² or less
     assert np.all(np.std(residual, axis=0) < 2.5)  # rotor vibration, about 1 m/s²
+
+
+def test_noise_at_rest_measures_the_white_floor_where_the_rotors_are_off(sequences):
+    """A synthetic pad phase (white noise 0.8× the prior, 3 s) then vibration: the densities come back within 5 %; on
+    EuRoC only V1_03 has its rotors off on the pad (V1_01 and V2_02 idle them) and measures near its sensor.yaml."""
+    rng = np.random.default_rng(1)
+    n_rest, n = 600, 2000
+    truth = 0.8 * np.array([ADIS16448.gyroscope_noise_density, ADIS16448.accelerometer_noise_density])
+    w = rng.normal(0, truth[0] * np.sqrt(200), (n, 3))
+    a = np.array([0, 0, 9.81]) + rng.normal(0, truth[1] * np.sqrt(200), (n, 3))
+    w[n_rest:] += rng.normal(0, 0.05, (n - n_rest, 3))
+    a[n_rest:] += rng.normal(0, 1.0, (n - n_rest, 3))
+    found = noise_at_rest(ImuData(np.arange(n) / 200.0, w, a, ADIS16448), ADIS16448)
+    assert found.gyroscope_noise_density == pytest.approx(truth[0], rel=0.05)
+    assert found.accelerometer_noise_density == pytest.approx(truth[1], rel=0.05)
+    assert found.accelerometer_random_walk == ADIS16448.accelerometer_random_walk  # not measurable in seconds
+    assert noise_at_rest(ImuData(np.arange(n - n_rest) / 200.0, w[n_rest:], a[n_rest:]), ADIS16448) is None
+    for name, (folder, gt) in sequences.items():
+        seq = load_euroc(folder, gt)
+        assert seq.imu.profile == seq.imu_profile  # the stream carries its sensor.yaml
+        found = noise_at_rest(seq.imu, seq.imu_profile)
+        if name == "V1_03_difficult":
+            assert 0.8 < found.accelerometer_noise_density / seq.imu_profile.accelerometer_noise_density < 1.0
+            assert 0.75 < found.gyroscope_noise_density / seq.imu_profile.gyroscope_noise_density < 1.0
+        else:
+            assert found is None, name
+
+
+def test_sensor_options_follow_what_the_stream_declares():
+    quiet = ImuNoiseModel(vibration=None).declared()
+    vibrating = ImuNoiseModel().declared()
+    assert quiet.vibration_free and not vibrating.vibration_free and vibrating.profile is ADIS16448
+    floor = {"sensor_accel_noise_density": 2.0e-3, "sensor_gyro_noise_density": 1.6968e-4}
+    assert sensor_options("eskf", None, quiet) == {"zupt": False, **floor}
+    assert sensor_options("graph", {"zupt": True}, quiet) == {"zupt": True, **floor}  # the caller's word stands
+    assert sensor_options("eskf", {"sensor_accel_noise_density": 1e-3}, vibrating) == {
+        "sensor_accel_noise_density": 1e-3, "sensor_gyro_noise_density": 1.6968e-4}
+    assert sensor_options("truth", None, quiet) == {}  # takes no options
+    assert sensor_options("multilat", {}, quiet) == {}
+    config = object()
+    assert sensor_options("eskf", {"config": config}, quiet) == {"config": config}  # a whole config is left alone

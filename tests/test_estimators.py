@@ -798,20 +798,43 @@ def test_linear_smoothing_of_the_expectation_propagation_reproduces_the_rts_with
     assert rms[0] == pytest.approx(rms[1], rel=0.1), rms
 
 
-def test_rest_detector_needs_a_full_quiet_window():
+def test_rest_detector_arms_on_vibration_then_needs_a_full_quiet_window():
     from toa5g.estimators import RestDetector
 
     rng = np.random.default_rng(0)
-    det = RestDetector(0.5, 0.6, 0.04)
+    det = RestDetector(0.5)  # thresholds from the ADIS16448 floor: 12 × √3 · N · √rate
+    assert det.thresholds(200.0) == pytest.approx((12 * np.sqrt(600) * 2e-3, 12 * np.sqrt(600) * 1.7e-4))
     g = np.array([0.0, 0.0, 9.81])
-    for k in range(140):  # 0.7 s at 200 Hz on the pad: quiet once a full 0.5 s window is in
-        det.add(k * 0.005, rng.normal(0.08, 2e-3, 3), g + rng.normal(0, 0.05, 3))
-        assert det.at_rest() == (k * 0.005 >= 0.5)
-    for k in range(140, 160):  # 0.1 s of rotor vibration (1 m/s², 0.05 rad/s) is enough to leave rest
+    for k in range(140):  # 0.7 s of white noise at the floor (a vibration-free IMU): quiet, but never rest
+        det.add(k * 0.005, rng.normal(0.08, 2e-4, 3), g + rng.normal(0, 3e-3 * np.sqrt(200), 3))
+        assert not det.at_rest() and not det.armed
+    for k in range(140, 280):  # rotors idling on the pad (5× the floor): armed, and at rest
+        det.add(k * 0.005, rng.normal(0.08, 2e-3, 3), g + rng.normal(0, 0.15, 3))
+        assert det.at_rest() == det.armed
+    assert det.armed
+    for k in range(280, 300):  # 0.1 s of rotor vibration in flight (1 m/s², 0.05 rad/s) is enough to leave rest
         det.add(k * 0.005, rng.normal(0.08, 0.05, 3), g + rng.normal(0, 1.0, 3))
     assert not det.at_rest()
+    fresh = RestDetector(0.5)
+    for k in range(140):  # idle rotors from the start: quiet once a full 0.5 s window is in
+        fresh.add(k * 0.005, rng.normal(0.08, 2e-3, 3), g + rng.normal(0, 0.15, 3))
+        assert fresh.at_rest() == (k * 0.005 >= 0.5)
     with pytest.raises(ValueError, match="window_s"):
         RestDetector(0.0, 0.6, 0.04)
+
+
+def test_a_vibration_free_imu_gets_no_zero_velocity_updates_by_default():
+    """A datasheet-noise IMU without vibration is as quiet in smooth flight as on the pad: the default rest test never
+    arms on it (forced on with explicit thresholds it fires at the Lissajous' slow turning points)."""
+    msgs, initial, kin = _scenario_stream(30.0, noise_free_imu=False)
+    default = Eskf(initial, EskfConfig(**_DATASHEET))
+    p_default = _run(default, msgs)
+    assert default.n_zupt == 0 and not default._rest.armed
+    forced = Eskf(initial, EskfConfig(**_DATASHEET, zupt=True))
+    forced._rest.armed = True  # as if it had seen vibration
+    p_forced = _run(forced, msgs)
+    err = [np.sqrt(np.mean(np.sum((p - kin.p_WB) ** 2, axis=1))) for p in (p_default, p_forced)]
+    assert forced.n_zupt > 0 and err[1] > 2 * err[0], (forced.n_zupt, err)
 
 
 def test_rest_detector_flags_only_the_pad_phases_of_real_flights(sequences):
@@ -822,7 +845,8 @@ def test_rest_detector_flags_only_the_pad_phases_of_real_flights(sequences):
     for name, (folder, gt) in sequences.items():
         seq = load_euroc(folder, gt)
         imu, truth = seq.imu, seq.ground_truth
-        det = RestDetector(0.5, 0.6, 0.04)
+        det = RestDetector(0.5, accel_noise_density=seq.imu_profile.accelerometer_noise_density,
+                           gyro_noise_density=seq.imu_profile.gyroscope_noise_density)
         flags = []
         for t, w, a in zip(imu.t, imu.w_WB_B, imu.aproper_WB_B, strict=True):
             det.add(t, w, a)
@@ -840,12 +864,13 @@ def test_rest_detector_flags_only_the_pad_phases_of_real_flights(sequences):
 
 
 def _static_stream(seconds: float = 10.0):
-    """A vehicle sitting still on the pad: quiet datasheet-noise IMU, quantized mmMAGIC ranges of 5 BS."""
+    """A vehicle sitting still on the pad with its rotors idling (accelerometer noise 5× the ADIS16448 floor: the rest
+    test arms, and the IMU is quiet), quantized mmMAGIC ranges of 5 BS."""
     rng = np.random.default_rng(3)
     t = np.arange(0.0, seconds, 0.005)
     p = np.array([0.5, 1.0, 1.0])
     w = rng.normal(0, 2e-3, (len(t), 3))
-    a = np.array([0.0, 0.0, 9.81]) + rng.normal(0, 0.03, (len(t), 3))
+    a = np.array([0.0, 0.0, 9.81]) + rng.normal(0, 0.15, (len(t), 3))
     t_toa = np.arange(0.0, seconds, 0.2)
     ranges = simulate_ranges(t_toa, np.tile(p, (len(t_toa), 1)), BsLayout.paper(5), "mmmagic", RangeModel(), rng)
     msgs = sorted([(s, 0, ImuSample(s, wi, ai)) for s, wi, ai in zip(t, w, a, strict=True)]
@@ -859,7 +884,7 @@ def test_zero_velocity_updates_hold_a_vehicle_at_rest(name):
     msgs, initial, p_true = _static_stream()
     out = {}
     for zupt in (True, False):
-        est = make_estimator(name, initial, zupt=zupt, **_DATASHEET)
+        est = make_estimator(name, initial, zupt=zupt)
         for m in msgs:
             est.process(m)
         s = est.estimate()
