@@ -6,8 +6,10 @@ from ._candidates import CEILING_GRID, candidate_positions, ceiling_grid
 from ._closed_loop import HoverConfig, TrackConfig, fly_hover, fly_track, format_flights
 from ._control import GeometricController, GeometricGains
 from ._datasets import (
+    GROUND_TRUTH_PLACES,
     DatasetError,
     EurocSequence,
+    find_ground_truth,
     load_asl_ground_truth,
     load_asl_imu,
     load_euroc,
@@ -61,6 +63,7 @@ __all__ = [
     "ADIS16448",
     "BUILTIN_MOTIONS",
     "CEILING_GRID",
+    "GROUND_TRUTH_PLACES",
     "IMU_MODES",
     "RADIOS",
     "DatasetError",
@@ -100,6 +103,7 @@ __all__ = [
     "deployment_bound",
     "deployment_summary",
     "estimator_color",
+    "find_ground_truth",
     "fit_allan_noise",
     "fly_hover",
     "fly_track",

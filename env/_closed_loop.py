@@ -78,40 +78,55 @@ class TrackConfig(HoverConfig):
 
 
 def _env_kwargs(config: HoverConfig, dynamics: DynamicsConfig | None, gains: GeometricGains | None,
-                record_path: str | os.PathLike | None) -> dict:
+                record_path: str | os.PathLike | None, export_dir: str | os.PathLike | None = None) -> dict:
     return dict(estimator=config.estimator, deployment=config.deployment,
                 control_hz=config.control_hz, start_offset_m=config.start_offset_m, vibration=config.vibration,
-                dynamics=dynamics, gains=gains, record_path=record_path, estimator_options=config.estimator_options)
+                dynamics=dynamics, gains=gains, record_path=record_path, estimator_options=config.estimator_options,
+                export_dir=export_dir)
+
+
+_BAR = "{desc}: {n:.0f}/{total:.0f} s simulated |{bar}| {elapsed}<{remaining}"
 
 
 def fly_hover(config: HoverConfig = HoverConfig(), dynamics: DynamicsConfig | None = None,
-              gains: GeometricGains | None = None, record_path: str | os.PathLike | None = None) -> dict[str, Any]:
+              gains: GeometricGains | None = None, record_path: str | os.PathLike | None = None,
+              progress: bool = False, plot_path: str | os.PathLike | None = None,
+              export_dir: str | os.PathLike | None = None) -> dict[str, Any]:
     """Fly one hover episode with the geometric controller and score it (see the module docstring).
 
-    ``record_path``: also write the flight as a Rerun recording (``.rrd``).
+    ``record_path``: also write the flight as a Rerun recording (``.rrd``). ``progress``: a bar with ETA on stderr
+    (in a terminal). ``plot_path``: also draw the flight there (PNG: path, height, estimate and tracking errors with
+    the filter's 3σ band, range errors per BS). ``export_dir``: also export the flight's streams there (IMU, ranges,
+    truth, estimate: ``toa5g.env.export_run``), so another estimator can run on exactly them.
     """
     wall0 = time.perf_counter()
     env = ToA5GHoverEnv(episode_s=config.duration_s, target=config.target,
-                        **_env_kwargs(config, dynamics, gains, record_path))
-    return _fly(env, config, gains, wall0)
+                        **_env_kwargs(config, dynamics, gains, record_path, export_dir))
+    return _fly(env, config, gains, wall0, progress, plot_path)
 
 
 def fly_track(config: TrackConfig = TrackConfig(), dynamics: DynamicsConfig | None = None,
-              gains: GeometricGains | None = None, record_path: str | os.PathLike | None = None) -> dict[str, Any]:
+              gains: GeometricGains | None = None, record_path: str | os.PathLike | None = None,
+              progress: bool = False, plot_path: str | os.PathLike | None = None,
+              export_dir: str | os.PathLike | None = None) -> dict[str, Any]:
     """Fly one tracking episode with the geometric controller and score it (see the module docstring).
 
-    ``record_path``: also write the flight as a Rerun recording (``.rrd``).
+    ``record_path``, ``progress``, ``plot_path``, ``export_dir``: as for ``fly_hover``.
     """
     wall0 = time.perf_counter()
     env = ToA5GTrackEnv(reference=config.reference, ground_truth=config.ground_truth, episode_s=config.duration_s,
-                        **_env_kwargs(config, dynamics, gains, record_path))
-    return {"reference": config.reference, **_fly(env, config, gains, wall0)}
+                        **_env_kwargs(config, dynamics, gains, record_path, export_dir))
+    return {"reference": config.reference, **_fly(env, config, gains, wall0, progress, plot_path)}
 
 
-def _fly(env: ToA5GHoverEnv, config: HoverConfig, gains: GeometricGains | None, wall0: float) -> dict[str, Any]:
+def _fly(env: ToA5GHoverEnv, config: HoverConfig, gains: GeometricGains | None, wall0: float,
+         progress: bool = False, plot_path: str | os.PathLike | None = None) -> dict[str, Any]:
+    from toa5g import progress_bar
+
     _, info = env.reset(seed=config.seed)
+    bar = progress_bar(env.max_episode_steps / env.control_hz, "flight", "s", progress, bar_format=_BAR)
     hold = np.zeros(4, dtype=np.float32)
-    true_p, est_p, ref_p, reason = [], [], [], ""
+    true_p, est_p, ref_p, t_step, sigma, reason = [], [], [], [], [], ""
     ranges: list[RangeMeasurement] = []
     true_m: list[np.ndarray] = []
     while True:
@@ -119,14 +134,22 @@ def _fly(env: ToA5GHoverEnv, config: HoverConfig, gains: GeometricGains | None, 
         true_p.append(info["truth"]["p_WB"])
         est_p.append(info["estimate"]["p_WB"])
         ref_p.append(env.reference(info["t"])[0])
+        t_step.append(info["t"])
+        sigma.append(info["position_sigma_m"])
         ranges += env.unwrapped.last_ranges
         true_m += env.unwrapped.last_true_ranges_m
+        if len(true_p) % 100 == 0:
+            bar.update(100 / env.control_hz)
         if terminated or truncated:
             reason = info["reason"]
             break
+    bar.close()
     env.close()
     true_p, est_p = np.array(true_p), np.array(est_p)
     err = np.linalg.norm(true_p - np.array(ref_p), axis=1)
+    if plot_path is not None:
+        _plot_flight(plot_path, env, config, np.array(t_step), est_p, true_p, np.array(ref_p), np.array(sigma),
+                     ranges, np.array(true_m, float))
     settled = err[round(config.settle_s * config.control_hz):]
     finite = np.all(np.isfinite(est_p), axis=1)
     site = config.deployment
@@ -143,6 +166,17 @@ def _fly(env: ToA5GHoverEnv, config: HoverConfig, gains: GeometricGains | None, 
         **link_summary(ranges, np.array(true_m, float), len(site.bs)),
         "wall_s": time.perf_counter() - wall0,
     }
+
+
+def _plot_flight(path, env: ToA5GHoverEnv, config: HoverConfig, t: np.ndarray, est_p: np.ndarray,
+                 true_p: np.ndarray, ref_p: np.ndarray, sigma: np.ndarray, ranges: list, true_m: np.ndarray) -> None:
+    from toa5g._figures import range_errors, write_run_figure
+
+    site = config.deployment
+    kind = "track" if isinstance(env, ToA5GTrackEnv) else "hover"
+    title = f"{kind}, {site.name}, {site.scenario}, {len(site.bs)} BS, {site.radio.model}"
+    write_run_figure(path, title, t, est_p, true_p, sigma, p_ref=ref_p, ranges=range_errors(ranges, true_m),
+                     estimator=config.estimator)
 
 
 def format_flights(rows: list[dict[str, Any]], title: str) -> str:

@@ -157,13 +157,20 @@ def load_tum(path: Path, name: str | None = None) -> Trajectory:
     return Trajectory(a[:, 0] - a[0, 0], a[:, 1:4], q_wxyz, None, name=name or path.stem, t0_ns=t0_ns)
 
 
+def ns_stamps(t0_ns: int, t: np.ndarray) -> np.ndarray:
+    """(N,) int64 dataset-clock stamps [ns] of run times ``t`` [s] relative to ``t0_ns`` (rounded to whole ns)."""
+    return t0_ns + np.round(np.asarray(t, float) * 1e9).astype(np.int64)
+
+
 def save_tum(path: Path, t: np.ndarray, p_WB: np.ndarray, q_WB: np.ndarray, t0_ns: int = 0) -> None:
-    """Write a TUM file (absolute seconds = t0_ns·1e-9 + t; quaternion written x y z w)."""
-    stamps = t0_ns * 1e-9 + np.asarray(t, float)
+    """Write a TUM file (absolute seconds t0_ns·1e-9 + t, from the integer ns stamp so that no digit is lost to a
+    float of 1.4e9 s; 9 decimals; quaternion written x y z w)."""
+    seconds = [f"{s // 10**9}.{s % 10**9:09d}" for s in ns_stamps(t0_ns, t).tolist()]
     q = np.asarray(q_WB, float)
-    table = np.column_stack([stamps, p_WB, q[:, 1:4], q[:, 0]])
+    pose = np.column_stack([np.asarray(p_WB, float), q[:, 1:4], q[:, 0]])
+    rows = (" ".join([stamp, *(f"{v:.9f}" for v in row)]) for stamp, row in zip(seconds, pose.tolist(), strict=True))
     with atomic_output(path) as tmp:
-        np.savetxt(tmp, table, fmt=["%.9f"] + ["%.9f"] * 7, header="timestamp tx ty tz qx qy qz qw")
+        tmp.write_text("# timestamp tx ty tz qx qy qz qw\n" + "".join(r + "\n" for r in rows), encoding="utf-8")
 
 
 def load_asl_imu(path: Path, t0_ns: int) -> ImuData:
@@ -206,6 +213,8 @@ class EurocSequence:
     ground_truth: Trajectory
     imu: ImuData | None
     imu_profile: ImuProfile
+    ground_truth_file: Path | None = None
+    ground_truth_source: str = "given"  # which of GROUND_TRUTH_PLACES, or "given"
 
 
 def is_tum_file(path: Path) -> bool:
@@ -222,26 +231,84 @@ def load_trajectory_file(path: str | Path) -> Trajectory:
     return load_tum(path, name) if is_tum_file(path) else load_asl_ground_truth(path, name)
 
 
+GROUND_TRUTH_PLACES = ("mav0/state_groundtruth_estimate0/data.csv[.gz]", "groundtruth_tum/*.txt",
+                       "openvins_vicon2gt/*.csv")
+"""Where ``find_ground_truth`` looks in a sequence folder, in this order: the ASL csv that EuRoC ships; a TUM file
+(some copies of V1_01_easy have only ``groundtruth_tum/V1_01_easy_original.txt``: the sweep's rows score against
+it); OpenVINS' vicon2gt re-estimate (an ASL-style csv)."""
+
+
+def find_ground_truth(folder: str | Path) -> tuple[Path, str]:
+    """(the ground-truth file of a EuRoC sequence folder, which of ``GROUND_TRUTH_PLACES`` it came from).
+
+    In ``groundtruth_tum/`` and ``openvins_vicon2gt/`` a file named after the sequence (``NAME_original.txt``,
+    ``NAME.txt``, ``NAME.csv``) wins, else the only file there. DatasetError when none is found (the places listed).
+    """
+    folder = Path(folder)
+    root = folder.parent if folder.name == "mav0" else folder
+    asl = _find(root / "mav0", "state_groundtruth_estimate0/data.csv")
+    if asl is not None:
+        return asl, "ASL csv"
+    for sub, names, label in (("groundtruth_tum", (f"{root.name}_original.txt", f"{root.name}.txt"), "TUM"),
+                              ("openvins_vicon2gt", (f"{root.name}.csv",), "vicon2gt")):
+        found = _find(root / sub, *names)
+        if found is None and (root / sub).is_dir():  # else the only file there
+            candidates = [p for p in (root / sub).iterdir() if p.is_file()]
+            found = candidates[0] if len(candidates) == 1 else None
+        if found is not None:
+            return found, label
+    raise DatasetError(f"{root}: no ground truth found (looked for {', '.join(GROUND_TRUTH_PLACES)}); pass one "
+                       "with --ground-truth FILE (ASL csv or TUM txt)")
+
+
+def resolve_ground_truth_path(ground_truth: str | Path, folder: str | Path | None = None) -> Path:
+    """A ``--ground-truth`` path as given: absolute, else relative to the working directory, else to the sequence
+    ``folder``; DatasetError naming both places when it is in neither."""
+    path = Path(ground_truth).expanduser()
+    if path.is_absolute() or path.is_file() or folder is None:
+        return path.absolute()
+    inside = Path(folder).expanduser() / path
+    if inside.is_file():
+        return inside
+    raise DatasetError(f"ground truth {ground_truth}: not found in the working directory ({Path.cwd()}) nor in "
+                       f"the sequence folder ({folder})")
+
+
+def sequence_suggestions(folder: Path) -> str:
+    """`` Did you mean ...?`` for a folder whose subfolders are EuRoC sequences (a parent ``euroc/``), else ""."""
+    if not folder.is_dir():
+        return ""
+    names = sorted(p.name for p in folder.iterdir() if (p / "mav0").is_dir())
+    if not names:
+        return ""
+    shown = ", ".join(names[:8]) + (", ..." if len(names) > 8 else "")
+    return f" It holds EuRoC sequences: did you mean one of {shown} (--sequence {folder / names[0]})?"
+
+
 def load_euroc(folder: str | Path, ground_truth: str | Path | None = None) -> EurocSequence:
     """Load an EuRoC ASL sequence folder (the one holding ``mav0/``, or ``mav0`` itself).
 
     Args:
         folder: sequence folder.
-        ground_truth: another ground-truth file to use (ASL csv or TUM txt); default
-            ``mav0/state_groundtruth_estimate0/data.csv[.gz]``.
+        ground_truth: another ground-truth file to use (ASL csv or TUM txt; a relative path is looked for in the
+            working directory, then in ``folder``); default: ``find_ground_truth`` (the ASL csv, then
+            ``groundtruth_tum/``, then ``openvins_vicon2gt/``).
     """
-    folder = Path(folder)
+    folder = Path(folder).expanduser()
+    if folder.is_file():
+        raise DatasetError(f"{folder} is a file, not a EuRoC sequence folder: a trajectory file replays with "
+                           "--imu sim (it has no IMU), or pass the folder that holds mav0/")
     if not folder.is_dir():
         raise DatasetError(f"EuRoC sequence folder {folder} does not exist; pass the folder that holds mav0/")
     mav0 = folder if folder.name == "mav0" else folder / "mav0"
     name = (folder.parent if folder.name == "mav0" else folder).name
+    if not mav0.is_dir():
+        raise DatasetError(f"{folder}: no mav0/ here, so it is not a EuRoC sequence folder."
+                           + (sequence_suggestions(folder) or " Pass the folder that holds mav0/."))
     if ground_truth is None:
-        gt_path = _find(mav0, "state_groundtruth_estimate0/data.csv")
-        if gt_path is None:
-            raise DatasetError(f"{mav0}/state_groundtruth_estimate0/data.csv[.gz] not found; pass the ground "
-                               "truth explicitly (--ground-truth FILE, ASL csv or TUM txt)")
+        gt_path, source = find_ground_truth(folder)
     else:
-        gt_path = Path(ground_truth)
+        gt_path, source = resolve_ground_truth_path(ground_truth, folder), "given"
     gt = load_tum(gt_path, name) if is_tum_file(gt_path) else load_asl_ground_truth(gt_path, name)
     imu_path = _find(mav0, "imu0/data.csv")
     imu = None
@@ -255,4 +322,4 @@ def load_euroc(folder: str | Path, ground_truth: str | Path | None = None) -> Eu
     profile = load_sensor_yaml(yaml_path) if yaml_path.is_file() else ADIS16448
     if imu is not None:
         imu = replace(imu, profile=profile)
-    return EurocSequence(name, gt, imu, profile)
+    return EurocSequence(name, gt, imu, profile, gt_path, source)

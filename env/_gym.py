@@ -15,11 +15,20 @@ Reward = ``alive`` (1) − ``position`` (|e_p|) − 0.1·``velocity`` (|v − v_
 Termination: crash (contact with the floor or an obstacle, or z < 5 cm above the floor), tilt > 60°, leaving
 the deployment's flight volume, estimator divergence (non-finite estimate, or an estimate more than 3 m outside
 the volume); truncation after ``episode_s``.
-Info: ``t``, ``truth`` (p, q, v, ω), ``estimate`` (p, q, v, biases, ``position_cov``), ``estimator_health``
-(``rejected_ranges`` so far, ``nis_last``), ``position_sigma_m``, ``position_error_m``, this step's
-``ranges`` (``los``: the geometry's line-of-sight flag per range, truth for scoring), ``reward_terms`` and
-``reason``. The step's wall time is ``env.unwrapped.last_step_s`` (kept
+Info, the same keys, types and shapes at every step and reset (so Gymnasium's vector envs can stack it): ``t``
+(k·dt of an integer physics tick: exact multiples, no drift), ``truth`` (p, q, v, ω), ``estimate`` (p, q, v, biases,
+``position_cov``), ``estimator_health`` (``rejected_ranges`` so far, -1 for an estimator that does not count them;
+``nis_last``), ``position_sigma_m``, ``position_error_m``, this step's ``ranges`` as (E, K) arrays, one row per range
+epoch the step can hold (E = ⌈range rate / control rate⌉, 1 by default) and one column per BS (``t`` (E,),
+``range_m``, ``valid``, ``los``: the geometry's line-of-sight flag, truth for scoring; 0 / False where no range
+came), ``reward_terms`` (zeros at reset) and ``reason`` ("" while the episode runs). Never None and never NaN (NaN
+is unequal to itself, which Gymnasium's determinism check reads as a difference): a value the estimator does not
+provide is 0 (``position_cov``, ``position_sigma_m`` of ``truth``; ``nis_last`` before the first innovation), and
+``position_error_m`` of a non-finite estimate is inf. The step's wall time is ``env.unwrapped.last_step_s`` (kept
 out of ``info`` so that same-seed infos are identical).
+
+``gym.make`` wraps the env in a ``TimeLimit`` of ``max_episode_steps`` = ⌈``episode_s`` · ``control_hz``⌉ (from the
+kwargs given), so ``env.spec.max_episode_steps`` is set; the env also truncates itself at that step.
 """
 
 from __future__ import annotations
@@ -58,7 +67,8 @@ from toa5g.radio._schema import check_option, positive
 
 from ._control import EstimateFollower, GeometricController, GeometricGains, _cross
 from ._dynamics import DynamicsConfig, QuadrotorDynamics
-from ._imu import ADIS16448, ImuData, ImuNoiseModel, ImuProfile, VibrationModel
+from ._export import EpisodeStreams
+from ._imu import ADIS16448, ImuData, ImuNoiseModel, ImuProfile, VibrationModel, sensor_options
 from ._recording import EpisodeRecorder
 from ._replay import MAX_DURATION_S, RADIOS
 from ._scene import SceneLineOfSight, visible_obstacles
@@ -74,6 +84,37 @@ _ZERO3.flags.writeable = False
 MAX_TILT_DEG = 60.0
 _COS_MAX_TILT = math.cos(math.radians(MAX_TILT_DEG))
 IMU_RATE_HZ = 200.0
+REWARD_TERMS = ("alive", "position", "velocity", "action")
+"""The keys of ``info["reward_terms"]`` (their sum is the reward)."""
+
+
+def max_episode_steps(episode_s: float, control_hz: float) -> int:
+    """Control steps in an episode of ``episode_s`` at ``control_hz``: ⌈episode_s · control_hz⌉ (a 1e-9 slack for
+    products like 30 · 100 that floats round up)."""
+    return max(1, math.ceil(episode_s * control_hz - 1e-9))
+
+
+def _episode_path(base: Path, episode: int) -> Path:
+    """Where episode ``episode`` of a per-episode output goes: ``base`` for the first, ``<stem>-ep<n><suffix>``
+    beside it after (a recording ``run.rrd`` → ``run-ep1.rrd``, an export folder ``run`` → ``run-ep1``)."""
+    return base if episode == 0 else base.with_name(f"{base.stem}-ep{episode}{base.suffix}")
+
+
+def make_env(env_class: str, **kwargs: Any) -> gym.Env:
+    """The Gymnasium entry point: the env ``env_class`` (``hover`` or ``track``) in a ``TimeLimit`` at its own
+    episode length, so that ``env.spec.max_episode_steps`` follows ``episode_s`` and ``control_hz``."""
+    env = {"hover": ToA5GHoverEnv, "track": ToA5GTrackEnv}[env_class](**kwargs)
+    return gym.wrappers.TimeLimit(env, env.max_episode_steps)
+
+
+def make_hover(**kwargs: Any) -> gym.Env:
+    """Entry point of ``ToA5GHover-v0`` (see ``make_env``)."""
+    return make_env("hover", **kwargs)
+
+
+def make_track(**kwargs: Any) -> gym.Env:
+    """Entry point of ``ToA5GTrack-v0`` (see ``make_env``)."""
+    return make_env("track", **kwargs)
 
 
 class ToA5GHoverEnv(gym.Env):
@@ -105,6 +146,11 @@ class ToA5GHoverEnv(gym.Env):
         record_path: write every episode as a Rerun recording (``.rrd``; see ``toa5g.env.write_recording``):
             the first to this path, episode n ≥ 1 to ``<stem>-ep<n>.rrd`` beside it. Written when the
             episode ends (or at the next reset / close); off by default, and it never changes the episode.
+        export_dir: write every episode's IMU samples, ranges, truth (at every IMU tick, from the spawn state at
+            t = 0) and estimate (at every step) as an export folder (``toa5g.env.export_run``: EuRoC ASL with a
+            ``mav0/toa0/`` range stream, TUM tracks, ranges.csv) there, episode n ≥ 1 beside it as for
+            ``record_path``; written
+            when the episode ends (or at the next reset / close); it never changes the episode.
     """
 
     metadata: ClassVar[dict[str, Any]] = {"render_modes": ["rgb_array"], "render_fps": 30}
@@ -120,7 +166,8 @@ class ToA5GHoverEnv(gym.Env):
                  vibration: bool | VibrationModel = True, dynamics: DynamicsConfig | None = None,
                  gains: GeometricGains | None = None, setpoint_range_m: float = 1.0, max_rate_radps: float = 3.0,
                  render_mode: str | None = None, record_path: str | os.PathLike | None = None,
-                 estimator_options: dict[str, Any] | None = None) -> None:
+                 estimator_options: dict[str, Any] | None = None,
+                 export_dir: str | os.PathLike | None = None) -> None:
         if action not in ACTIONS:
             raise ValueError(f"action must be one of {ACTIONS}, got {action!r}")
         if observation not in OBSERVATIONS:
@@ -153,6 +200,8 @@ class ToA5GHoverEnv(gym.Env):
         self._steps_per_control = round(steps)
         self._steps_per_imu = round(1.0 / (IMU_RATE_HZ * self._dyn.dt))
         self._steps_per_range = max(1, round(1.0 / (setup.rate_hz * self._dyn.dt)))
+        self._tick_hz = 1.0 / self._dyn.dt  # t = step / tick_hz: an integer clock (1 kHz: every t exact to 1 ulp)
+        self._epochs_per_step = -(-self._steps_per_control // self._steps_per_range)  # rows of info["ranges"]
         self.layout = self.deployment.layout
         self.radio = setup.model
         scenario = self.deployment.scenario
@@ -175,20 +224,10 @@ class ToA5GHoverEnv(gym.Env):
         self._dyn.show_base_stations(self.deployment.p_WA)  # markers in renders
         room = self.deployment.room
         self._room = (*room.min, *room.max)
-        options = dict(estimator_options or {})
-        if isinstance(estimator, str):
-            make_estimator(estimator, InitialState(t=0.0, p_WB=np.zeros(3), q_WB=[1, 0, 0, 0]), **options)  # check
-            self._factory = lambda initial: make_estimator(estimator, initial, **options)
-        elif options:
-            raise TypeError("estimator_options apply to a registered estimator name; a callable builds its own")
-        elif callable(estimator):
-            self._factory = estimator
-        else:
-            raise TypeError(f"estimator must be a registered name or a callable(initial) -> Estimator, "
-                            f"got {estimator!r}")
         self.estimator_name = estimator if isinstance(estimator, str) else getattr(estimator, "__name__", "custom")
         self.action_type, self.observation_type = action, observation
         self.control_hz, self.episode_s = float(control_hz), float(episode_s)
+        self.max_episode_steps = max_episode_steps(self.episode_s, self.control_hz)
         self.target = np.array(target, dtype=float)
         self.target.flags.writeable = False  # reference() hands it out at every step
         site = self.deployment
@@ -212,6 +251,17 @@ class ToA5GHoverEnv(gym.Env):
         if not isinstance(vib, VibrationModel | None):
             raise TypeError(f"vibration must be True, False or a VibrationModel, got {vibration!r}")
         self._imu_model = ImuNoiseModel(profile=imu or ADIS16448, vibration=vib)
+        if isinstance(estimator, str):  # with what the simulated IMU declares (its floor; no ZUPT without vibration)
+            options = sensor_options(estimator, estimator_options, self._imu_model.declared())
+            make_estimator(estimator, InitialState(t=0.0, p_WB=np.zeros(3), q_WB=[1, 0, 0, 0]), **options)  # check
+            self._factory = lambda initial: make_estimator(estimator, initial, **options)
+        elif estimator_options:
+            raise TypeError("estimator_options apply to a registered estimator name; a callable builds its own")
+        elif callable(estimator):
+            self._factory = estimator
+        else:
+            raise TypeError(f"estimator must be a registered name or a callable(initial) -> Estimator, "
+                            f"got {estimator!r}")
         if not isinstance(gains, GeometricGains | None):
             raise TypeError(f"gains must be a GeometricGains or None, got {gains!r}")
         self.setpoint_range_m, self.max_rate_radps = float(setpoint_range_m), float(max_rate_radps)
@@ -234,6 +284,9 @@ class ToA5GHoverEnv(gym.Env):
         self._recorder: EpisodeRecorder | None = None
         self._episode = -1
         self.recordings: list[Path] = []  # the files written so far
+        self.export_dir = None if export_dir is None else Path(export_dir).expanduser()
+        self._streams: EpisodeStreams | None = None
+        self.exports: list[Path] = []  # the export folders written so far
 
     # -- Gymnasium API ------------------------------------------------------------------------
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
@@ -271,16 +324,19 @@ class ToA5GHoverEnv(gym.Env):
         self._ended = ""  # why the episode ended ("" while it runs): step() refuses to go on after it
         self._n_noise = len(self._noise)
         self._finish_recording("reset before the episode ended")
+        self._finish_export()
         self._episode += 1
+        if self.export_dir is not None:
+            self._streams = EpisodeStreams(_episode_path(self.export_dir, self._episode))
+            self._streams.truth.append((0.0, p0.copy(), q0.copy(), np.array(v_ref, float)))
         if self.record_path is not None:
-            path = self.record_path if self._episode == 0 else self.record_path.with_name(
-                f"{self.record_path.stem}-ep{self._episode}.rrd")
+            path = _episode_path(self.record_path, self._episode)
             config = {"env": type(self).__name__, "seed": seed, "episode": self._episode, **self._record_config()}
             self._recorder = EpisodeRecorder(path, f"{type(self).__name__} episode {self._episode}",
                                              self.estimator_name, self.layout.p_WA, config, self.deployment)
         obs, s = self._observe()
         self._estimate = s  # nothing reaches the estimator until the next step: its estimate stays valid
-        return obs, self._info({}, [], "", s)  # fresh dicts and arrays every call
+        return obs, self._info(dict.fromkeys(REWARD_TERMS, 0.0), [], "", s)  # fresh dicts and arrays every call
 
     def step(self, action):
         if self._estimator is None:
@@ -301,10 +357,11 @@ class ToA5GHoverEnv(gym.Env):
         for _ in range(self._steps_per_control // self._steps_per_imu):  # IMU blocks, stepped inside MuJoCo
             if self._step % self._steps_per_range == 0:  # a ToA epoch at the block start
                 p_now = dyn.state()[0]
+                t_now = self._now
                 if self._line_of_sight is None:
-                    zs = self._ranges.measure(dyn.t, p_now)
+                    zs = self._ranges.measure(t_now, p_now)
                 else:
-                    zs = self._ranges.measure(dyn.t, p_now, self._line_of_sight.loss_db(p_now))
+                    zs = self._ranges.measure(t_now, p_now, self._line_of_sight.loss_db(p_now))
                 distances = np.linalg.norm(p_now - self.layout.p_WA, axis=1).tolist()
                 true_m += distances
                 for z in zs:
@@ -315,24 +372,32 @@ class ToA5GHoverEnv(gym.Env):
                                                 getattr(self._estimator, "n_rejected", 0) > rejected,
                                                 z.los is not False))
                 measured += zs
-            t_imu, ideal = dyn.advance(thrusts, self._steps_per_imu, self._dyn_rng)  # thrusts are in range
+                if self._streams is not None:
+                    self._streams.ranges += zs
+                    self._streams.true_m += [distances[z.bs_id] for z in zs]
+            _, ideal = dyn.advance(thrusts, self._steps_per_imu, self._dyn_rng)  # thrusts are in range
             self._step += self._steps_per_imu
+            t_imu = (self._step - 1) / self._tick_hz  # the sensors read at the start of the block's last step
             if self._k_imu < self._n_noise:
                 imu = ideal + noise[self._k_imu]  # [gyro, accelerometer] + this sample's noise
                 w_m, a_m = imu[:3], imu[3:]
                 self._gyro = w_m
                 process(ImuSample(t_imu, w_m, a_m))
                 self._k_imu += 1
+                if self._streams is not None:
+                    self._streams.imu.append((t_imu, w_m.tolist(), a_m.tolist()))
+                    p_k, q_k, v_k, _ = dyn.state()
+                    self._streams.truth.append((self._now, p_k, q_k, v_k))
                 if recorder is not None:
                     recorder.imu.append((t_imu, w_m, a_m))
             if self._feed_truth:  # only to estimators that ask for it (the ``truth`` baseline)
                 p_t, q_t, v_t, _ = dyn.state()
-                process(GroundTruth(dyn.t, p_t, q_t, v_t))
+                process(GroundTruth(self._now, p_t, q_t, v_t))
         truth = p_t, q_t, v_t, _ = dyn.state()
         self._last_action = a.astype(np.float32)
         obs, s = self._observe()
         self._estimate = s
-        t = dyn.t
+        t = self._now
         p_ref, v_ref, _ = self.reference(t)
         (px, py, pz), (vx, vy, vz) = p_t.tolist(), v_t.tolist()
         (rx, ry, rz), (ux, uy, uz) = _floats(p_ref), _floats(v_ref)
@@ -342,7 +407,7 @@ class ToA5GHoverEnv(gym.Env):
                  "action": -0.01 * (a0 * a0 + a1 * a1 + a2 * a2 + a3 * a3)}
         reward = float(sum(terms.values()))
         reason = self._termination(p_t, q_t, s)
-        truncated = not reason and t >= self.episode_s - 1e-9
+        truncated = not reason and self._step >= self.max_episode_steps * self._steps_per_control
         self._ended = reason or ("time limit" if truncated else "")
         self.last_ranges, self.last_true_ranges_m = measured, true_m
         self.last_step_s = time.perf_counter() - start  # wall time, kept out of info so info stays deterministic
@@ -351,6 +416,10 @@ class ToA5GHoverEnv(gym.Env):
                                    None if s.cov is None else s.cov[12:15, 12:15].copy(), terms, p_ref))
             if reason or truncated:
                 self._finish_recording(reason or "time limit")
+        if self._streams is not None:
+            self._streams.estimate.append((t, np.array(s.p_WB, float), np.array(s.q_WB, float)))
+            if reason or truncated:
+                self._finish_export()
         return obs, reward, bool(reason), truncated, self._info(terms, measured, reason, s, truth)
 
     def render(self):
@@ -359,13 +428,22 @@ class ToA5GHoverEnv(gym.Env):
         import mujoco
 
         if self._renderer is None:
-            self._renderer = mujoco.Renderer(self._dyn.model, 240, 320)
+            try:
+                self._renderer = mujoco.Renderer(self._dyn.model, 240, 320)
+            except Exception as exc:  # no usable OpenGL context: say how to get one
+                gl = os.environ.get("MUJOCO_GL", "")
+                raise RuntimeError(
+                    f"render_mode='rgb_array' needs an OpenGL context and MuJoCo could not create one (MUJOCO_GL="
+                    f"{gl!r}: {exc}). On a machine without a display set MUJOCO_GL=egl (GPU or Mesa's libEGL) or "
+                    "MUJOCO_GL=osmesa (libOSMesa) before anything imports mujoco; toa5g picks one itself when it is "
+                    "imported first and finds either library") from exc
             self._render_option = visible_obstacles()
         self._renderer.update_scene(self._dyn.data, scene_option=self._render_option)
         return self._renderer.render()
 
     def close(self) -> None:
         self._finish_recording("env closed before the episode ended")
+        self._finish_export()
         if self._renderer is not None:
             self._renderer.close()
             self._renderer = None
@@ -376,6 +454,11 @@ class ToA5GHoverEnv(gym.Env):
         return self.target, _ZERO3, _ZERO3
 
     # -- internals ----------------------------------------------------------------------------
+    @property
+    def _now(self) -> float:
+        """The episode's time [s]: the integer physics tick over the tick rate (no float sum drifts)."""
+        return self._step / self._tick_hz
+
     def _record_config(self) -> dict[str, Any]:
         site = self.deployment
         return {"estimator": self.estimator_name, "deployment": f"{site.name}#{site.content_hash}",
@@ -384,6 +467,13 @@ class ToA5GHoverEnv(gym.Env):
                 "control_hz": self.control_hz, "episode_s": self.episode_s, "target": self.target.tolist(),
                 "start_offset_m": self.start_offset_m.tolist(), "imu": self._imu_model.profile.name,
                 "vibration": self._imu_model.vibration is not None}
+
+    def _finish_export(self) -> None:
+        streams, self._streams = self._streams, None
+        if streams is not None and streams.imu:
+            model = self._imu_model
+            streams.write(self.deployment, self.estimator_name, model.profile, model.vibration is None)
+            self.exports.append(streams.folder)
 
     def _finish_recording(self, reason: str) -> None:
         recorder, self._recorder = self._recorder, None
@@ -401,7 +491,7 @@ class ToA5GHoverEnv(gym.Env):
             J = dyn.inertia
             torque = J * self._controller.gains.kw * (rate_ref - w_est) + _cross(w_est, J * w_est)
             return dyn.thrusts_for(collective, torque)
-        p_ref, v_ref, a_ref = self.reference(dyn.t)
+        p_ref, v_ref, a_ref = self.reference(self._now)
         p_seen = self._follow(s.p_WB, s.v_WB, 1.0 / self.control_hz)  # estimate jumps rate-limited
         vectors = (p_seen, s.v_WB, s.q_WB, w_est, p_ref + a[:3] * self.setpoint_range_m, v_ref, a_ref)
         yaw = float(a[3]) * math.pi
@@ -419,7 +509,7 @@ class ToA5GHoverEnv(gym.Env):
             p, q, v, w = self._dyn.state()
         else:
             p, q, v, w = s.p_WB, s.q_WB, s.v_WB, self._gyro - s.b_g
-        p_ref, v_ref, _ = self.reference(self._dyn.t)
+        p_ref, v_ref, _ = self.reference(self._now)
         obs, vectors, bounds = np.empty(19, np.float32), (p, v, q, w, p_ref, v_ref), (self._obs_low, self._obs_high)
         try:
             observation(obs, *vectors, self._last_action, *bounds)
@@ -455,21 +545,30 @@ class ToA5GHoverEnv(gym.Env):
         cov = s.cov
         flat = np.concatenate([s.p_WB, s.q_WB, s.v_WB, s.b_g, s.b_a], dtype=float)  # one fresh copy, then views
         est = {"p_WB": flat[0:3], "q_WB": flat[3:7], "v_WB": flat[7:10], "b_g": flat[10:13], "b_a": flat[13:16],
-               "position_cov": None if cov is None else np.array(cov[12:15, 12:15], dtype=float)}
+               "position_cov": np.zeros((3, 3)) if cov is None else np.array(cov[12:15, 12:15], dtype=float)}
         nis = getattr(self._estimator, "nis", None)
-        health = {"rejected_ranges": getattr(self._estimator, "n_rejected", None),
-                  "nis_last": float(nis[-1]) if nis else None}
+        health = {"rejected_ranges": int(getattr(self._estimator, "n_rejected", -1)),
+                  "nis_last": float(nis[-1]) if nis else 0.0}
         (px, py, pz), (ex, ey, ez) = p.tolist(), est["p_WB"].tolist()
         error = math.sqrt((ex - px) ** 2 + (ey - py) ** 2 + (ez - pz) ** 2)
-        return {"t": self._dyn.t, "truth": {"p_WB": p, "q_WB": q, "v_WB": v, "w_WB_B": w}, "estimate": est,
-                "estimator_health": health,
-                "position_sigma_m": None if cov is None else math.sqrt(float(cov[12, 12] + cov[13, 13] + cov[14, 14])),
-                "position_error_m": error if math.isfinite(error) else None,
-                "ranges": {"t": np.array([z.t for z in measured], float),
-                           "bs_id": np.array([z.bs_id for z in measured], int),
-                           "range_m": np.array([z.range for z in measured], float),
-                           "los": np.array([z.los is not False for z in measured], bool)},
-                "reward_terms": terms, "reason": reason}
+        return {"t": self._now, "truth": {"p_WB": p, "q_WB": q, "v_WB": v, "w_WB_B": w},
+                "estimate": est, "estimator_health": health,
+                "position_sigma_m": 0.0 if cov is None else math.sqrt(float(cov[12, 12] + cov[13, 13] + cov[14, 14])),
+                "position_error_m": error if math.isfinite(error) else math.inf,
+                "ranges": self._range_table(measured), "reward_terms": terms, "reason": reason}
+
+    def _range_table(self, measured: list) -> dict[str, np.ndarray]:
+        """``info["ranges"]``: this step's ranges as (E, K) arrays, epochs in time order, 0 / False where none."""
+        e, k = self._epochs_per_step, len(self.layout)
+        t, r = np.zeros(e), np.zeros((e, k))
+        valid, los = np.zeros((e, k), bool), np.zeros((e, k), bool)
+        row, last = -1, None
+        for z in measured:
+            if z.t != last:
+                row, last = row + 1, z.t
+                t[row] = z.t
+            r[row, z.bs_id], valid[row, z.bs_id], los[row, z.bs_id] = z.range, True, z.los is not False
+        return {"t": t, "range_m": r, "valid": valid, "los": los}
 
 
 def _floats(v) -> list[float]:

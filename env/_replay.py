@@ -59,8 +59,16 @@ from toa5g.radio import (
 )
 
 from ._builtin import builtin_motion
-from ._datasets import load_euroc, load_trajectory_file, save_tum
-from ._imu import ImuData, ImuNoiseModel, VibrationModel
+from ._datasets import (
+    DatasetError,
+    find_ground_truth,
+    load_euroc,
+    load_trajectory_file,
+    resolve_ground_truth_path,
+    save_tum,
+)
+from ._export import export_run, load_toa, toa_folder
+from ._imu import ImuData, ImuNoiseModel, ImuProfile, VibrationModel, noise_at_rest, sensor_options
 from ._physics import QuadrotorPhysics
 from ._plausibility import check_sequence, raise_on_errors
 from ._recording import RunLog, write_recording
@@ -71,6 +79,7 @@ IMU_MODES = ("sim", "real")
 MAX_DURATION_S = 86_400.0
 """The longest run a config accepts [s]: a day (its IMU stream alone is 17 M samples; 1e12 s would need PiB)."""
 RADIOS = (*RANGE_MODELS, "signal")
+"""The radios a closed loop can simulate; a replay also takes ``file`` (the ranges recorded with the sequence)."""
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -92,6 +101,9 @@ class ReplayConfig:
             the signal chain's detector and per-RE SNR [dB] (``"link_budget"``: from the path loss), the ToA rate.
         channel: ``signal`` radio channels: ``model`` (our generator, drawn from ``seed``) or a stored-channel .npz
             for this sequence (the paper's BS positions).
+        recorded_ranges: replay the ranges recorded in the sequence's ``mav0/toa0/`` (``toa5g export`` writes them;
+            see ``toa5g.env.load_toa``) instead of simulating any; the deployment is then the one stored with them
+            (``radio="file"`` is the shorthand).
         estimator: registered estimator name.
         seed: seed of the one Generator every random draw comes from.
         duration_s: crop the run to its first ``duration_s`` seconds (None: all).
@@ -108,6 +120,7 @@ class ReplayConfig:
     seed: int = 0
     duration_s: float | None = None
     rpe_delta: int = 1
+    recorded_ranges: bool = False
     scenario: InitVar[str | None] = None
     bs: InitVar[int | None] = None
     radio: InitVar[str | None] = None
@@ -118,8 +131,18 @@ class ReplayConfig:
     def __post_init__(self, scenario, bs, radio, detector, snr_db, rate_hz) -> None:
         if self.imu not in IMU_MODES:
             raise ValueError(f"imu must be one of {IMU_MODES}, got {self.imu!r}")
-        deployment = get_deployment(self.deployment).with_radio(scenario=scenario, bs=bs, model=radio,
-                                                                detector=detector, snr_db=snr_db, rate_hz=rate_hz)
+        if radio == "file" or self.recorded_ranges:
+            object.__setattr__(self, "recorded_ranges", True)
+            given = {k: v for k, v in (("scenario", scenario), ("bs", bs), ("detector", detector),
+                                       ("snr_db", snr_db), ("rate_hz", rate_hz)) if v is not None}
+            if given:
+                raise ValueError(f"radio='file' replays the ranges recorded with {self.sequence}, made with the "
+                                 f"deployment stored beside them; drop {', '.join(given)}")
+            deployment = recorded_deployment(self.sequence)
+        else:
+            deployment = get_deployment(self.deployment).with_radio(scenario=scenario, bs=bs, model=radio,
+                                                                    detector=detector, snr_db=snr_db,
+                                                                    rate_hz=rate_hz)
         object.__setattr__(self, "deployment", deployment)
         radio = deployment.radio
         if radio.model == "signal" and len(set(deployment.scenarios)) > 1 and self.channel != "model":
@@ -157,7 +180,18 @@ def _shorthand_properties(cls: type, names: tuple[str, ...]) -> None:
                                     doc=f"The deployment's {name} (a shorthand when constructing)."))
 
 
-_shorthand_properties(ReplayConfig, ("scenario", "bs", "radio", "detector", "snr_db", "rate_hz"))
+_shorthand_properties(ReplayConfig, ("scenario", "bs", "detector", "snr_db", "rate_hz"))
+ReplayConfig.radio = property(lambda self: "file" if self.recorded_ranges else self.deployment.radio.model,
+                              doc="The radio model, or ``file`` for recorded ranges (a shorthand when constructing).")
+
+
+def recorded_deployment(sequence: str) -> Deployment:
+    """The deployment stored with a sequence's recorded ranges (``mav0/toa0/sensor.yaml``)."""
+    path = toa_folder(sequence) / "sensor.yaml"
+    if sequence.startswith("builtin:") or not path.is_file():
+        raise DatasetError(f"radio='file' needs ranges recorded with the sequence: {path} not found (toa5g export "
+                           "writes mav0/toa0/ with data.csv and the deployment as sensor.yaml)")
+    return Deployment.load(path)
 
 
 @dataclass
@@ -172,6 +206,35 @@ class ReplayResult:
     measurements: list[RangeMeasurement] = field(repr=False)
     smoothed: tuple[np.ndarray, np.ndarray, np.ndarray] | None = field(default=None, repr=False)
     """(t, p_WB, q_WB) of the estimator's smoothed trajectory, when it has one."""
+    cov: list | None = field(default=None, repr=False)
+    """(N,) the estimate's (15, 15) error covariance at each pose, or None where the estimator gives none."""
+    true_range_m: np.ndarray | None = field(default=None, repr=False)
+    """(M,) the true distance behind each of ``measurements``."""
+
+    @property
+    def position_sigma_m(self) -> np.ndarray | None:
+        """(N,) √trace of the position covariance at each pose (NaN where there is none; None without ``cov``).
+        Computed when asked (the figure), not for every replay."""
+        if self.cov is None:
+            return None
+        return np.array([math.nan if c is None else math.sqrt(max(c[12, 12] + c[13, 13] + c[14, 14], 0.0))
+                         for c in self.cov])
+
+    def plot(self, path: str | os.PathLike) -> Path:
+        """Draw the run (``toa5g replay --plot``): path, height, error with the 3σ band, range errors per BS."""
+        from toa5g._figures import range_errors, write_run_figure
+
+        ref = self.reference
+        inside = (self.t >= ref.t[0]) & (self.t <= ref.t[-1])
+        t = self.t[inside]
+        truth = np.column_stack([np.interp(t, ref.t, ref.p_WB[:, i]) for i in range(3)])
+        s = self.summary
+        ranges = range_errors(self.measurements, self.true_range_m)
+        title = f"{s['sequence']}, {s['scenario']}, {s['bs']} BS, {s['radio']}, imu={s['imu']}"
+        sigma = self.position_sigma_m
+        return write_run_figure(path, title, t, self.p_WB[inside], truth, None if sigma is None else sigma[inside],
+                                smoothed=None if self.smoothed is None else self.smoothed[:2], ranges=ranges,
+                                estimator=s["estimator"])
 
 
 def _crop(traj: Trajectory, duration_s: float | None) -> Trajectory:
@@ -193,7 +256,8 @@ def load_motion(config: ReplayConfig) -> tuple[Motion, Trajectory, ImuData | Non
         motion = builtin_motion(config.sequence.removeprefix("builtin:"), config.duration_s)
         return motion, motion.sample(200.0), None, motion.name
     sequence = os.path.abspath(os.path.expanduser(config.sequence))
-    ground_truth = None if config.ground_truth is None else os.path.abspath(os.path.expanduser(config.ground_truth))
+    ground_truth = None if config.ground_truth is None else os.path.abspath(
+        resolve_ground_truth_path(config.ground_truth, sequence if Path(sequence).is_dir() else None))
     return _euroc_motion(sequence, ground_truth, config.duration_s, _euroc_files_stamp(sequence, ground_truth))
 
 
@@ -272,8 +336,11 @@ class EstimatorRun:
 
 
 def run_estimator(estimator: Estimator, imu: ImuData, truth: Kinematics,
-                  ranges: list[RangeMeasurement]) -> EstimatorRun:
-    """Feed the time-ordered IMU samples, ground truth (for estimators that ask) and ranges to ``estimator``."""
+                  ranges: list[RangeMeasurement], progress: bool = False) -> EstimatorRun:
+    """Feed the time-ordered IMU samples, ground truth (for estimators that ask) and ranges to ``estimator``
+    (``progress``: a bar over the flight's seconds, in a terminal)."""
+    from toa5g import progress_bar
+
     stream: list[tuple[float, int, Any]] = [(s.t, 0, s) for s in imu.samples()]
     stream += [(float(t), 1, GroundTruth(float(t), p, q, v))
                for t, p, q, v in zip(truth.t, truth.p_WB, truth.q_WB, truth.v_WB, strict=True)]
@@ -283,7 +350,14 @@ def run_estimator(estimator: Estimator, imu: ImuData, truth: Kinematics,
     predict_s, update_s, gated = [], [], []
     est_t, est_p, est_q, est_cov = [], [], [], []
     clock = time.perf_counter
-    for _, kind, message in stream:
+    t0 = stream[0][0] if stream else 0.0
+    bar = progress_bar(round(stream[-1][0] - t0) if stream else 0, "replay", "s", progress,
+                       bar_format="{desc}: {n:.0f}/{total:.0f} s of flight |{bar}| {elapsed}<{remaining}")
+    shown = 0
+    for i, (_, kind, message) in enumerate(stream):
+        if i % 4000 == 0 and (done := round(message.t - t0)) > shown:
+            bar.update(done - shown)
+            shown = done
         if kind == 2:
             rejected = getattr(estimator, "n_rejected", 0)
         start = clock()
@@ -300,12 +374,14 @@ def run_estimator(estimator: Estimator, imu: ImuData, truth: Kinematics,
             est_p.append(s.p_WB)
             est_q.append(s.q_WB)
             est_cov.append(s.cov)
+    bar.close()
     return EstimatorRun(np.array(est_t), np.array(est_p), np.array(est_q), est_cov, predict_s, update_s, gated)
 
 
 def run_replay(config: ReplayConfig = ReplayConfig(), estimator: Estimator | None = None,
                estimator_options: dict[str, Any] | None = None,
-               record_path: str | os.PathLike | None = None) -> ReplayResult:
+               record_path: str | os.PathLike | None = None, progress: bool = False,
+               export: str | os.PathLike | None = None, bag: str | None = None) -> ReplayResult:
     """Run one replay and score it against the reference trajectory.
 
     Args:
@@ -315,7 +391,13 @@ def run_replay(config: ReplayConfig = ReplayConfig(), estimator: Estimator | Non
         estimator_options: keyword options for the registered estimator's factory.
         record_path: also write the run as a Rerun recording (``.rrd``) there, after it is scored (also when
             the estimator diverged: the recording then ends at the last finite estimate).
+        progress: a progress bar with ETA on stderr while the estimator runs (only in a terminal).
+        export: also write the run's streams and truth to this folder (``export_run``: a EuRoC ASL folder with
+            a ``mav0/toa0/`` range stream, TUM files of the truth and the estimates, a tidy ranges.csv).
+        bag: with ``export``, also a ROS 2 bag of the run in ``export/bag`` (``mcap`` or ``sqlite3``).
     """
+    if bag is not None and export is None:
+        raise ValueError("bag= is written into the export folder: pass export= too")
     wall0 = time.perf_counter()
     rng = np.random.default_rng(config.seed)
     imu_rng, radio_rng = rng.spawn(2)
@@ -328,9 +410,11 @@ def run_replay(config: ReplayConfig = ReplayConfig(), estimator: Estimator | Non
 
     initial = InitialState(t=float(imu.t[0]), p_WB=truth.p_WB[0], q_WB=truth.q_WB[0], v_WB=truth.v_WB[0])
     estimator_name = config.estimator if estimator is None else type(estimator).__name__
+    at_rest = noise_at_rest(imu, imu.profile) if config.imu == "real" and imu.profile is not None else None
     if estimator is None:
-        estimator = make_estimator(config.estimator, initial, **(estimator_options or {}))
-    run = run_estimator(estimator, imu, truth, ranges)
+        estimator = make_estimator(config.estimator, initial,
+                                   **sensor_options(config.estimator, estimator_options, imu, at_rest))
+    run = run_estimator(estimator, imu, truth, ranges, progress)
     est_t, est_p, est_q, est_cov, gated = run.t, run.p_WB, run.q_WB, run.cov, run.gated
     bad = ~np.all(np.isfinite(est_p), axis=1) | ~np.all(np.isfinite(est_q), axis=1)
     if np.any(bad):
@@ -366,14 +450,15 @@ def run_replay(config: ReplayConfig = ReplayConfig(), estimator: Estimator | Non
                                imu_model if isinstance(imu_model, EskfConfig) else None)
 
     radio = deployment.radio
+    true_m = true_ranges_m(ranges, motion)
     summary: dict[str, Any] = {
         "sequence": name,
         "imu": config.imu,
         "deployment": deployment_summary(deployment),
         "scenario": deployment.scenario,
         "bs": len(deployment.bs),
-        "radio": radio.model,
-        "detector": radio.detector if radio.model == "signal" else None,
+        "radio": config.radio,
+        "detector": radio.detector if config.radio == "signal" else None,
         "channel": config.channel if radio.model == "signal" else None,
         "estimator": estimator_name,
         "seed": config.seed,
@@ -395,12 +480,14 @@ def run_replay(config: ReplayConfig = ReplayConfig(), estimator: Estimator | Non
         "gated_ranges": getattr(estimator, "n_rejected", None),
         **rejection_summary(ranges, gated if hasattr(estimator, "n_rejected") else None),
         "zero_velocity_updates": getattr(estimator, "n_zupt", None),
+        "imu_noise": imu_noise_summary(imu, at_rest),
         "n_poses": len(i_est),
         "n_ranges": len(ranges),
         "range_sigma_m": range_sigma,
-        **link_summary(ranges, true_ranges_m(ranges, motion), len(layout)),
+        **link_summary(ranges, true_m, len(layout)),
         "timing": {"predict": timing_stats(np.array(run.predict_s)), "update": timing_stats(np.array(run.update_s)),
                    "solve": timing_stats(np.array(getattr(estimator, "update_s", [])))},
+        "ground_truth": ground_truth_used(config),
         "config": config.to_dict(),
         "version": __version__,
     }
@@ -413,7 +500,42 @@ def run_replay(config: ReplayConfig = ReplayConfig(), estimator: Estimator | Non
                            + ("" if ate_smoothed is None else f", smoothed {ate_smoothed:.3f} m")
                            + f", {sum(gated)} ranges gated"))
         write_recording(record_path, log)
-    return ReplayResult(summary, est_t, est_p, est_q, reference, ranges, smoothed)
+    if export is not None:
+        ref_v = reference.v_WB if reference.v_WB is not None else motion.evaluate(reference.t).v_WB
+        label = config.estimator if estimator_name == config.estimator else "estimate"
+        trajectories = {label: (est_t, est_p, est_q)}
+        if smoothed is not None:
+            trajectories[f"{label}_smoothed"] = smoothed
+        summary["export"] = [str(p) for p in export_run(
+            export, imu=imu, truth_t=reference.t, truth_p=reference.p_WB, truth_q=reference.q_WB, truth_v=ref_v,
+            ranges=ranges, true_range_m=true_m, deployment=deployment, t0_ns=reference.t0_ns,
+            estimates=trajectories, bag=bag)]
+    return ReplayResult(summary, est_t, est_p, est_q, reference, ranges, smoothed, est_cov, true_m)
+
+
+def ground_truth_used(config: ReplayConfig) -> dict[str, str] | None:
+    """The ``ground_truth`` entry of a result: the file scored against and where it was found (``GROUND_TRUTH_PLACES``
+    of a sequence folder, ``given`` by ``--ground-truth``, or the ``trajectory file`` itself); None for a built-in."""
+    if config.sequence.startswith("builtin:"):
+        return None
+    sequence = os.path.abspath(os.path.expanduser(config.sequence))
+    if Path(sequence).is_file():
+        return {"file": sequence, "source": "trajectory file"}
+    if config.ground_truth is not None:
+        return {"file": os.path.abspath(resolve_ground_truth_path(config.ground_truth, sequence)), "source": "given"}
+    path, source = find_ground_truth(sequence)
+    return {"file": str(path), "source": source}
+
+
+def imu_noise_summary(imu: ImuData, at_rest: ImuProfile | None) -> dict[str, Any] | None:
+    """The ``imu_noise`` entry of a result: the stream's declared white-noise densities and those measured at rest."""
+    if imu.profile is None:
+        return None
+
+    def white(profile: ImuProfile | None) -> dict[str, float] | None:
+        return None if profile is None else {"accel": profile.accelerometer_noise_density,
+                                             "gyro": profile.gyroscope_noise_density}
+    return {"declared": white(imu.profile), "at_rest": white(at_rest), "vibration_free": imu.vibration_free}
 
 
 def deployment_summary(deployment: Deployment) -> dict[str, Any]:
@@ -446,6 +568,10 @@ def simulate_replay_ranges(config: ReplayConfig, motion: Motion, t_start: float,
                            rng: np.random.Generator) -> tuple[list[RangeMeasurement], float, float]:
     """The run's ranges (time, then BS order), the sigma estimators are told, and the line-of-sight test's wall
     time [s] (ray casting in the deployment's MuJoCo scene; 0 for a site without obstacles)."""
+    if config.recorded_ranges:  # the ranges recorded with the sequence (its mav0/toa0/), in the run's window
+        recorded, _ = load_toa(config.sequence, t0_ns)
+        ranges = [z for z in recorded if t_start <= z.t <= t_end]
+        return ranges, float(np.median([z.sigma for z in ranges])) if ranges else 0.0, 0.0
     deployment = config.deployment
     layout, radio = deployment.layout, deployment.radio
     scenario = get_scenario(deployment.scenarios[0])  # the sigma handed on is BS 1's (per BS in each range)

@@ -16,10 +16,9 @@ import argparse
 import json
 from pathlib import Path
 
+from toa5g import progress_bar, results_dir
 from toa5g.env import ReplayConfig, run_replay
 from toa5g.radio import get_deployment
-
-REPO = Path(__file__).resolve().parents[1]
 
 LAB = {"name": "lab", "scenario": "3gpp", "room": {"min": [-4.0, -4.0, 0.0], "max": [4.0, 4.0, 3.5]},
        "bs": [{"id": "north", "position": [0.0, 4.5, 3.0]}, {"id": "east", "position": [4.5, 0.0, 2.5]},
@@ -40,13 +39,16 @@ def main(argv: list[str] | None = None) -> list[dict]:
     parser.add_argument("--estimators", nargs="+", default=["eskf", "graph"])
     parser.add_argument("--seconds", type=float, default=60.0)
     parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--out", type=Path, default=REPO / "results" / "deployments.jsonl")
+    parser.add_argument("--out", type=Path, default=results_dir() / "deployments.jsonl",
+                        help="JSONL rows, appended as they finish [default: %(default)s]")
+    parser.add_argument("--no-progress", action="store_true", help="no progress bar (none without a terminal)")
     args = parser.parse_args(argv)
     args.out.parent.mkdir(parents=True, exist_ok=True)
     lab = args.out.parent / "lab.json"
     lab.write_text(json.dumps(LAB, indent=2) + "\n")
     rows = []
-    with open(args.out, "a") as sink:
+    total = 2 * len(args.pairs)
+    with open(args.out, "a") as sink, progress_bar(total, "sites", "site", not args.no_progress) as bar:
         for pair in args.pairs:
             flight, sep, site = pair.partition("=")
             if not sep:
@@ -63,6 +65,7 @@ def main(argv: list[str] | None = None) -> list[dict]:
                                                                                          s["rejected_los_fraction"])})
                 sink.write(json.dumps(row) + "\n")
                 sink.flush()
+                bar.update()
                 rows.append(row)
     print(format_rows(rows, args.estimators))
     return rows

@@ -13,10 +13,9 @@ import argparse
 import json
 from pathlib import Path
 
+from toa5g import progress_bar, results_dir
 from toa5g.cli import parse_options
 from toa5g.env import HoverConfig, fly_hover, format_flights
-
-REPO = Path(__file__).resolve().parents[1]
 
 
 def main(argv: list[str] | None = None) -> list[dict]:
@@ -29,12 +28,15 @@ def main(argv: list[str] | None = None) -> list[dict]:
     parser.add_argument("--seeds", type=int, nargs="+", default=[0])
     parser.add_argument("--option", action="append", default=[], metavar="KEY=VALUE",
                         help="estimator option for every flight (as toa5g hover --option)")
-    parser.add_argument("--out", type=Path, default=REPO / "results" / "hover.jsonl")
+    parser.add_argument("--out", type=Path, default=results_dir() / "hover.jsonl",
+                        help="JSONL rows, appended as they finish [default: %(default)s]")
+    parser.add_argument("--no-progress", action="store_true", help="no progress bar (none without a terminal)")
     args = parser.parse_args(argv)
     options = parse_options(args.option)
     args.out.parent.mkdir(parents=True, exist_ok=True)
     rows = []
-    with open(args.out, "a") as sink:
+    total = len(args.scenarios) * len(args.estimators) * len(args.seeds)
+    with open(args.out, "a") as sink, progress_bar(total, "hover flights", "flight", not args.no_progress) as bar:
         for scenario in args.scenarios:
             for name in args.estimators:
                 for seed in args.seeds:
@@ -43,6 +45,7 @@ def main(argv: list[str] | None = None) -> list[dict]:
                                               duration_s=args.seconds, seed=seed, estimator_options=options))
                     sink.write(json.dumps(r) + "\n")
                     sink.flush()
+                    bar.update()
                     rows.append(r)
     label = " ".join(args.option) or "default options"
     radio = args.radio + (f"/{args.detector}" if args.radio == "signal" else "")

@@ -1,7 +1,7 @@
 """The paper's results table on EuRoC: every scenario × 2..5 BS, our estimators next to the paper's rows.
 
     python examples/paper_table.py --euroc DIR [--imu real sim] [--estimators eskf graph] [--out results/table.jsonl]
-    python examples/paper_table.py --imu real --scenarios mmmagic --bs 5 --seeds 0 1 2 3 4 --option zupt=true
+    python examples/paper_table.py --imu real --scenarios mmmagic --bs 5 --seeds 0 1 2 3 4 --option zupt=false
     python examples/paper_table.py --radio signal --detectors paper refined --channel quadriga \
         --scenarios mmmagic --bs 5 --out results/signal.jsonl
 
@@ -26,13 +26,12 @@ from pathlib import Path
 
 import numpy as np
 
+from toa5g import progress_bar, results_dir
 from toa5g.cli import parse_options
 from toa5g.env import ReplayConfig, run_replay
 from toa5g.radio import get_scenario
 from toa5g.report import PAPER_SCENARIO_NAMES, paper_results
 from toa5g.sweep import PAPER_NAMES, ground_truth_override
-
-REPO = Path(__file__).resolve().parents[1]
 
 
 def _channel_label(channel: str | None) -> str:
@@ -45,8 +44,8 @@ def _f(value: float | None, digits: int = 3) -> str:
 
 def main(argv: list[str] | None = None) -> list[dict]:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    default_euroc = Path(os.environ.get("TOA5G_EUROC_DIR", REPO.parent / "shared" / "euroc"))
-    parser.add_argument("--euroc", type=Path, default=default_euroc)
+    parser.add_argument("--euroc", type=Path, default=os.environ.get("TOA5G_EUROC_DIR"),
+                        help="the folder holding the EuRoC sequences [default: $TOA5G_EUROC_DIR]")
     parser.add_argument("--paper", type=Path, default=None, help="the paper's results CSV [default: packaged copy]")
     parser.add_argument("--sequences", nargs="+", default=["V1_01_easy", "V1_03_difficult", "V2_02_medium"])
     parser.add_argument("--imu", nargs="+", default=["real", "sim"], choices=("real", "sim"))
@@ -56,17 +55,23 @@ def main(argv: list[str] | None = None) -> list[dict]:
     parser.add_argument("--detectors", nargs="+", default=["paper"], help="ToA detectors of --radio signal")
     parser.add_argument("--channel", default="quadriga", choices=("quadriga", "model"),
                         help="--radio signal channels: the stored QuaDRiGa files or our generator")
-    parser.add_argument("--quadriga", type=Path,
-                        default=Path(os.environ.get("TOA5G_QUADRIGA_DIR", REPO.parent / "shared" / "quadriga")))
+    parser.add_argument("--quadriga", type=Path, default=os.environ.get("TOA5G_QUADRIGA_DIR"),
+                        help="stored channels, <SEQUENCE>/<SCENARIO>.npz [default: $TOA5G_QUADRIGA_DIR]")
     parser.add_argument("--estimators", nargs="+", default=["eskf"], help="registered estimator names")
     parser.add_argument("--option", action="append", default=[], metavar="KEY=VALUE",
                         help="estimator option for every run (as toa5g replay --option)")
     parser.add_argument("--seeds", "--seed", nargs="+", type=int, default=[0],
                         help="seeds to run; with several, a mean ± std table over them follows")
-    parser.add_argument("--out", type=Path, default=REPO / "results" / "table.jsonl")
+    parser.add_argument("--out", type=Path, default=results_dir() / "table.jsonl",
+                        help="JSONL rows, appended as they finish [default: %(default)s]")
     parser.add_argument("--rrd-dir", type=Path, default=None,
                         help="also write each run as a Rerun recording there (one .rrd per run)")
+    parser.add_argument("--no-progress", action="store_true", help="no progress bar (none without a terminal)")
     args = parser.parse_args(argv)
+    if args.euroc is None:
+        parser.error("pass --euroc DIR (the folder holding V1_01_easy, ...) or set TOA5G_EUROC_DIR")
+    if args.radio == "signal" and args.channel == "quadriga" and args.quadriga is None:
+        parser.error("--channel quadriga needs --quadriga DIR (or TOA5G_QUADRIGA_DIR); --channel model needs none")
 
     args.out.parent.mkdir(parents=True, exist_ok=True)
     done = {}
@@ -79,7 +84,9 @@ def main(argv: list[str] | None = None) -> list[dict]:
     options = parse_options(args.option)
     label = " ".join(sorted(args.option))
     rows = []
-    with open(args.out, "a") as sink:
+    total = (len(args.imu) * len(args.sequences) * len(args.scenarios) * len(args.bs) * len(detectors) *
+             len(args.estimators) * len(args.seeds))
+    with open(args.out, "a") as sink, progress_bar(total, "replays", "run", not args.no_progress) as bar:
         for imu in args.imu:
             for name in args.sequences:
                 folder = args.euroc / name
@@ -107,6 +114,7 @@ def main(argv: list[str] | None = None) -> list[dict]:
                                     sink.write(json.dumps(done[key]) + "\n")
                                     sink.flush()
                                 rows.append(done[key])
+                                bar.update()
 
     paper = paper_results(args.paper)
     print("| imu | sequence | scenario | BS | radio | estimator | range RMS | ATE online | ATE smoothed | "

@@ -9,6 +9,7 @@ Zero setpoint actions hover with the built-in controller; random actions show ho
 from __future__ import annotations
 
 import argparse
+import math
 
 import gymnasium as gym
 import numpy as np
@@ -44,7 +45,7 @@ def main(argv: list[str] | None = None) -> list[dict]:
                "reason": info["reason"] or "time limit", "estimator_error_m": info["position_error_m"]}
         rows.append(row)
         parts = " ".join(f"{k} {v:+.1f}" for k, v in terms.items())
-        err = "–" if row["estimator_error_m"] is None else f"{row['estimator_error_m']:.2f} m"
+        err = "diverged" if not math.isfinite(row["estimator_error_m"]) else f"{row['estimator_error_m']:.2f} m"
         print(f"episode {episode}: {steps} steps, return {total:+.1f} ({parts}), ended by {row['reason']}, "
               f"estimator error at the end {err}")
     env.close()

@@ -17,15 +17,14 @@ from pathlib import Path
 
 import numpy as np
 
+from toa5g import progress_bar, results_dir
 from toa5g.radio import ChannelModel, SignalRadio, Snr, get_scenario, load_quadriga, simulate_toa
 from toa5g.report import PAPER_SCENARIO_NAMES
 from toa5g.sweep import PAPER_NAMES
 
-REPO = Path(__file__).resolve().parents[1]
 
-
-def _paper_stats(path: Path) -> dict[tuple[str, str, str], list[float]]:
-    if not path.is_file():
+def _paper_stats(path: Path | None) -> dict[tuple[str, str, str], list[float]]:
+    if path is None or not path.is_file():
         return {}
     with open(path) as f:
         return {(r["dataset"], r["scenario"], r["statistic"]): [float(r[f"bs{k}_m"]) for k in range(1, 6)]
@@ -43,24 +42,31 @@ def error_row(err: np.ndarray, step_m: float) -> dict:
 
 def main(argv: list[str] | None = None) -> list[dict]:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--quadriga", type=Path,
-                        default=Path(os.environ.get("TOA5G_QUADRIGA_DIR", REPO.parent / "shared" / "quadriga")))
-    parser.add_argument("--paper", type=Path,
-                        default=Path(os.environ.get("TOA5G_REFERENCE_DIR", REPO.parent / "shared" / "reference"))
-                        / "paper_toa_error_stats.csv")
+    parser.add_argument("--quadriga", type=Path, default=os.environ.get("TOA5G_QUADRIGA_DIR"),
+                        help="stored channels, <SEQUENCE>/<SCENARIO>.npz [default: $TOA5G_QUADRIGA_DIR]")
+    reference = os.environ.get("TOA5G_REFERENCE_DIR")
+    parser.add_argument("--paper", type=Path, default=reference and Path(reference) / "paper_toa_error_stats.csv",
+                        help="the paper's ToA error statistics (CSV) to print beside ours [default: "
+                             "$TOA5G_REFERENCE_DIR/paper_toa_error_stats.csv; none: not printed]")
     parser.add_argument("--sequences", nargs="+", default=["V1_01_easy", "V1_03_difficult", "V2_02_medium"])
     parser.add_argument("--scenarios", nargs="+", default=list(PAPER_SCENARIO_NAMES))
     parser.add_argument("--detectors", nargs="+", default=["paper", "refined", "tapered", "robust"])
     parser.add_argument("--channel", choices=("quadriga", "model"), default="quadriga")
     parser.add_argument("--seeds", nargs="+", type=int, default=[0])
     parser.add_argument("--snr-db", type=float, default=10.0)
-    parser.add_argument("--out", type=Path, default=REPO / "results" / "toa_errors.jsonl")
+    parser.add_argument("--out", type=Path, default=results_dir() / "toa_errors.jsonl",
+                        help="JSONL rows, appended as they finish [default: %(default)s]")
+    parser.add_argument("--no-progress", action="store_true", help="no progress bar (none without a terminal)")
     args = parser.parse_args(argv)
+    if args.quadriga is None:
+        parser.error("pass --quadriga DIR (stored channels, <SEQUENCE>/<SCENARIO>.npz) or set TOA5G_QUADRIGA_DIR")
 
     args.out.parent.mkdir(parents=True, exist_ok=True)
     paper = _paper_stats(args.paper)
     rows = []
-    with open(args.out, "a") as sink:
+    total = (len(args.sequences) * len(args.scenarios) * (len(args.seeds) if args.channel == "model" else 1) *
+             len(args.detectors))
+    with open(args.out, "a") as sink, progress_bar(total, "ToA tables", "table", not args.no_progress) as bar:
         for name in args.sequences:
             for scenario in args.scenarios:
                 stored = load_quadriga(args.quadriga / name / f"{get_scenario(scenario).channel_model}.npz")
@@ -76,6 +82,7 @@ def main(argv: list[str] | None = None) -> list[dict]:
                                **error_row(err, get_scenario(scenario).sample_spacing_m)}
                         sink.write(json.dumps(row) + "\n")
                         sink.flush()
+                        bar.update()
                         rows.append(row)
 
     print(f"# range error [m], {args.channel} channels, SNR {args.snr_db:g} dB/RE, 5 BS; outliers: |error| > c/fs")

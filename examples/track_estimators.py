@@ -1,8 +1,7 @@
 """Track a reference with each estimator in the loop: a EuRoC ground truth (the card's "follow EuRoC" mode)
 or a built-in trajectory, per scenario.
 
-    python examples/track_estimators.py --reference ../shared/euroc/V1_01_easy \
-        --ground-truth ../shared/euroc/V1_01_easy/groundtruth_tum/V1_01_easy_original.txt
+    python examples/track_estimators.py --reference ~/data/euroc/V1_01_easy   # its ground truth is found by itself
     python examples/track_estimators.py --estimators truth eskf --scenarios mmmagic --seconds 30
     python examples/track_estimators.py --reference builtin:figure8 --radio signal --detector refined --seeds 0 1 2
 
@@ -16,10 +15,9 @@ import argparse
 import json
 from pathlib import Path
 
+from toa5g import progress_bar, results_dir
 from toa5g.cli import gains_from
 from toa5g.env import TrackConfig, fly_track, format_flights
-
-REPO = Path(__file__).resolve().parents[1]
 
 
 def main(argv: list[str] | None = None) -> list[dict]:
@@ -34,13 +32,16 @@ def main(argv: list[str] | None = None) -> list[dict]:
     parser.add_argument("--seeds", type=int, nargs="+", default=[0])
     parser.add_argument("--gain", action="append", default=[], metavar="KEY=VALUE",
                         help="controller setting for every flight (as toa5g track --gain)")
-    parser.add_argument("--out", type=Path, default=REPO / "results" / "track.jsonl")
+    parser.add_argument("--out", type=Path, default=results_dir() / "track.jsonl",
+                        help="JSONL rows, appended as they finish [default: %(default)s]")
+    parser.add_argument("--no-progress", action="store_true", help="no progress bar (none without a terminal)")
     args = parser.parse_args(argv)
     gains = gains_from(args.gain)
     detector = {"detector": args.detector} if args.radio == "signal" else {}
     args.out.parent.mkdir(parents=True, exist_ok=True)
     rows = []
-    with open(args.out, "a") as sink:
+    total = len(args.scenarios) * len(args.estimators) * len(args.seeds)
+    with open(args.out, "a") as sink, progress_bar(total, "track flights", "flight", not args.no_progress) as bar:
         for scenario in args.scenarios:
             for name in args.estimators:
                 for seed in args.seeds:
@@ -49,6 +50,7 @@ def main(argv: list[str] | None = None) -> list[dict]:
                                               **detector), gains=gains)
                     sink.write(json.dumps(r) + "\n")
                     sink.flush()
+                    bar.update()
                     rows.append(r)
     radio = args.radio + (f"/{args.detector}" if detector else "")
     print(format_flights(rows, f"track {Path(args.reference).name}, 5 BS, {radio} ranges: "

@@ -84,7 +84,10 @@ def test_booleans_are_strict_words():
     for word, value in (("no", False), ("off", False), ("0", False), ("false", False), ("YES", True), ("1", True)):
         assert estimator_options_from([f"quantization_aware={word}"], "eskf") == {"quantization_aware": value}
     with pytest.raises(ValueError, match="expected true or false, got 'nope'"):
-        estimator_options_from(["zupt=nope"], "eskf")
+        estimator_options_from(["joseph=nope"], "eskf")
+    with pytest.raises(ValueError, match=r"expected true or false \(or none\), got 'nope'"):
+        estimator_options_from(["zupt=nope"], "eskf")  # None is its default (on where the IMU can show rest)
+    assert estimator_options_from(["zupt=none"], "eskf") == {"zupt": None}
 
 
 def test_the_env_checks_its_numbers_at_make(capsys):

@@ -47,10 +47,10 @@ def test_spline_velocity_matches_euroc_ground_truth_velocity(sequences):
     assert np.abs(kin.p_WB - seq.ground_truth.p_WB).max() < 1e-3
 
 
-def test_missing_ground_truth_says_how_to_fix(sequences):
-    folder, _ = sequences["V1_01_easy"]
-    with pytest.raises(DatasetError, match="--ground-truth"):
-        load_euroc(folder)
+def test_a_folder_without_the_asl_ground_truth_finds_its_tum_file(sequences):
+    folder, tum = sequences["V1_01_easy"]
+    seq = load_euroc(folder)  # this copy has only groundtruth_tum/V1_01_easy_original.txt
+    assert seq.ground_truth_file == tum and seq.ground_truth_source == "TUM"
     with pytest.raises(DatasetError, match="does not exist"):
         load_euroc(folder / "nope")
 
@@ -142,3 +142,41 @@ def test_vicon2gt_ground_truth_loads_and_its_attitude_matches_gravity(euroc_dir)
         g_B = quat_to_rot_single(s.ground_truth.q_WB[0]).T @ np.array([0.0, 0.0, 9.81])
         angles[name] = np.degrees(np.arccos(f_B @ g_B / np.linalg.norm(f_B) / 9.81))
     assert angles["vicon2gt"] < 1.0 < 2.0 < angles["tum"]  # measured 0.4-0.8 vs 2.7 deg
+
+
+def test_one_resolver_finds_the_ground_truth_and_says_where(tmp_path, monkeypatch, sequences):
+    """ASL csv, then groundtruth_tum/, then openvins_vicon2gt/; a relative --ground-truth is looked for in the working
+    directory, then in the sequence folder; a parent folder, a file or an empty folder each get their own message."""
+    from toa5g.env import find_ground_truth
+    from toa5g.sweep import ground_truth_override
+
+    folder = _write_sequence(tmp_path, _asl_rows())
+    asl = folder / "mav0" / "state_groundtruth_estimate0" / "data.csv"
+    (folder / "openvins_vicon2gt").mkdir()
+    (folder / "openvins_vicon2gt" / "SEQ.csv").write_text(asl.read_text())
+    assert find_ground_truth(folder) == (asl, "ASL csv") and ground_truth_override(folder) is None
+    (folder / "groundtruth_tum").mkdir()
+    gt = load_euroc(folder).ground_truth
+    save_tum(folder / "groundtruth_tum" / "other_name.txt", gt.t, gt.p_WB, gt.q_WB)
+    asl.rename(tmp_path / "moved.csv")
+    assert find_ground_truth(folder) == (folder / "groundtruth_tum" / "other_name.txt", "TUM")  # the only one there
+    seq = load_euroc(folder)
+    assert seq.ground_truth_source == "TUM" and len(seq.ground_truth) == 40
+    (folder / "groundtruth_tum" / "other_name.txt").unlink()
+    assert find_ground_truth(folder) == (folder / "openvins_vicon2gt" / "SEQ.csv", "vicon2gt")
+    monkeypatch.chdir(tmp_path)
+    assert load_euroc(folder, "moved.csv").ground_truth_file == tmp_path / "moved.csv"  # the working directory
+    assert load_euroc(folder, "openvins_vicon2gt/SEQ.csv").ground_truth_source == "given"  # then the folder
+    with pytest.raises(DatasetError, match=r"not found in the working directory .* nor in the sequence folder"):
+        load_euroc(folder, "nothere.csv")
+    (folder / "openvins_vicon2gt" / "SEQ.csv").unlink()
+    with pytest.raises(DatasetError, match=r"no ground truth found \(looked for mav0/state_groundtruth"):
+        load_euroc(folder)
+    with pytest.raises(DatasetError, match=r"no mav0/ here.*did you mean one of SEQ \(--sequence "):
+        load_euroc(tmp_path)
+    with pytest.raises(DatasetError, match="is a file, not a EuRoC sequence folder"):
+        load_euroc(tmp_path / "moved.csv")
+    # the real data: V1_01's copy has only its TUM file, which the sweep's rows score against as before
+    v101, tum = sequences["V1_01_easy"]
+    assert find_ground_truth(v101) == (tum, "TUM") and ground_truth_override(v101) == str(tum)
+    assert ground_truth_override(sequences["V1_03_difficult"][0]) is None

@@ -52,14 +52,55 @@ def test_same_seed_same_bytes_other_seed_other_rollout():
     assert any(x.tobytes() != y.tobytes() for x, y in zip(a, c, strict=True))
 
 
+@pytest.mark.parametrize("env_id", ["ToA5GHover-v0", "ToA5GTrack-v0"])
 @pytest.mark.parametrize("mode", ["sync", "async"])
-def test_vector_envs(mode):
-    envs = gym.make_vec("ToA5GHover-v0", num_envs=4, vectorization_mode=mode, episode_s=1.0)
-    obs, _ = envs.reset(seed=0)
-    assert obs.shape == (4, 19)
-    obs, reward, *_ = envs.step(np.zeros((4, 4), dtype=np.float32))
-    assert obs.shape == (4, 19) and reward.shape == (4,) and np.all(np.isfinite(obs))
+def test_vector_envs_run_through_many_autoresets(mode, env_id):
+    """5,000 steps of random actions with 0.3 s episodes (30 steps: many crashes and time limits, so the sub-envs
+    drift out of phase): the info stacks, with the same keys and shapes at every step."""
+    n = 2
+    envs = gym.make_vec(env_id, num_envs=n, vectorization_mode=mode, episode_s=0.3)
+    obs, info = envs.reset(seed=0)
+    envs.action_space.seed(0)
+    assert obs.shape == (n, 19)
+    shapes = {k: np.shape(v) for k, v in info["ranges"].items() if not k.startswith("_")}  # (not the masks)
+    ends = 0
+    for _ in range(5000):
+        obs, reward, terminated, truncated, info = envs.step(envs.action_space.sample())
+        assert obs.shape == (n, 19) and reward.shape == (n,) and np.all(np.isfinite(obs))
+        assert {k: np.shape(v) for k, v in info["ranges"].items() if not k.startswith("_")} == shapes == {
+            "t": (n, 1), "range_m": (n, 1, 5), "valid": (n, 1, 5), "los": (n, 1, 5)}
+        assert info["t"].dtype == np.float64 and np.all(info["t"] <= 0.3)
+        ends += int(np.sum(terminated | truncated))
+    assert ends >= 5000 * n // 31  # every sub-env ends at least once per 30 steps (+1 for the reset step)
     envs.close()
+
+
+def test_the_spec_knows_the_episode_length_and_the_clock_does_not_drift():
+    env = gym.make("ToA5GHover-v0", estimator="truth", episode_s=2.0, control_hz=50.0)
+    assert env.spec.max_episode_steps == 100 and env.unwrapped.max_episode_steps == 100
+    env.reset(seed=0)
+    for k in range(1, 101):
+        _, _, terminated, truncated, info = env.step(np.zeros(4, np.float32))
+        assert info["t"] == k * 20 / 1000.0  # an integer physics tick, not a sum of floats
+        assert not terminated and truncated == (k == 100)
+    assert info["t"] == 2.0
+    assert gym.make("ToA5GTrack-v0", episode_s=1.5).spec.max_episode_steps == 150
+    assert gym.make("ToA5GHover-v0", max_episode_steps=7).spec.max_episode_steps == 7  # the caller's limit
+
+
+def test_check_env_with_its_render_check_passes_headless_without_mujoco_gl():
+    """A fresh process with no MUJOCO_GL and no display: ``import toa5g`` picks EGL (or OSMesa) for MuJoCo."""
+    import os
+
+    code = ("import gymnasium as gym, toa5g, os; from gymnasium.utils.env_checker import check_env\n"
+            "for i in ('ToA5GHover-v0', 'ToA5GTrack-v0'):\n"
+            "    check_env(gym.make(i, render_mode='rgb_array', episode_s=1.0).unwrapped, skip_render_check=False)\n"
+            "print(os.environ['MUJOCO_GL'])")
+    env = {k: v for k, v in os.environ.items() if k not in ("MUJOCO_GL", "DISPLAY", "WAYLAND_DISPLAY",
+                                                             "PYOPENGL_PLATFORM")}
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env)
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert out.stdout.strip() in ("egl", "osmesa")
 
 
 def test_bad_actions_and_configs_raise():
@@ -86,7 +127,7 @@ def test_a_user_estimator_class_plugs_in_and_truth_is_only_in_info():
     obs, _, _, _, info = env.step(np.zeros(4, dtype=np.float32))
     est_err = obs[:3] + env.unwrapped.target - info["estimate"]["p_WB"]
     assert np.allclose(est_err, 0.0, atol=1e-5)  # the observation is the estimate
-    assert "p_WB" in info["truth"] and info["position_sigma_m"] > 0 and len(info["ranges"]["range_m"]) == 5
+    assert "p_WB" in info["truth"] and info["position_sigma_m"] > 0 and info["ranges"]["valid"].tolist() == [[True] * 5]
 
 
 def test_compiled_observation_matches_its_numpy_definition():
@@ -241,7 +282,7 @@ def test_signal_radio_in_the_loop():
         while True:
             _, _, terminated, truncated, info = env.step(np.zeros(4, np.float32))
             errs.append(info["position_error_m"])
-            n_ranges += len(info["ranges"]["range_m"])
+            n_ranges += int(info["ranges"]["valid"].sum())
             if terminated or truncated:
                 return np.array(errs), n_ranges, terminated
 
@@ -271,7 +312,8 @@ def test_info_carries_the_estimator_covariance_and_health():
     truth = ToA5GHoverEnv(estimator="truth", episode_s=1.0)
     truth.reset(seed=0)
     info = truth.step(np.zeros(4, np.float32))[4]
-    assert info["estimate"]["position_cov"] is None and info["estimator_health"]["nis_last"] is None
+    assert not info["estimate"]["position_cov"].any() and info["estimator_health"]["nis_last"] == 0.0  # none: zeros
+    assert info["estimator_health"]["rejected_ranges"] == -1 and info["position_sigma_m"] == 0.0  # not counted
 
 
 def test_bad_scales_and_configs_fail_at_construction_and_a_finished_episode_refuses_to_step():

@@ -128,9 +128,9 @@ def test_env_ranges_carry_the_geometry_flags_and_the_room_is_the_deployments():
     flags = []
     for _ in range(40):
         *_, info = env.step(np.zeros(4, np.float32))
-        if len(info["ranges"]["los"]):
+        if info["ranges"]["valid"].any():
             expected = d.loss_db(info["truth"]["p_WB"])[0] == 0
-            flags.append(np.array_equal(info["ranges"]["los"], expected))
+            flags.append(np.array_equal(info["ranges"]["los"][0], expected))
     assert flags and all(flags)
     assert env._room == (*d.room.min, *d.room.max)
 
@@ -184,7 +184,7 @@ def test_base_stations_of_several_scenarios_each_get_their_own_grid_and_chain():
     env = ToA5GHoverEnv(estimator="truth", deployment=d, radio="signal", episode_s=1.0)
     env.reset(seed=0)
     *_, info = env.step(np.zeros(4, np.float32))
-    assert info["ranges"]["bs_id"].tolist() == [0, 1, 2, 3]
+    assert info["ranges"]["valid"].tolist() == [[True] * 4]
 
 
 def test_a_trajectory_file_is_a_flight_for_replay_and_track(tmp_path):

@@ -62,9 +62,18 @@ def test_paper_table_example_over_seeds_with_options(tmp_path, euroc_dir, capsys
     assert "| eskf (zupt=true) | 2 |" in summary and f"{mean:.3f} ± " in summary
 
 
-def test_hover_estimators_example(tmp_path, capsys):
+def test_hover_estimators_example_writes_to_the_results_folder_not_the_source_tree(tmp_path, monkeypatch, capsys):
+    import toa5g
+
+    monkeypatch.setenv("TOA5G_RESULTS_DIR", str(tmp_path / "results"))
     rows = _load("hover_estimators").main(["--seconds", "8", "--scenarios", "mmmagic", "--estimators", "truth",
-                                           "eskf", "--out", str(tmp_path / "h.jsonl")])
+                                           "eskf"])
+    assert len((tmp_path / "results" / "hover.jsonl").read_text().splitlines()) == 2
+    monkeypatch.delenv("TOA5G_RESULTS_DIR")
+    monkeypatch.setenv("XDG_DATA_HOME", str(tmp_path / "data"))
+    assert toa5g.results_dir() == tmp_path / "data" / "toa5g" / "results"
+    for example in EXAMPLES.glob("*.py"):  # every example's default output is that folder
+        assert 'REPO / "results"' not in example.read_text(), example.name
     by = {r["estimator"]: r for r in rows}
     assert by["truth"]["rms_pos_err_settled_m"] < 0.02 and not by["eskf"]["terminated"]
     assert "| mmmagic | eskf | 0 |" in capsys.readouterr().out
@@ -110,3 +119,20 @@ def test_deployment_table_example(tmp_path, capsys):
     assert lab["nlos_fraction_per_bs"][0] == 1.0 and lab["eskf_ate_m"] > paper["eskf_ate_m"]
     assert "| circle | lab | 20 % | 1.00 0.00 0.00 0.00 0.00 |" in capsys.readouterr().out
     assert (tmp_path / "lab.json").is_file() and len((tmp_path / "d.jsonl").read_text().splitlines()) == 2
+
+
+def test_ray_rollouts_example_gives_the_same_bytes_on_ray_and_locally(tmp_path, capsys):
+    pytest.importorskip("ray", reason='the Ray backend is an optional extra: pip install "toa5g[ray]"')
+    example = _load("ray_rollouts")
+    argv = ["--workers", "2", "--envs-per-worker", "2", "--steps", "40", "--seconds", "0.25", "--policy", "random",
+            "--seed", "3"]
+    on_ray = example.main([*argv, "--out", str(tmp_path / "r.npz")])
+    here = example.main([*argv, "--local"])
+    assert on_ray["obs"].shape == (41, 4, 19) and on_ray["reward"].shape == (40, 4)
+    assert on_ray.keys() == here.keys() and all(on_ray[k].tobytes() == here[k].tobytes() for k in here)
+    assert (on_ray["terminated"] | on_ray["truncated"]).sum() >= 4  # 25-step episodes: every vehicle autoresets
+    saved = np.load(tmp_path / "r.npz")
+    assert all(np.array_equal(saved[k], here[k]) for k in here)
+    assert "4 vehicles (2 workers × 2)" in capsys.readouterr().out
+    with pytest.raises(SystemExit):
+        example.main(["--workers", "0", "--local"])

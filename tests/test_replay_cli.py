@@ -213,3 +213,45 @@ def test_nees_takes_out_a_constant_ground_truth_attitude_offset():
     c = consistency(truth.t, [cov] * n, p_hat, q_hat, truth)
     assert 5.5 < c["nees_mean"] < 6.5 and 2.7 < c["nees_position_mean"] < 3.3 and 2.7 < c["nees_attitude_mean"] < 3.3
     assert c["nees_raw_mean"] > 30 and abs(c["attitude_offset_deg"] - 3.0) < 0.05
+
+
+def test_zero_velocity_updates_by_default_only_where_the_imu_can_show_rest(sequences, capsys):
+    """Real V1_03 (rotors off on the pad, then spin-up): the rest test measures the floor and fires on the pad; the
+    vibrating simulated IMU is never quiet; a vibration-free one gets zupt=False from the replay."""
+    folder, _ = sequences["V1_03_difficult"]
+    real = run_replay(ReplayConfig(sequence=str(folder), imu="real", duration_s=8.0)).summary
+    assert real["zero_velocity_updates"] > 0
+    assert 0.8 < real["imu_noise"]["at_rest"]["accel"] / real["imu_noise"]["declared"]["accel"] < 1.0
+    main(["replay", "--sequence", str(folder), "--imu", "real", "--duration-s", "8"])
+    assert "IMU white noise at rest: accel 1.9" in capsys.readouterr().out
+    for vibration in (True, False):
+        sim = run_replay(ReplayConfig(sequence=str(folder), imu="sim", duration_s=8.0, vibration=vibration)).summary
+        assert sim["zero_velocity_updates"] == 0 and sim["imu_noise"]["at_rest"] is None
+        assert sim["imu_noise"]["vibration_free"] is not vibration
+
+
+def test_the_summary_reads_consistency_in_words_and_help_explains_the_numbers(capsys):
+    from toa5g.cli import consistency_word
+
+    assert consistency_word(6.5, 6) == "consistent" and consistency_word(14.0, 6) == "overconfident (2.3× its dof)"
+    assert consistency_word(0.2, 1) == "too cautious (0.2× its dof)" and consistency_word(None, 3) == "not available"
+    assert main(["replay", "--duration-s", "10", "--no-progress"]) == 0
+    line = [x for x in capsys.readouterr().out.splitlines() if x.startswith("  consistency: ")]
+    assert len(line) == 1 and "pose NEES " in line[0] and "; position NEES " in line[0] and "; range NIS " in line[0]
+    with pytest.raises(SystemExit):
+        main(["replay", "--help"])
+    out = capsys.readouterr().out
+    assert "what the numbers mean:" in out and "NEES       mean normalized estimation error squared" in out
+
+
+def test_replay_hover_and_track_draw_their_run_with_plot(tmp_path, capsys):
+    for argv in (["replay", "--duration-s", "8"], ["hover", "--seconds", "3"],
+                 ["track", "--reference", "builtin:figure8", "--seconds", "3"], ["hover", "--seconds", "3",
+                                                                                 "--estimator", "truth"]):
+        png = tmp_path / f"{argv[0]}-{len(argv)}.png"
+        assert main([*argv, "--plot", str(png), "--no-progress"]) == 0
+        data = png.read_bytes()
+        assert data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) > 20_000, (argv, len(data))
+    with pytest.raises(SystemExit) as exit_info:
+        main(["replay", "--plot", str(tmp_path / "run.jpg")])
+    assert exit_info.value.code == 2 and "--plot" in capsys.readouterr().err and not (tmp_path / "run.jpg").exists()

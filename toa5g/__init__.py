@@ -9,17 +9,40 @@ itself, so ``import toa5g.radio`` / ``toa5g.estimators`` stay light: if gymnasiu
 are registered at once, otherwise right after gymnasium's own import finishes.
 """
 
+import ctypes.util
 import importlib.abc
 import importlib.util
+import os
 import sys
 from importlib.metadata import PackageNotFoundError, version
+
+from toa5g._progress import progress_bar, results_dir
 
 try:
     __version__ = version("toa5g")
 except PackageNotFoundError:  # running from a source tree that is not installed
     __version__ = "0+unknown"
 
-ENV_IDS = {"ToA5GHover-v0": "toa5g.env._gym:ToA5GHoverEnv", "ToA5GTrack-v0": "toa5g.env._gym:ToA5GTrackEnv"}
+def headless_gl() -> str | None:
+    """The OpenGL backend MuJoCo should render with on this machine when the user chose none: None where a display
+    is there (MuJoCo's own default, GLFW, works) or off Linux; otherwise ``egl`` when libEGL is installed (GPU, or
+    Mesa's software EGL), else ``osmesa`` when libOSMesa is, else None (rendering then fails with a message that
+    names ``MUJOCO_GL``)."""
+    if not sys.platform.startswith("linux") or os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"):
+        return None
+    for backend, library in (("egl", "EGL"), ("osmesa", "OSMesa")):
+        if ctypes.util.find_library(library):
+            return backend
+    return None
+
+
+# MuJoCo picks its GL backend when it is first imported: choose one for a headless machine before that happens
+# (``import toa5g`` runs before any toa5g module imports mujoco). A user's own MUJOCO_GL always stands.
+if "MUJOCO_GL" not in os.environ and "mujoco" not in sys.modules and (_gl := headless_gl()) is not None:
+    os.environ["MUJOCO_GL"] = _gl
+
+ENV_IDS = {"ToA5GHover-v0": "toa5g.env._gym:make_hover", "ToA5GTrack-v0": "toa5g.env._gym:make_track"}
+"""Each id's entry point: the env in a ``TimeLimit`` at its own episode length (``toa5g.env._gym.make_env``)."""
 
 
 def register_envs() -> None:
@@ -56,4 +79,4 @@ if "gymnasium" in sys.modules:
 elif not any(isinstance(f, _RegisterAfterGymnasium) for f in sys.meta_path):
     sys.meta_path.insert(0, _RegisterAfterGymnasium())
 
-__all__ = ["ENV_IDS", "__version__", "register_envs"]
+__all__ = ["ENV_IDS", "__version__", "headless_gl", "progress_bar", "register_envs", "results_dir"]

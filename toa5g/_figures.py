@@ -146,3 +146,82 @@ def _error_cdfs(folder: Path, rows: list[Row], setup: str, suffix: str) -> Path:
     path = _figure_path(folder, "error_cdf", suffix)
     fig.savefig(path, dpi=110)
     return path
+
+
+def range_errors(ranges: list, true_m: np.ndarray | None) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+    """(t, BS index, measured − true distance) of each range, the ``ranges`` panel of ``write_run_figure``; None
+    without ranges or true distances."""
+    if not ranges or true_m is None:
+        return None
+    return (np.array([z.t for z in ranges]), np.array([z.bs_id for z in ranges]),
+            np.array([z.range for z in ranges]) - np.asarray(true_m, float))
+
+
+def write_run_figure(path: str | Path, title: str, t: np.ndarray, p_est: np.ndarray, p_true: np.ndarray,
+                     sigma_m: np.ndarray | None = None, p_ref: np.ndarray | None = None,
+                     smoothed: tuple[np.ndarray, np.ndarray] | None = None,
+                     ranges: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None, estimator: str = "estimate",
+                     ) -> Path:
+    """One run's picture (``--plot`` of replay, hover and track), in the sweep figures' style, four panels: the
+    path in xy and z(t) (truth black; a closed loop's commanded reference dashed grey; the estimate, and the
+    smoothed track when there is one), the position error |p̂ − p| over time with the filter's own 3σ band
+    (3·√trace P_pos; none for an estimator without a covariance), and each BS's range error (measured − true
+    distance) over time.
+
+    Args:
+        t (N,), p_est (N, 3), p_true (N, 3): the estimate and the truth at the same times [s, m].
+        sigma_m (N,): √trace of the position covariance (0 or NaN: none). p_ref (N, 3): the reference flown to.
+        smoothed: (t_s, p_s) of the smoothed track. ranges: (t (M,), bs index (M,), error (M,)) [s, -, m].
+    """
+    path = Path(path)
+    fig, ax = _figure(2, 2, (11, 7.5))
+    color = _color(estimator, 0)
+    t0 = float(t[0]) if len(t) else 0.0
+    xy, z, err_ax, rng_ax = ax[0, 0], ax[0, 1], ax[1, 0], ax[1, 1]
+    if p_ref is not None:
+        still = len(p_ref) and float(np.ptp(p_ref, axis=0).max()) < 1e-9  # a hover target: a point, marked
+        xy.plot(p_ref[:, 0], p_ref[:, 1], color="0.55", lw=1.0, ls="--", marker="x" if still else None, ms=9,
+                markevery=[0] if still else None, label="target" if still else "reference")
+        z.plot(t - t0, p_ref[:, 2], color="0.55", lw=1.0, ls="--", label="reference")
+    xy.plot(p_true[:, 0], p_true[:, 1], color="black", lw=1.2, label="truth")
+    z.plot(t - t0, p_true[:, 2], color="black", lw=1.2, label="truth")
+    xy.plot(p_est[:, 0], p_est[:, 1], color=color, lw=0.9, label=estimator)
+    z.plot(t - t0, p_est[:, 2], color=color, lw=0.9, label=estimator)
+    err = np.linalg.norm(p_est - p_true, axis=1)
+    err_ax.plot(t - t0, err, color=color, lw=0.9, label=f"{estimator}: RMS {np.sqrt(np.nanmean(err ** 2)):.3f} m")
+    if smoothed is not None:
+        t_s, p_s = smoothed
+        xy.plot(p_s[:, 0], p_s[:, 1], color="tab:green", lw=0.9, label="smoothed")
+        z.plot(t_s - t0, p_s[:, 2], color="tab:green", lw=0.9, label="smoothed")
+        truth_s = np.column_stack([np.interp(t_s, t, p_true[:, i]) for i in range(3)])
+        err_s = np.linalg.norm(p_s - truth_s, axis=1)
+        err_ax.plot(t_s - t0, err_s, color="tab:green", lw=0.9,
+                    label=f"smoothed: RMS {np.sqrt(np.nanmean(err_s ** 2)):.3f} m")
+    if sigma_m is not None and np.nanmax(np.nan_to_num(sigma_m)) > 0:
+        err_ax.fill_between(t - t0, 0.0, 3.0 * sigma_m, color=color, alpha=0.18, lw=0, label="3σ (the filter's)")
+    if p_ref is not None:
+        track = np.linalg.norm(p_true - p_ref, axis=1)
+        err_ax.plot(t - t0, track, color="black", lw=0.8, label=f"tracking: RMS {np.sqrt(np.mean(track ** 2)):.3f} m")
+    if ranges is not None and len(ranges[0]):
+        t_r, bs, e_r = ranges
+        for k in np.unique(bs):
+            sel = bs == k
+            rng_ax.plot(t_r[sel] - t0, e_r[sel], ".", ms=2.0, color=f"C{int(k) % 10}",
+                        label=f"BS{int(k) + 1}: RMS {np.sqrt(np.mean(e_r[sel] ** 2)):.3f} m")
+        lo, hi = np.percentile(e_r, [0.5, 99.5])
+        pad = 0.2 * max(hi - lo, 1e-3)
+        rng_ax.set_ylim(lo - pad, hi + pad)  # the bulk; outliers beyond are counted in the title
+        outside = int(np.sum((e_r < lo - pad) | (e_r > hi + pad)))
+        rng_ax.set_title("range error (measured − true distance)" + (f", {outside} off the scale" if outside
+                                                                      else ""))
+        rng_ax.legend(fontsize=7, markerscale=4, loc="upper right")
+    else:
+        rng_ax.set_title("no ranges")
+    xy.set(xlabel="x [m]", ylabel="y [m]", aspect="equal", title=f"{title}: xy")
+    z.set(xlabel="t [s]", ylabel="z [m]", title="height")
+    err_ax.set(xlabel="t [s]", ylabel="[m]", title="position error", ylim=(0, None))
+    rng_ax.set(xlabel="t [s]", ylabel="[m]")
+    xy.legend(fontsize=7)
+    err_ax.legend(fontsize=7, loc="upper right")
+    fig.savefig(path, dpi=110)
+    return path

@@ -41,7 +41,7 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
         epilog="examples:\n"
                "  toa5g sweep --paper --euroc ~/data/euroc --out results/paper\n"
                "  toa5g sweep --sequences ~/data/euroc/V1_01_easy --scenarios mmmagic --bs 4,5 "
-               "--estimators eskf,graph --seeds 0,1,2 --option eskf:zupt=true --out results/v101\n"
+               "--estimators eskf,graph --seeds 0,1,2 --option eskf:zupt=false --out results/v101\n"
                "  toa5g sweep --config sweep.toml --backend ray --address auto")
     g = p.add_argument_group("grid (flags override --config, which overrides --paper)")
     g.add_argument("--paper", action="store_true",
@@ -71,7 +71,7 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
                    "[default: $TOA5G_QUADRIGA_DIR]")
     g.add_argument("--seeds", nargs="+", type=_items(int), default=None, help="[default: 0]")
     g.add_argument("--option", action="append", default=None, metavar="[ESTIMATOR:]KEY=VALUE",
-                   help="estimator option for every run, or for one estimator (eskf:zupt=true); repeatable")
+                   help="estimator option for every run, or for one estimator (eskf:zupt=false); repeatable")
     g.add_argument("--duration-s", type=float, default=None, help="crop every run to its first seconds")
     r = p.add_argument_group("execution")
     r.add_argument("--out", default=None, help="results folder (records.jsonl, runs/, report); required")
@@ -83,7 +83,10 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
                    "without it --backend ray starts a local Ray instance")
     r.add_argument("--retry-failed", action="store_true", help="rerun the runs whose last record is an error")
     r.add_argument("--dry-run", action="store_true", help="list the runs and what is already done, run nothing")
-    r.add_argument("--no-progress", action="store_true", help="no progress bar")
+    r.add_argument("--no-progress", action="store_true", help="no progress bar (there is none without a terminal)")
+    r.add_argument("--export-dir", default=None, metavar="DIR",
+                   help="also export every run that runs now to DIR/<run_id>/ (a EuRoC-style folder with its ranges "
+                        "and TUM tracks, as toa5g export writes)")
     r.add_argument("--no-report", action="store_true", help="do not write the report at the end")
     _report_arguments(p)
 
@@ -215,7 +218,7 @@ def run_sweep_command(args: argparse.Namespace) -> int:
     try:
         outcome = run_sweep(grid, out, backend=backend, workers=args.workers or config.get("workers"),
                             address=args.address or config.get("address"), retry_failed=args.retry_failed,
-                            progress=not args.no_progress)
+                            progress=not args.no_progress, export_dir=args.export_dir)
     except KeyboardInterrupt:
         n = len(read_records(Path(out) / RECORDS))
         print(f"\ninterrupted: {n} records kept in {out}; rerun the same command to do the rest", file=sys.stderr)

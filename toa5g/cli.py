@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import argparse
 import errno
+import math
 import os
 import sys
 from collections.abc import Sequence
@@ -29,9 +30,11 @@ def _run_arguments(p: argparse.ArgumentParser, what: str) -> None:
                    help="radio scenario of every BS [default: the deployment's; paper: mmmagic]")
     p.add_argument("--bs", type=int, default=None, metavar="K",
                    help="use the deployment's first K base stations (paper: 2..5) [default: all]")
-    p.add_argument("--radio", choices=(*RANGE_MODELS, "signal"), default=None,
+    p.add_argument("--radio", choices=(*RANGE_MODELS, "signal", "file"), default=None,
                    help="gaussian/quantized: statistical range models; signal: PRS waveform through a multipath "
-                        "channel, noise and a ToA detector [default: the deployment's; paper: quantized]")
+                        "channel, noise and a ToA detector; file (replay only): the ranges recorded in the "
+                        "sequence's mav0/toa0/, as toa5g export writes them [default: the deployment's; paper: "
+                        "quantized]")
     p.add_argument("--detector", choices=sorted(DETECTORS), default=None,
                    help="ToA detector of --radio signal [default: the deployment's; paper: paper]")
     p.add_argument("--option", action="append", default=[], metavar="KEY=VALUE",
@@ -40,6 +43,10 @@ def _run_arguments(p: argparse.ArgumentParser, what: str) -> None:
     p.add_argument("--seed", type=int, default=0, help="[default: %(default)s]")
     p.add_argument("--json", default=None, metavar="PATH", help=f"write the {what}'s result as JSON")
     p.add_argument("--rrd", default=None, metavar="PATH", help=f"write the {what} as a Rerun recording (.rrd)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar (there is none without a terminal)")
+    p.add_argument("--plot", default=None, metavar="PATH.png",
+                   help=f"draw the {what}: path in xy and z(t) against the truth, position error with the filter's "
+                        "3σ band, range errors per BS")
 
 
 def _ground_truth_argument(p: argparse.ArgumentParser) -> None:
@@ -47,10 +54,22 @@ def _ground_truth_argument(p: argparse.ArgumentParser) -> None:
                    help="ground-truth file to use instead of the folder's (ASL csv or TUM txt)")
 
 
-def _replay_parser(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("replay", help="replay a trajectory through IMU + ToA + an estimator and score it",
-                       description="Replay a EuRoC sequence or a built-in trajectory: simulated or real IMU, "
-                                   "simulated 5G ToA ranges, an estimator, ATE/RPE against ground truth.")
+_REPLAY_TEXTS = {
+    "replay": ("replay a trajectory through IMU + ToA + an estimator and score it",
+               "Replay a EuRoC sequence or a built-in trajectory: simulated or real IMU, simulated 5G ToA ranges, an "
+               "estimator, ATE/RPE against ground truth."),
+    "export": ("run a replay and write its IMU, ranges and truth for other tools",
+               "A replay (the same flags), written to --out as a EuRoC ASL folder with a mav0/toa0/ range stream and "
+               "its deployment, TUM files of the truth and the estimates (evo-ready) and a tidy ranges.csv. The "
+               "folder replays again with toa5g replay --sequence DIR --imu real --radio file."),
+}
+
+
+def _replay_parser(sub: argparse._SubParsersAction, name: str = "replay") -> None:
+    """``toa5g replay``, or ``toa5g export`` (the same flags and an ``--out`` folder)."""
+    summary, description = _REPLAY_TEXTS[name]
+    p = sub.add_parser(name, help=summary, description=description, epilog=METRICS_HELP,
+                       formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--sequence", default="builtin:lissajous",
                    help="EuRoC ASL folder (holding mav0/), a trajectory file (TUM .txt or ASL ground-truth .csv, "
                         "with --imu sim) or builtin:NAME (hover, circle, figure8, lissajous, factory-aisle, "
@@ -71,36 +90,60 @@ def _replay_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--duration-s", type=float, default=None, help="use only the first seconds of the run")
     p.add_argument("--rpe-delta", type=int, default=1, help="RPE delta [frames at 200 Hz] [default: %(default)s]")
     p.add_argument("--traj-out", default=None, metavar="PATH", help="write the estimate as a TUM file")
+    if name == "export":
+        p.add_argument("--out", required=True, metavar="DIR",
+                       help="the folder to write: a EuRoC ASL folder with mav0/toa0/ ranges, tum/, ranges.csv")
+    else:
+        p.add_argument("--export-dir", default=None, metavar="DIR",
+                       help="also write the run's IMU, ranges and truth as a EuRoC-style folder (see toa5g export)")
+    p.add_argument("--bag", choices=("mcap", "sqlite3"), default=None,
+                   help="with the export, also a ROS 2 bag of the run in DIR/bag (sensor_msgs/Imu, PoseStamped "
+                        "truth and estimates, toa5g_msgs/ToaRange, BS frames in /tf_static)")
     _run_arguments(p, "run")
 
 
 def _run_replay(args: argparse.Namespace) -> int:
     from toa5g.env import ReplayConfig, run_replay, write_outputs
 
+    export = getattr(args, "out", None) if args.command == "export" else args.export_dir
     _check_outputs(args, traj_out=args.traj_out)
     _refuse_no_ops(args, args.sequence)
     if args.no_vibration and args.imu == "real":
         raise ValueError("--no-vibration applies to --imu sim (the simulated IMU); the real IMU is what it is")
-    deployment = _deployment(args)
-    if args.channel != "model" and deployment.radio.model != "signal":
+    recorded = args.radio == "file"
+    if recorded:
+        for flag, given in (("--scenario", args.scenario), ("--bs", args.bs), ("--detector", args.detector),
+                            ("--snr-db", args.snr_db), ("--rate-hz", args.rate_hz)):
+            if given is not None:
+                raise ValueError(f"{flag} does not apply to --radio file: the recorded ranges come with the deployment "
+                                 "they were made with (mav0/toa0/sensor.yaml)")
+    deployment = "paper" if recorded else _deployment(args)
+    if args.channel != "model" and (recorded or deployment.radio.model != "signal"):
         raise ValueError(f"--channel {args.channel} applies to --radio signal; this run's radio is "
-                         f"{deployment.radio.model!r}")
+                         f"{'file' if recorded else deployment.radio.model!r}")
     options = estimator_options_from(args.option, args.estimator)
     config = ReplayConfig(sequence=args.sequence, ground_truth=args.ground_truth, imu=args.imu,
                           vibration=not args.no_vibration, deployment=deployment, channel=args.channel,
                           estimator=args.estimator, seed=args.seed, duration_s=args.duration_s,
-                          rpe_delta=args.rpe_delta)
-    result = run_replay(config, estimator_options=options, record_path=args.rrd)
+                          rpe_delta=args.rpe_delta, recorded_ranges=recorded)
+    if args.bag and export is None:
+        raise ValueError("--bag is written into the export folder: add --export-dir DIR (or use toa5g export)")
+    result = run_replay(config, estimator_options=options, record_path=args.rrd, progress=not args.no_progress,
+                        export=export, bag=args.bag)
+    if args.plot:
+        result.plot(args.plot)
     write_outputs(result, args.json, args.traj_out)
     print(format_summary(result.summary) + _recording_line(args.rrd))
     return 0
 
 
 def _check_outputs(args: argparse.Namespace, **more: str | None) -> None:
-    """Every output path of the command writable before the run starts (``--json``, ``--rrd``, and ``more``)."""
+    """Every output path of the command writable before the run starts (``--json``, ``--rrd``, ``--plot`` and
+    ``more``)."""
     from toa5g.radio import check_output_path
 
-    outputs = {"--json": (getattr(args, "json", None), None), "--rrd": (getattr(args, "rrd", None), ".rrd")}
+    outputs = {"--json": (getattr(args, "json", None), None), "--rrd": (getattr(args, "rrd", None), ".rrd"),
+               "--plot": (getattr(args, "plot", None), ".png")}
     outputs.update({f"--{k.replace('_', '-')}": (v, None) for k, v in more.items()})
     for flag, (path, suffix) in outputs.items():
         if path is not None:
@@ -141,6 +184,8 @@ def format_summary(s: dict) -> str:
         f"toa5g {s['version']} replay: {s['sequence']} | imu={s['imu']} | {s['deployment']['name']} | "
         f"{s['scenario']} | {s['bs']} BS | radio={s['radio']}{radio_detail} (σ={s['range_sigma_m']:.3f} m) | "
         f"estimator={s['estimator']} | seed={s['seed']}",
+        *([f"  ground truth: {s['ground_truth']['file']} ({s['ground_truth']['source']})"] if s.get("ground_truth")
+          else []),
         f"  range error RMS {s['range_error']['rms_m']:.3f} m, {s['range_error']['beyond_3_sigma']} beyond 3σ"
         + _nlos_text(s),
         f"  duration {s['duration_s']:.1f} s, {s['n_poses']} poses, {s['n_ranges']} ranges, wall {s['wall_s']:.2f} s",
@@ -155,7 +200,61 @@ def format_summary(s: dict) -> str:
         f" removed), NIS {_num(s['nis_mean'], 2)} (1) | gated ranges "
         f"{s['gated_ranges'] if s['gated_ranges'] is not None else '–'}" + _rejection_text(s)
         + (f" | zero-velocity updates {s['zero_velocity_updates']}" if s.get("zero_velocity_updates") else ""),
+        *_imu_noise_text(s),
+        *_consistency_text(s),
     ])
+
+
+CONSISTENT = (0.5, 2.0)
+"""A mean NEES/NIS within these multiples of its dof reads as consistent in the summary (a loose, common reading:
+a χ² test of the mean over thousands of samples would be far tighter, and real data never passes it)."""
+
+METRICS_HELP = """\
+what the numbers mean:
+  ATE        RMS position error against the truth, no alignment (the world frame is the truth's) [m];
+             SE(3)-aligned: after the best rigid alignment (Umeyama); E_x/E_y/E_z: RMS per axis
+  RPE        RMS error of the relative motion over delta frames (translation [m], rotation [deg])
+  smoothed   the same for the estimator's offline smoothed track (RTS / batch; none for filters without one)
+  bound      the posterior Cramér-Rao bound on the RMS position error of any filter / smoother with these models
+  NEES       mean normalized estimation error squared, e'P⁻¹e of pose errors: about its dof (6; position alone 3)
+             if the covariance is honest, well above it: the filter is overconfident, well below: too cautious
+  NIS        mean normalized innovation squared of the fused ranges: about 1 if the range and state
+             uncertainties together are honest
+  gated      ranges the estimator refused (NLOS test, χ² gate); zero-velocity updates: epochs held at v = 0
+"""
+
+
+def consistency_word(value: float | None, dof: float) -> str:
+    """``consistent``, ``overconfident (2.4× its dof)`` or ``too cautious (0.3× its dof)`` for a mean NEES/NIS."""
+    if value is None or not math.isfinite(value):
+        return "not available"
+    ratio = value / dof
+    if ratio > CONSISTENT[1]:
+        return f"overconfident ({ratio:.1f}× its dof)"
+    if ratio < CONSISTENT[0]:
+        return f"too cautious ({ratio:.1f}× its dof)"
+    return "consistent"
+
+
+def _consistency_text(s: dict) -> list[str]:
+    """One line that reads NEES and NIS in words (within 0.5-2× of their dof: consistent)."""
+    if s.get("nees_mean") is None:
+        return []
+    words = [f"pose NEES {consistency_word(s['nees_mean'], 6)}",
+             f"position NEES {consistency_word(s.get('nees_position_mean'), 3)}"]
+    if s.get("nis_mean") is not None:
+        words.append(f"range NIS {consistency_word(s['nis_mean'], 1)}")
+    return ["  consistency: " + "; ".join(words)]
+
+
+def _imu_noise_text(s: dict) -> list[str]:
+    """One line with the IMU white noise measured at rest beside the declared one, when the replay found rest."""
+    noise = s.get("imu_noise") or {}
+    rest, declared = noise.get("at_rest"), noise.get("declared")
+    if not rest:
+        return []
+    return [f"  IMU white noise at rest: accel {rest['accel']:.2e} m/s²/√Hz, gyro {rest['gyro']:.2e} rad/s/√Hz "
+            f"(declared {declared['accel']:.2e}, {declared['gyro']:.2e}): the rest test's floor"]
 
 
 def _rejection_text(s: dict) -> str:
@@ -198,6 +297,9 @@ def _closed_loop_parser(sub: argparse._SubParsersAction, name: str) -> None:
     p.add_argument("--gain", action="append", default=[], metavar="KEY=VALUE",
                    help="geometric controller setting, repeatable: kp, kv, kr, kw, max_tilt_deg, "
                         "max_climb_accel_mps2, max_descent_accel_mps2, max_jump_rate_mps (e.g. max_jump_rate_mps=1)")
+    p.add_argument("--export-dir", default=None, metavar="DIR",
+                   help="also write the flight's IMU samples, ranges, truth and estimate as a EuRoC-style folder "
+                        "(as toa5g export does for a replay): run your own estimator on exactly these streams")
     _run_arguments(p, "flight")
 
 
@@ -205,17 +307,22 @@ def _run_closed_loop(args: argparse.Namespace) -> int:
     from toa5g.env import HoverConfig, TrackConfig, fly_hover, fly_track, write_json
 
     _check_outputs(args)
+    if args.radio == "file":
+        raise ValueError(f"--radio file replays recorded ranges; {args.command} flies a new flight, whose ranges are "
+                         "simulated: pick gaussian, quantized or signal")
     if args.command == "track":
         _refuse_no_ops(args, args.reference)
     common = dict(estimator=args.estimator, deployment=_deployment(args), duration_s=args.seconds,
                   seed=args.seed, estimator_options=estimator_options_from(args.option, args.estimator))
     gains = gains_from(args.gain)
     if args.command == "hover":
-        r = fly_hover(HoverConfig(**common), gains=gains, record_path=args.rrd)
+        r = fly_hover(HoverConfig(**common), gains=gains, record_path=args.rrd, progress=not args.no_progress,
+                      plot_path=args.plot, export_dir=args.export_dir)
         what = ""
     else:
         r = fly_track(TrackConfig(reference=args.reference, ground_truth=args.ground_truth, **common),
-                      gains=gains, record_path=args.rrd)
+                      gains=gains, record_path=args.rrd, progress=not args.no_progress, plot_path=args.plot,
+                      export_dir=args.export_dir)
         what = f" {r['reference']} |"
     if args.json:
         write_json(args.json, r)
@@ -332,6 +439,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                         help="show the full traceback of an error instead of its one-line message")
     sub = parser.add_subparsers(dest="command")
     _replay_parser(sub)
+    _replay_parser(sub, "export")
     _closed_loop_parser(sub, "hover")
     _closed_loop_parser(sub, "track")
     _check_parser(sub)
@@ -344,7 +452,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     from toa5g._backends import BackendError
     from toa5g._store import ResultsStoreError
 
-    commands = {"replay": _run_replay, "hover": _run_closed_loop, "track": _run_closed_loop,
+    commands = {"replay": _run_replay, "export": _run_replay, "hover": _run_closed_loop, "track": _run_closed_loop,
                 "sweep": sweep_cli.run_sweep_command, "report": sweep_cli.run_report_command, "check": _run_check,
                 "place": _run_place}
     try:

@@ -43,15 +43,16 @@ class SweepError(ValueError):
 
 
 def ground_truth_override(folder: Path) -> str | None:
-    """The ground-truth file to use for a EuRoC folder without the ASL one (None: the folder's own).
+    """The ground-truth file to use for a EuRoC folder without the ASL one (None: the folder's own, or none found;
+    the replay then says so). The same search as every other entry point (``toa5g.env.find_ground_truth``): some
+    copies of V1_01_easy ship only ``groundtruth_tum/V1_01_easy_original.txt``."""
+    from toa5g.env import DatasetError, find_ground_truth
 
-    Some copies of V1_01_easy ship only ``groundtruth_tum/V1_01_easy_original.txt``.
-    """
-    asl = folder / "mav0" / "state_groundtruth_estimate0"
-    if (asl / "data.csv").is_file() or (asl / "data.csv.gz").is_file():
+    try:
+        path, source = find_ground_truth(folder)
+    except DatasetError:
         return None
-    tum = folder / "groundtruth_tum" / f"{folder.name}_original.txt"
-    return str(tum) if tum.is_file() else None
+    return None if source == "ASL csv" else str(path)
 
 
 def sequence_name(sequence: str) -> str:
@@ -106,12 +107,17 @@ class RunSpec:
 
         return ReplayConfig(sequence=self.sequence, ground_truth=self.ground_truth, imu=self.imu,
                             deployment=self.site(), channel=self.channel, estimator=self.estimator, seed=self.seed,
-                            duration_s=self.duration_s)
+                            duration_s=self.duration_s, recorded_ranges=self.radio == "file")
 
     def site(self):  # -> toa5g.radio.Deployment
-        """The run's deployment with the grid's scenario, BS count, radio and detector applied."""
+        """The run's deployment with the grid's scenario, BS count, radio and detector applied (``file``: the one
+        stored with the sequence's recorded ranges)."""
         from toa5g.radio import get_deployment
 
+        if self.radio == "file":
+            from toa5g.env._replay import recorded_deployment
+
+            return recorded_deployment(self.sequence)
         base = get_deployment(self.deployment)
         return base.with_radio(scenario=None if self.scenario == base.scenario else self.scenario, bs=self.bs,
                                model=self.radio, detector=self.detector)
@@ -229,12 +235,18 @@ class SweepGrid:
             for sequence in found:
                 ground_truth = None if sequence.startswith("builtin:") else ground_truth_override(Path(sequence))
                 for imu, scenario, radio in ((i, s, r) for i in self.imu for s in scenarios for r in radios):
+                    bs_counts = counts
+                    if radio == "file":  # recorded ranges: their own deployment's scenario and BS, once
+                        if scenario != scenarios[0]:
+                            continue
+                        recorded = RunSpec(sequence=sequence, radio="file").site()
+                        scenario, bs_counts = recorded.scenario, (len(recorded.bs),)
                     channel = "model"
                     if radio == "signal" and self.channel == "quadriga":
                         channel = str(Path(self.quadriga or ".") / sequence_name(sequence)
                                       / f"{get_scenario(scenario).channel_model}.npz")
                     detectors = (self.detectors or (site.radio.detector,)) if radio == "signal" else ("paper",)
-                    for bs in counts:
+                    for bs in bs_counts:
                         for detector in detectors:
                             for estimator in self.estimators:
                                 options = {**self.options.get("*", {}), **self.options.get(estimator, {})}
@@ -304,7 +316,8 @@ def _run_arrays(result) -> dict[str, np.ndarray]:
 
 
 def run_task(spec: Mapping[str, Any]) -> tuple[dict[str, Any], dict[str, np.ndarray] | None]:
-    """Run one spec (a ``RunSpec`` as a dict); never raises for a failing run.
+    """Run one spec (a ``RunSpec`` as a dict; an ``_export`` key: also export the run to that folder, see
+    ``toa5g.env.export_run``); never raises for a failing run.
 
     Returns:
         (record, arrays): ``record`` has ``run_id``, ``status`` (``ok`` or ``error``), ``spec``, the replay
@@ -313,13 +326,15 @@ def run_task(spec: Mapping[str, Any]) -> tuple[dict[str, Any], dict[str, np.ndar
     """
     from toa5g.env import json_safe, run_replay
 
+    spec = dict(spec)
+    export = spec.pop("_export", None)
     run = RunSpec.from_dict(spec)
     start = time.perf_counter()
     record: dict[str, Any] = {"run_id": run.run_id, "status": "ok", "spec": dataclasses.asdict(run),
                               "summary": None, "error": None}
     arrays = None
     try:
-        result = run_replay(run.replay_config(), estimator_options=dict(run.options))
+        result = run_replay(run.replay_config(), estimator_options=dict(run.options), export=export)
         record["summary"] = json_safe(result.summary)
         arrays = _run_arrays(result)
     except Exception as exc:  # a failing run is a record, not the end of the sweep
@@ -358,7 +373,7 @@ class SweepOutcome:
 
 def run_sweep(grid: SweepGrid | Iterable[RunSpec], out: str | os.PathLike, backend: str = "process",
               workers: int | None = None, address: str | None = None, retry_failed: bool = False,
-              progress: bool = True) -> SweepOutcome:
+              progress: bool = True, export_dir: str | os.PathLike | None = None) -> SweepOutcome:
     """Run every spec of ``grid`` not yet recorded in ``out``; each record is written as its run ends.
 
     Args:
@@ -367,12 +382,13 @@ def run_sweep(grid: SweepGrid | Iterable[RunSpec], out: str | os.PathLike, backe
         backend: ``serial``, ``process`` (default, ``workers`` processes, default all cores) or ``ray``.
         address: Ray cluster address (None: a local Ray instance).
         retry_failed: also rerun the runs whose last record is an error.
-        progress: a progress bar with ETA on stderr.
+        progress: a progress bar with ETA on stderr (only in a terminal).
+        export_dir: also export every run that runs now to ``export_dir/<run_id>/`` (a EuRoC-style folder with
+            its ranges and TUM tracks, ``toa5g export``); runs already recorded are not rerun for it.
     """
-    from tqdm import tqdm
-
     from toa5g._backends import check_backend, execute
     from toa5g._machine import machine_line
+    from toa5g._progress import progress_bar
     from toa5g._store import ResultsStore, latest_records
 
     check_backend(backend, workers, address)
@@ -387,11 +403,13 @@ def run_sweep(grid: SweepGrid | Iterable[RunSpec], out: str | os.PathLike, backe
                     "grid": dataclasses.asdict(grid) if isinstance(grid, SweepGrid) else None}
         (store.folder / "sweep.json").write_text(json.dumps(manifest, indent=2) + "\n")
         failed = 0
-        with tqdm(total=len(specs), initial=len(specs) - len(pending), unit="run", disable=not progress,
-                  dynamic_ncols=True) as bar:
+        with progress_bar(len(specs), "sweep", "run", progress, initial=len(specs) - len(pending)) as bar:
             try:
-                for i, (record, arrays) in execute(run_task, [dataclasses.asdict(s) for s in pending], backend,
-                                                   workers, address):
+                items = [dataclasses.asdict(s) for s in pending]
+                if export_dir is not None:
+                    root = Path(export_dir).expanduser().absolute()
+                    items = [{**item, "_export": str(root / s.run_id)} for item, s in zip(items, pending, strict=True)]
+                for i, (record, arrays) in execute(run_task, items, backend, workers, address):
                     store.append(record, arrays)
                     latest[record["run_id"]] = record
                     failed += record["status"] != "ok"
