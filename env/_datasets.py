@@ -39,12 +39,14 @@ def _find(folder: Path, *relative: str) -> Path | None:
 
 
 def read_table(path: Path, n_columns: int, what: str, delimiter: str | None = ",",
-               ns_stamps: bool = False) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+               ns_stamps: bool = False,
+               words: dict[int, tuple[str, ...]] | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
     """Numeric rows of a text table (``#`` lines are comments), checked line by line.
 
     Args:
         ns_stamps: the first column is an integer nanosecond stamp; it is also returned exactly as
             int64 (a float64 keeps only ≈ 256 ns of a 1.4e18 ns stamp).
+        words: column index → the words that column may hold; the value returned is the word's index.
 
     Returns:
         (values (N, n_columns) float, line numbers (N,) 1-based, int64 stamps (N,) or None).
@@ -69,6 +71,12 @@ def read_table(path: Path, n_columns: int, what: str, delimiter: str | None = ",
                 if len(fields) != n_columns:
                     raise DatasetError(f"{path}:{number}: {what} needs {n_columns} columns, "
                                        f"found {len(fields)}: {text[:80]!r}")
+                for column, allowed in (words or {}).items():
+                    word = fields[column].strip()
+                    if word not in allowed:
+                        raise DatasetError(f"{path}:{number}: {what} column {column + 1} must be one of "
+                                           f"{', '.join(allowed)}, got {word!r}")
+                    fields[column] = str(allowed.index(word))
                 try:
                     values = [float(x) for x in fields]
                     if ns_stamps:

@@ -6,6 +6,7 @@
     mav0/imu0/sensor.yaml                    the IMU's noise densities and rate (the ASL keys)
     mav0/state_groundtruth_estimate0/data.csv  EuRoC ASL ground truth (17 columns; biases 0: not modelled there)
     mav0/toa0/data.csv                       #timestamp [ns], bs_id, range [m], sigma [m], quantization [m],
+                                             kind (``MEASUREMENT_KINDS``; optional, ``toa`` when absent),
                                              t [s] (optional: the epoch time on the run's clock to full precision;
                                              the ns stamp rounds it, and the filters notice sub-ns shifts: V1_03's
                                              ESKF ATE moves from 0.17388 to 0.17412 m when its range times are
@@ -19,6 +20,9 @@
                                              truth.txt eskf.txt)
     ranges.csv                               one tidy row per range: t [s], bs_id, bs, range_m, sigma_m,
                                              quantization_m, true_range_m, error_m, los
+    initial_state.json                       the state the run's estimator started from (t [s] on the run's clock,
+                                             p_WB, q_WB (w, x, y, z), v_WB, b_g, b_a), for a replay that starts
+                                             where the run did (``load_initial_state``)
     bag/                                     with ``bag=``: a ROS 2 bag of the same streams (``export_bag``)
 
 Stamps are the run's dataset clock in integer nanoseconds (t0_ns + round(t·1e9)); the csv values are written as
@@ -26,24 +30,33 @@ their shortest round-trip text, so a EuRoC replay's IMU and ASL ground truth com
 float-second stamps round to whole ns; a built-in flight comes back as the spline through its samples, not its
 formula). The folder is a EuRoC sequence:
 ``toa5g replay --sequence DIR --imu real --radio file`` replays it through our estimators with the recorded ranges
-(``load_toa``) instead of simulated ones, and a user's own ``mav0/toa0/`` in this layout (with a deployment file
-as its sensor.yaml) replays the same way.
+(``load_toa``) instead of simulated ones, starting from the recorded initial state, and a user's own ``mav0/toa0/``
+in this layout (with a deployment file as its sensor.yaml) replays the same way (from the ground truth at the first
+IMU sample when there is no initial_state.json). A closed-loop flight replays to the same bits: its IMU stamps are
+whole ns on its own clock (``ToA5GHoverEnv``), so the estimator reads the same times, samples, ranges and initial
+state as in the loop.
 """
 
 from __future__ import annotations
 
 import csv
+import json
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from toa5g.estimators import InitialState
 from toa5g.radio import Deployment, DeploymentError, RangeMeasurement, ToaDiagnostics, write_text_atomic
 
 from ._datasets import DatasetError, ns_stamps, read_table, save_tum
 from ._imu import ImuData, ImuProfile
 
-TOA_HEADER = "#timestamp [ns],bs_id,range [m],sigma [m],quantization [m],t [s]"
+INITIAL_STATE_FILE = "initial_state.json"
+TOA_HEADER = "#timestamp [ns],bs_id,range [m],sigma [m],quantization [m],kind,t [s]"
+MEASUREMENT_KINDS = ("toa",)
+"""What a ``toa0`` row's ``kind`` column may say: ``toa``, a one-way range c·ToA on a clock known to the receiver (the
+paper's model, and every range this package makes)."""
 TRUTH_HEADER = "#timestamp [ns],bs_id,true_range [m],los,first_to_max,snr_db,peak_index"
 IMU_HEADER = ("#timestamp [ns],w_RS_S_x [rad s^-1],w_RS_S_y [rad s^-1],w_RS_S_z [rad s^-1],"
               "a_RS_S_x [m s^-2],a_RS_S_y [m s^-2],a_RS_S_z [m s^-2]")
@@ -57,6 +70,8 @@ def _text(column: np.ndarray) -> np.ndarray:
     """Each value as text that reads back to the same number: integers as they are, floats as NumPy's shortest
     round-trip repr (converted in C, several times faster than formatting each value in Python)."""
     column = np.asarray(column)
+    if column.dtype.kind == "U":
+        return column
     return column.astype(str) if column.dtype.kind in "iub" else column.astype(np.float64).astype(str)
 
 
@@ -70,7 +85,8 @@ def _table(path: Path, header: str, stamps: np.ndarray, columns: list[np.ndarray
 def export_run(folder: str | Path, *, imu: ImuData, truth_t: np.ndarray, truth_p: np.ndarray,
                truth_q: np.ndarray, truth_v: np.ndarray, ranges: list[RangeMeasurement], true_range_m: np.ndarray,
                deployment: Deployment, t0_ns: int, estimates: dict[str, tuple[np.ndarray, np.ndarray, np.ndarray]],
-               profile: ImuProfile | None = None, bag: str | None = None) -> list[Path]:
+               profile: ImuProfile | None = None, bag: str | None = None,
+               initial: InitialState | None = None) -> list[Path]:
     """Write a run as the folder of the module docstring; returns the files written.
 
     Args:
@@ -80,6 +96,7 @@ def export_run(folder: str | Path, *, imu: ImuData, truth_t: np.ndarray, truth_p
         estimates: name → (t, p_WB, q_WB) of each trajectory to write as TUM (``eskf``, ``eskf_smoothed``, ...).
         profile: the IMU's noise densities for sensor.yaml (default: the stream's own, else none written).
         bag: also write a ROS 2 bag there as ``bag/`` (``mcap`` or ``sqlite3`` storage; ``export_bag``).
+        initial: the state the run's estimator started from (written as initial_state.json).
     """
     folder = Path(folder).expanduser()
     if bag is not None:
@@ -104,7 +121,8 @@ def export_run(folder: str | Path, *, imu: ImuData, truth_t: np.ndarray, truth_p
     stamps = ns_stamps(t0_ns, t_r)
     written.append(_table(mav0 / "toa0" / "data.csv", TOA_HEADER, stamps,
                           [bs, r, np.array([z.sigma for z in ranges], float),
-                           np.array([z.quantization_m for z in ranges], float), t_r]))
+                           np.array([z.quantization_m for z in ranges], float),
+                           np.full(len(ranges), MEASUREMENT_KINDS[0]), t_r]))
     diag = [z.diagnostics for z in ranges]
     written.append(_table(mav0 / "toa0" / "truth.csv", TRUTH_HEADER, stamps,
                           [bs, np.asarray(true_range_m, float),
@@ -124,6 +142,12 @@ def export_run(folder: str | Path, *, imu: ImuData, truth_t: np.ndarray, truth_p
                      f"{z.sigma:.17g}", f"{z.quantization_m:.17g}", f"{true:.17g}", f"{z.range - true:.17g}",
                      "" if z.los is None else str(z.los).lower()])
     written.append(_csv(folder / "ranges.csv", tidy))
+    if initial is not None:
+        written.append(write_text_atomic(folder / INITIAL_STATE_FILE, json.dumps({
+            "comment": "the state the run's estimator started from; t [s] on the run's clock (t0_ns + t*1e9 ns), "
+                       "q_WB as w, x, y, z",
+            "t0_ns": int(t0_ns), "t": float(initial.t),
+            **{k: getattr(initial, k).tolist() for k in ("p_WB", "q_WB", "v_WB", "b_g", "b_a")}}, indent=1) + "\n"))
     if bag is not None:
         written.append(export_bag(folder / "bag", storage=bag, imu=imu if imu.profile else ImuData(
             imu.t, imu.w_WB_B, imu.aproper_WB_B, profile), truth_t=truth_t, truth_p=truth_p, truth_q=truth_q,
@@ -159,10 +183,12 @@ def load_toa(sequence: str | Path, t0_ns: int) -> tuple[list[RangeMeasurement], 
         deployment = Deployment.load(yaml_path)
     except DeploymentError as exc:
         raise DatasetError(f"{yaml_path}: not a deployment file: {exc}") from None
-    a, lines, stamps = read_table(data, _first_row_width(data), "toa0 ranges", ns_stamps=True)
-    if a.shape[1] not in (5, 6):
-        raise DatasetError(f"{data}:{lines[0]}: toa0 ranges need 5 columns (timestamp [ns], bs_id, range, sigma, "
-                           f"quantization) or 6 (and t [s]), found {a.shape[1]}")
+    width = _first_row_width(data)
+    if width not in (0, 5, 6, 7):  # 0: no data row, which read_table reports
+        raise DatasetError(f"{data}: toa0 ranges need 5 columns (timestamp [ns], bs_id, range, sigma, quantization), "
+                           f"6 (and kind) or 7 (and t [s]), found {width}")
+    a, lines, stamps = read_table(data, width, "toa0 ranges", ns_stamps=True,
+                                  words={5: MEASUREMENT_KINDS} if width > 5 else None)
     bs = a[:, 1]
     k = len(deployment.bs)
     bad = (bs != np.round(bs)) | (bs < 0) | (bs >= k)
@@ -184,10 +210,26 @@ def load_toa(sequence: str | Path, t0_ns: int) -> tuple[list[RangeMeasurement], 
         i = int(row[1])
         los, ratio, snr, peak = diag.get((int(stamp), i), (-1, 0.0, 0.0, -1))
         d = None if peak < 0 else ToaDiagnostics(int(peak), float(ratio), float(snr))
-        t = float(row[5]) if len(row) == 6 else (stamp - t0_ns) * 1e-9
+        t = float(row[6]) if len(row) == 7 else (stamp - t0_ns) * 1e-9
         out.append(RangeMeasurement(t, i, p_WA[i], float(row[2]), float(row[3]), d, float(row[4]),
                                     None if los < 0 else bool(los)))
     return out, deployment
+
+
+def load_initial_state(sequence: str | Path, t0_ns: int) -> InitialState | None:
+    """The state a recorded run's estimator started from (``initial_state.json`` beside ``mav0/``), on the clock of
+    ``t0_ns``; None when the folder has none. DatasetError when it cannot be read."""
+    folder = Path(sequence).expanduser()
+    path = (folder.parent if folder.name == "mav0" else folder) / INITIAL_STATE_FILE
+    if not path.is_file():
+        return None
+    try:
+        doc = json.loads(path.read_text(encoding="utf-8"))
+        t = float(doc["t"]) + (int(doc.get("t0_ns", t0_ns)) - t0_ns) * 1e-9
+        return InitialState(t=t, **{k: doc[k] for k in ("p_WB", "q_WB", "v_WB", "b_g", "b_a")})
+    except (OSError, UnicodeDecodeError, ValueError, KeyError, TypeError) as exc:
+        raise DatasetError(f"{path}: not an initial state ({type(exc).__name__}: {exc}); expected JSON with t, t0_ns, "
+                           "p_WB (3), q_WB (4, w first), v_WB, b_g, b_a (3 each), as toa5g export writes it") from None
 
 
 def _first_row_width(path: Path) -> int:
@@ -324,6 +366,7 @@ class EpisodeStreams:
         self.ranges: list[RangeMeasurement] = []
         self.true_m: list[float] = []
         self.estimate: list[tuple[float, np.ndarray, np.ndarray]] = []
+        self.initial: InitialState | None = None
 
     def write(self, deployment: Deployment, estimator: str, profile: ImuProfile, vibration_free: bool,
               bag: str | None = None) -> list[Path]:
@@ -338,4 +381,4 @@ class EpisodeStreams:
                np.array([x[2] for x in self.estimate], float).reshape(-1, 4))
         return export_run(self.folder, imu=imu, truth_t=truth_t, truth_p=p, truth_q=q, truth_v=v, ranges=self.ranges,
                           true_range_m=np.array(self.true_m, float), deployment=deployment, t0_ns=0,
-                          estimates={estimator: est}, bag=bag)
+                          estimates={estimator: est}, bag=bag, initial=self.initial)

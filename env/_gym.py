@@ -201,6 +201,7 @@ class ToA5GHoverEnv(gym.Env):
         self._steps_per_imu = round(1.0 / (IMU_RATE_HZ * self._dyn.dt))
         self._steps_per_range = max(1, round(1.0 / (setup.rate_hz * self._dyn.dt)))
         self._tick_hz = 1.0 / self._dyn.dt  # t = step / tick_hz: an integer clock (1 kHz: every t exact to 1 ulp)
+        self._tick_ns = round(self._dyn.dt * 1e9)  # the IMU's stamps are whole ns: t = ns·1e-9, as a dataset reads
         self._epochs_per_step = -(-self._steps_per_control // self._steps_per_range)  # rows of info["ranges"]
         self.layout = self.deployment.layout
         self.radio = setup.model
@@ -315,7 +316,8 @@ class ToA5GHoverEnv(gym.Env):
         else:
             self._ranges = RangeSampler(self.layout, self.deployment.scenarios, self._range_model, radio_rng,
                                         self.deployment.nlos if self._line_of_sight is not None else None)
-        self._estimator = self._factory(InitialState(t=0.0, p_WB=p0, q_WB=q0, v_WB=v_ref))
+        initial = InitialState(t=0.0, p_WB=p0, q_WB=q0, v_WB=v_ref)
+        self._estimator = self._factory(initial)
         self._feed_truth = bool(getattr(self._estimator, "uses_ground_truth", False))
         self._follow.reset()
         self._gyro = np.zeros(3)
@@ -329,6 +331,7 @@ class ToA5GHoverEnv(gym.Env):
         if self.export_dir is not None:
             self._streams = EpisodeStreams(_episode_path(self.export_dir, self._episode))
             self._streams.truth.append((0.0, p0.copy(), q0.copy(), np.array(v_ref, float)))
+            self._streams.initial = initial
         if self.record_path is not None:
             path = _episode_path(self.record_path, self._episode)
             config = {"env": type(self).__name__, "seed": seed, "episode": self._episode, **self._record_config()}
@@ -377,7 +380,9 @@ class ToA5GHoverEnv(gym.Env):
                     self._streams.true_m += [distances[z.bs_id] for z in zs]
             _, ideal = dyn.advance(thrusts, self._steps_per_imu, self._dyn_rng)  # thrusts are in range
             self._step += self._steps_per_imu
-            t_imu = (self._step - 1) / self._tick_hz  # the sensors read at the start of the block's last step
+            # the sensors read at the start of the block's last step; stamped in whole ns and converted as the
+            # dataset loaders convert, so an exported flight replays with the same sample times
+            t_imu = (self._step - 1) * self._tick_ns * 1e-9
             if self._k_imu < self._n_noise:
                 imu = ideal + noise[self._k_imu]  # [gyro, accelerometer] + this sample's noise
                 w_m, a_m = imu[:3], imu[3:]

@@ -67,7 +67,7 @@ from ._datasets import (
     resolve_ground_truth_path,
     save_tum,
 )
-from ._export import export_run, load_toa, toa_folder
+from ._export import export_run, load_initial_state, load_toa, toa_folder
 from ._imu import ImuData, ImuNoiseModel, ImuProfile, VibrationModel, noise_at_rest, sensor_options
 from ._physics import QuadrotorPhysics
 from ._plausibility import check_sequence, raise_on_errors
@@ -403,12 +403,21 @@ def run_replay(config: ReplayConfig = ReplayConfig(), estimator: Estimator | Non
     imu_rng, radio_rng = rng.spawn(2)
     motion, reference, real_imu, name = load_motion(config)
     imu, truth = synthesize_imu(config, motion, real_imu, imu_rng)
-    ranges, range_sigma, los_s = simulate_replay_ranges(config, motion, imu.t[0], imu.t[-1], reference.t0_ns,
+    initial = InitialState(t=float(imu.t[0]), p_WB=truth.p_WB[0], q_WB=truth.q_WB[0], v_WB=truth.v_WB[0])
+    recorded = (load_initial_state(config.sequence, reference.t0_ns)
+                if config.imu == "real" and Path(config.sequence).expanduser().is_dir() else None)
+    if recorded is not None:  # an exported run: start where its estimator started
+        if recorded.t > imu.t[0] + 1e-9:
+            raise DatasetError(f"{config.sequence}: its initial_state.json is at t = {recorded.t:.9f} s, after the "
+                               f"first IMU sample ({imu.t[0]:.9f} s); it must be at or before the IMU stream's start")
+        initial = recorded
+    # the ranges from the estimator's start (an exported flight's first epoch is at its t = 0, before the first IMU
+    # sample) to the IMU stream's end
+    ranges, range_sigma, los_s = simulate_replay_ranges(config, motion, initial.t, imu.t[-1], reference.t0_ns,
                                                         radio_rng)
     deployment = config.deployment
     layout = deployment.layout
 
-    initial = InitialState(t=float(imu.t[0]), p_WB=truth.p_WB[0], q_WB=truth.q_WB[0], v_WB=truth.v_WB[0])
     estimator_name = config.estimator if estimator is None else type(estimator).__name__
     at_rest = noise_at_rest(imu, imu.profile) if config.imu == "real" and imu.profile is not None else None
     if estimator is None:
@@ -461,6 +470,7 @@ def run_replay(config: ReplayConfig = ReplayConfig(), estimator: Estimator | Non
         "detector": radio.detector if config.radio == "signal" else None,
         "channel": config.channel if radio.model == "signal" else None,
         "estimator": estimator_name,
+        "initial_state": "ground truth" if recorded is None else "recorded",  # what the estimator started from
         "seed": config.seed,
         "duration_s": float(reference.t[i_ref[-1]] - reference.t[i_ref[0]]),
         "wall_s": time.perf_counter() - wall0,
@@ -509,7 +519,7 @@ def run_replay(config: ReplayConfig = ReplayConfig(), estimator: Estimator | Non
         summary["export"] = [str(p) for p in export_run(
             export, imu=imu, truth_t=reference.t, truth_p=reference.p_WB, truth_q=reference.q_WB, truth_v=ref_v,
             ranges=ranges, true_range_m=true_m, deployment=deployment, t0_ns=reference.t0_ns,
-            estimates=trajectories, bag=bag)]
+            estimates=trajectories, bag=bag, initial=initial)]
     return ReplayResult(summary, est_t, est_p, est_q, reference, ranges, smoothed, est_cov, true_m)
 
 

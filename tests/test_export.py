@@ -79,6 +79,15 @@ def test_recorded_ranges_refuse_what_does_not_fit(tmp_path, capsys):
     data.write_text("\n".join([*lines[:3], ",".join(fields), *lines[4:]]) + "\n")
     with pytest.raises(DatasetError, match=r"data.csv:4: bs_id 7 is not a BS of .*sensor.yaml \(0..4\)"):
         run_replay(ReplayConfig(sequence=str(out), imu="real", radio="file"))
+    assert lines[2].split(",")[5] == "toa"  # each row says what it is
+    fields = lines[2].split(",")
+    fields[5] = "pseudorange"  # a kind this version does not read
+    data.write_text("\n".join([*lines[:2], ",".join(fields), *lines[3:]]) + "\n")
+    with pytest.raises(DatasetError, match=r"data.csv:3: toa0 ranges column 6 must be one of toa, got 'pseudorange'"):
+        load_toa(out, 0)
+    data.write_text("\n".join([lines[0], *(",".join(x.split(",")[:5]) for x in lines[1:])]) + "\n")
+    five, _ = load_toa(out, 0)  # the five ASL-like columns alone: kind toa, times from the ns stamps
+    assert len(five) == len(lines) - 1 and five[0].t == 0.0
     for argv, message in ((["hover", "--radio", "file"], "--radio file replays recorded ranges; hover flies"),
                           (["replay", "--sequence", str(out), "--imu", "real", "--radio", "file", "--bs", "3"],
                            "--bs does not apply to --radio file")):
@@ -139,18 +148,35 @@ def test_evo_reads_the_exported_tum_files_and_agrees_on_the_ate(sequences, tmp_p
         assert ape.get_statistic(metrics.StatisticsType.rmse) == pytest.approx(ours, abs=1e-6), name
 
 
-def test_a_hover_flight_exports_its_streams_and_replays_from_them(tmp_path):
+def test_a_hover_flight_exports_its_streams_and_replays_from_them(tmp_path, monkeypatch):
     from toa5g.env import HoverConfig, fly_hover
+    from toa5g.env._export import EpisodeStreams, load_initial_state
 
+    kept = {}
+    write = EpisodeStreams.write
+
+    def keep(self, *args, **kwargs):  # the flight's own estimates and truth, at full precision
+        kept["estimate"], kept["truth"] = list(self.estimate), list(self.truth)
+        return write(self, *args, **kwargs)
+
+    monkeypatch.setattr(EpisodeStreams, "write", keep)
     out = tmp_path / "hover"
     flight = fly_hover(HoverConfig(duration_s=6.0), export_dir=out)
     loop = load_tum(out / "tum" / "eskf.txt")  # the estimate the controller flew on, at every step
     assert len(loop) == 600 and (out / "mav0" / "imu0" / "sensor.yaml").is_file()
     ranges, deployment = load_toa(out, 0)
-    assert len(ranges) == 5 * 30 and deployment.name == "paper:5"
+    assert len(ranges) == 5 * 30 and deployment.name == "paper:5"  # epochs at 0, 0.2, ..., 5.8 s
+    initial = load_initial_state(out, 0)
+    assert initial.t == 0.0 and np.array_equal(initial.p_WB, kept["truth"][0][1])  # the spawn state
     replayed = run_replay(ReplayConfig(sequence=str(out), imu="real", radio="file"))
-    # the same IMU samples and ranges; the replay starts from the truth at the first IMU tick (the env from the
-    # spawn state at t = 0) and scores at 200 Hz (the flight at 100 Hz): close, not the same numbers
-    assert replayed.summary["ate_m"] == pytest.approx(flight["ate_m"], rel=0.1)
-    p = np.column_stack([np.interp(loop.t, replayed.t, replayed.p_WB[:, k]) for k in range(3)])
-    assert np.median(np.linalg.norm(p - loop.p_WB, axis=1)) < 0.02
+    assert replayed.summary["initial_state"] == "recorded"
+    # the same samples at the same times, the same ranges and initial state: at each step of the flight (its estimate
+    # after the IMU sample 1 ms before the step's end) the replayed estimate is the flight's, bit for bit
+    t_loop = np.array([e[0] for e in kept["estimate"]])
+    p_loop = np.array([e[1] for e in kept["estimate"]])
+    i = np.searchsorted(replayed.t, t_loop - 0.001 - 1e-7)
+    assert np.allclose(replayed.t[i], t_loop - 0.001, atol=1e-12, rtol=0)
+    assert np.array_equal(replayed.p_WB[i], p_loop)
+    truth = np.array([x[1] for x in kept["truth"]])[np.searchsorted([x[0] for x in kept["truth"]], t_loop - 1e-7)]
+    assert np.sqrt(np.mean(np.sum((replayed.p_WB[i] - truth) ** 2, axis=1))) == flight["ate_m"]
+    assert np.abs(loop.p_WB - p_loop).max() < 1e-9  # the TUM file keeps 9 decimals
