@@ -54,8 +54,8 @@ class ImuProfile:
     """Continuous-time IMU noise densities (the ASL sensor.yaml fields).
 
     Args:
-        gyroscope_noise_density [rad/s/√Hz], gyroscope_random_walk [rad/s²/√Hz],
-        accelerometer_noise_density [m/s²/√Hz], accelerometer_random_walk [m/s³/√Hz],
+        gyroscope_noise_density: [rad/s/√Hz]. gyroscope_random_walk: [rad/s²/√Hz].
+        accelerometer_noise_density: [m/s²/√Hz]. accelerometer_random_walk: [m/s³/√Hz].
         rate_hz: sample rate [Hz]. name: label.
     """
 
