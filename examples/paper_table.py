@@ -1,37 +1,31 @@
 """The paper's results table on EuRoC: every scenario × 2..5 BS, our estimators next to the paper's rows.
 
-    python examples/paper_table.py --euroc DIR [--imu real sim] [--estimators eskf graph] [--out results/table.jsonl]
+    python examples/paper_table.py --euroc DIR [--imu real sim] [--estimators eskf graph] [--out DIR]
     python examples/paper_table.py --imu real --scenarios mmmagic --bs 5 --seeds 0 1 2 3 4 --option zupt=false
     python examples/paper_table.py --radio signal --detectors paper refined --channel quadriga \
-        --scenarios mmmagic --bs 5 --out results/signal.jsonl
+        --scenarios mmmagic --bs 5 --out results/signal
 
 Columns: online ATE (the estimate as it ran), smoothed ATE (RTS pass / graph smoothing), and the
 posterior Cramér–Rao bounds (filtering, smoothing) of the run, beside the paper's ESKF and graph ATE.
 
-Each finished run is appended to the JSONL file at once (a crash loses nothing done; a rerun skips
-the rows already there). V1_01_easy ships without an ASL ground-truth file in some copies: the TUM
-file ``groundtruth_tum/V1_01_easy_original.txt`` next to it is used when present.
-
-This prints one table as it goes, in one process. For whole grids (parallel workers or Ray, resumption,
-failures recorded, the paper-layout report with ratios and figures) use ``toa5g sweep``.
+A thin layer over ``toa5g.sweep``: the arguments become a ``SweepGrid``, ``run_sweep`` runs it into the ``--out``
+folder (each finished run appended to its records.jsonl at once, a rerun skips what is done, a failing run is
+recorded), and this prints the table of every run with more columns than the sweep's report. The same grid as a
+command: ``toa5g sweep --sequences ... --out DIR``, which also writes the paper-layout report and figures.
 """
 
 from __future__ import annotations
 
 import argparse
-import itertools
-import json
 import os
 from pathlib import Path
 
 import numpy as np
 
-from toa5g import progress_bar, results_dir
+from toa5g import results_dir
 from toa5g.cli import parse_options
-from toa5g.env import ReplayConfig, run_replay
-from toa5g.radio import get_scenario
 from toa5g.report import PAPER_SCENARIO_NAMES, paper_results
-from toa5g.sweep import PAPER_NAMES, ground_truth_override
+from toa5g.sweep import PAPER_NAMES, SweepGrid, run_sweep
 
 
 def _channel_label(channel: str | None) -> str:
@@ -62,10 +56,11 @@ def main(argv: list[str] | None = None) -> list[dict]:
                         help="estimator option for every run (as toa5g replay --option)")
     parser.add_argument("--seeds", "--seed", nargs="+", type=int, default=[0],
                         help="seeds to run; with several, a mean ± std table over them follows")
-    parser.add_argument("--out", type=Path, default=results_dir() / "table.jsonl",
-                        help="JSONL rows, appended as they finish [default: %(default)s]")
+    parser.add_argument("--out", type=Path, default=results_dir() / "paper_table",
+                        help="the sweep folder (records.jsonl, runs/) [default: %(default)s]")
+    parser.add_argument("--workers", type=int, default=1, help="parallel runs (processes) [default: 1]")
     parser.add_argument("--rrd-dir", type=Path, default=None,
-                        help="also write each run as a Rerun recording there (one .rrd per run)")
+                        help="also write each run as a Rerun recording there (<run_id>.rrd)")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar (none without a terminal)")
     args = parser.parse_args(argv)
     if args.euroc is None:
@@ -73,48 +68,21 @@ def main(argv: list[str] | None = None) -> list[dict]:
     if args.radio == "signal" and args.channel == "quadriga" and args.quadriga is None:
         parser.error("--channel quadriga needs --quadriga DIR (or TOA5G_QUADRIGA_DIR); --channel model needs none")
 
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    done = {}
-    if args.out.is_file():
-        for line in args.out.read_text().splitlines():
-            row = json.loads(line)
-            done[(row["sequence"], row["imu"], row["scenario"], row["bs"], row["radio"], row.get("detector"),
-                  row.get("channel"), row["estimator"], row.get("options", ""), row["seed"])] = row
-    detectors = args.detectors if args.radio == "signal" else [None]
-    options = parse_options(args.option)
     label = " ".join(sorted(args.option))
-    rows = []
-    total = (len(args.imu) * len(args.sequences) * len(args.scenarios) * len(args.bs) * len(detectors) *
-             len(args.estimators) * len(args.seeds))
-    with open(args.out, "a") as sink, progress_bar(total, "replays", "run", not args.no_progress) as bar:
-        for imu in args.imu:
-            for name in args.sequences:
-                folder = args.euroc / name
-                for scenario in args.scenarios:
-                    channel = None
-                    if args.radio == "signal":
-                        channel = "model" if args.channel == "model" else str(
-                            args.quadriga / name / f"{get_scenario(scenario).channel_model}.npz")
-                    for bs in args.bs:
-                        for detector in detectors:
-                            for estimator, seed in itertools.product(args.estimators, args.seeds):
-                                key = (name, imu, scenario, bs, args.radio, detector, channel, estimator, label,
-                                       seed)
-                                if key not in done:
-                                    config = ReplayConfig(
-                                        sequence=str(folder), ground_truth=ground_truth_override(folder), imu=imu,
-                                        scenario=scenario, bs=bs, radio=args.radio, detector=detector or "paper",
-                                        channel=channel or "model", estimator=estimator, seed=seed)
-                                    parts = [name, imu, scenario, f"{bs}bs", args.radio, detector,
-                                             channel and args.channel, estimator, label, f"seed{seed}"]
-                                    rrd = None if args.rrd_dir is None else args.rrd_dir / (
-                                        "_".join(str(k) for k in parts if k).replace(" ", "_") + ".rrd")
-                                    done[key] = {**run_replay(config, estimator_options=options,
-                                                              record_path=rrd).summary, "options": label}
-                                    sink.write(json.dumps(done[key]) + "\n")
-                                    sink.flush()
-                                rows.append(done[key])
-                                bar.update()
+    grid = SweepGrid(sequences=tuple(args.sequences), euroc=str(args.euroc), imu=tuple(args.imu),
+                     scenarios=tuple(args.scenarios), bs=tuple(args.bs), radios=(args.radio,),
+                     detectors=tuple(args.detectors) if args.radio == "signal" else None,
+                     channel=args.channel if args.radio == "signal" else "model",
+                     quadriga=None if args.quadriga is None else str(args.quadriga),
+                     estimators=tuple(args.estimators), seeds=tuple(args.seeds),
+                     options={"*": parse_options(args.option)} if args.option else {})
+    outcome = run_sweep(grid, args.out, backend="serial" if args.workers == 1 else "process",
+                        workers=None if args.workers == 1 else args.workers, progress=not args.no_progress,
+                        rrd_dir=args.rrd_dir)
+    failed = [r for r in outcome.records if r["status"] != "ok"]
+    for r in failed:
+        print(f"FAILED {r['run_id']}: {r['error']['type']}: {r['error']['message']}")
+    rows = [{**r["summary"], "options": label} for r in outcome.records if r["status"] == "ok"]
 
     paper = paper_results(args.paper)
     print("| imu | sequence | scenario | BS | radio | estimator | range RMS | ATE online | ATE smoothed | "

@@ -40,19 +40,22 @@ def test_toa_error_table_example(tmp_path, quadriga_file, capsys):
 def test_paper_table_example_with_the_signal_radio(tmp_path, euroc_dir, quadriga_file, capsys):
     argv = ["--euroc", str(euroc_dir), "--quadriga", str(quadriga_file("V1_01_easy", "mmmagic").parents[1]),
             "--sequences", "V1_01_easy", "--imu", "real", "--scenarios", "mmmagic", "--bs", "5", "--radio", "signal",
-            "--detectors", "refined", "--out", str(tmp_path / "e.jsonl"), "--rrd-dir", str(tmp_path / "rrd")]
+            "--detectors", "refined", "--out", str(tmp_path / "e"), "--rrd-dir", str(tmp_path / "rrd")]
     (row,) = _load("paper_table").main(argv)
     assert row["detector"] == "refined" and row["ate_m"] < 0.05
-    (rrd,) = (tmp_path / "rrd").iterdir()  # one recording per run
-    assert rrd.name == "V1_01_easy_real_mmmagic_5bs_signal_refined_quadriga_eskf_seed0.rrd"
+    from toa5g._store import read_records
+
+    (record,) = read_records(tmp_path / "e" / "records.jsonl")  # the sweep's folder
+    (rrd,) = (tmp_path / "rrd").iterdir()  # one recording per run, named by the sweep's run id
+    assert rrd.name == f"{record['run_id']}.rrd" and record["spec"]["channel"].endswith("mmMAGIC_Indoor_LOS.npz")
     assert "signal/refined/quadriga" in capsys.readouterr().out
     (again,) = _load("paper_table").main(argv)  # a rerun reads the finished row back
-    assert again == row and len((tmp_path / "e.jsonl").read_text().splitlines()) == 1
+    assert again == row and len((tmp_path / "e" / "records.jsonl").read_text().splitlines()) == 1
 
 
 def test_paper_table_example_over_seeds_with_options(tmp_path, euroc_dir, capsys):
     argv = ["--euroc", str(euroc_dir), "--sequences", "V2_02_medium", "--imu", "real", "--scenarios", "mmmagic",
-            "--bs", "5", "--seeds", "0", "1", "--option", "zupt=true", "--out", str(tmp_path / "s.jsonl")]
+            "--bs", "5", "--seeds", "0", "1", "--option", "zupt=true", "--out", str(tmp_path / "s")]
     rows = _load("paper_table").main(argv)
     assert [r["seed"] for r in rows] == [0, 1] and all(r["options"] == "zupt=true" for r in rows)
     assert rows[0]["ate_m"] != rows[1]["ate_m"]  # the seed reaches the radio

@@ -64,8 +64,9 @@ def test_recorded_ranges_refuse_what_does_not_fit(tmp_path, capsys):
     (record,) = read_records(sweep / "records.jsonl")  # one run: the recorded deployment's scenario and BS count
     assert main(["sweep", "--sequences", str(out), "--imu", "real", "--radio", "file", "--estimators", "eskf",
                  "--out", str(tmp_path / "sweep2"), "--backend", "serial", "--no-report", "--no-progress",
-                 "--export-dir", str(tmp_path / "exports")]) == 0
+                 "--export-dir", str(tmp_path / "exports"), "--rrd-dir", str(tmp_path / "rrd")]) == 0
     assert (tmp_path / "exports" / record["run_id"] / "mav0" / "toa0" / "data.csv").is_file()  # each run exported
+    assert (tmp_path / "rrd" / f"{record['run_id']}.rrd").stat().st_size > 0  # ... and recorded
     assert record["spec"]["radio"] == "file" and record["summary"]["ate_m"] == pytest.approx(
         run_replay(ReplayConfig(sequence=str(out), imu="real", radio="file")).summary["ate_m"], abs=0)
     with pytest.raises(DatasetError, match=r"radio='file' needs ranges recorded with the sequence"):

@@ -87,6 +87,8 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
     r.add_argument("--export-dir", default=None, metavar="DIR",
                    help="also export every run that runs now to DIR/<run_id>/ (a EuRoC-style folder with its ranges "
                         "and TUM tracks, as toa5g export writes)")
+    r.add_argument("--rrd-dir", default=None, metavar="DIR",
+                   help="also write every run that runs now as a Rerun recording DIR/<run_id>.rrd")
     r.add_argument("--no-report", action="store_true", help="do not write the report at the end")
     _report_arguments(p)
 
@@ -218,7 +220,7 @@ def run_sweep_command(args: argparse.Namespace) -> int:
     try:
         outcome = run_sweep(grid, out, backend=backend, workers=args.workers or config.get("workers"),
                             address=args.address or config.get("address"), retry_failed=args.retry_failed,
-                            progress=not args.no_progress, export_dir=args.export_dir)
+                            progress=not args.no_progress, export_dir=args.export_dir, rrd_dir=args.rrd_dir)
     except KeyboardInterrupt:
         n = len(read_records(Path(out) / RECORDS))
         print(f"\ninterrupted: {n} records kept in {out}; rerun the same command to do the rest", file=sys.stderr)

@@ -317,7 +317,8 @@ def _run_arrays(result) -> dict[str, np.ndarray]:
 
 def run_task(spec: Mapping[str, Any]) -> tuple[dict[str, Any], dict[str, np.ndarray] | None]:
     """Run one spec (a ``RunSpec`` as a dict; an ``_export`` key: also export the run to that folder, see
-    ``toa5g.env.export_run``); never raises for a failing run.
+    ``toa5g.env.export_run``; a ``_record`` key: also write it as a Rerun recording there); never raises for a
+    failing run.
 
     Returns:
         (record, arrays): ``record`` has ``run_id``, ``status`` (``ok`` or ``error``), ``spec``, the replay
@@ -327,14 +328,15 @@ def run_task(spec: Mapping[str, Any]) -> tuple[dict[str, Any], dict[str, np.ndar
     from toa5g.env import json_safe, run_replay
 
     spec = dict(spec)
-    export = spec.pop("_export", None)
+    export, record_path = spec.pop("_export", None), spec.pop("_record", None)
     run = RunSpec.from_dict(spec)
     start = time.perf_counter()
     record: dict[str, Any] = {"run_id": run.run_id, "status": "ok", "spec": dataclasses.asdict(run),
                               "summary": None, "error": None}
     arrays = None
     try:
-        result = run_replay(run.replay_config(), estimator_options=dict(run.options), export=export)
+        result = run_replay(run.replay_config(), estimator_options=dict(run.options), export=export,
+                            record_path=record_path)
         record["summary"] = json_safe(result.summary)
         arrays = _run_arrays(result)
     except Exception as exc:  # a failing run is a record, not the end of the sweep
@@ -373,7 +375,8 @@ class SweepOutcome:
 
 def run_sweep(grid: SweepGrid | Iterable[RunSpec], out: str | os.PathLike, backend: str = "process",
               workers: int | None = None, address: str | None = None, retry_failed: bool = False,
-              progress: bool = True, export_dir: str | os.PathLike | None = None) -> SweepOutcome:
+              progress: bool = True, export_dir: str | os.PathLike | None = None,
+              rrd_dir: str | os.PathLike | None = None) -> SweepOutcome:
     """Run every spec of ``grid`` not yet recorded in ``out``; each record is written as its run ends.
 
     Args:
@@ -385,6 +388,7 @@ def run_sweep(grid: SweepGrid | Iterable[RunSpec], out: str | os.PathLike, backe
         progress: a progress bar with ETA on stderr (only in a terminal).
         export_dir: also export every run that runs now to ``export_dir/<run_id>/`` (a EuRoC-style folder with
             its ranges and TUM tracks, ``toa5g export``); runs already recorded are not rerun for it.
+        rrd_dir: also write every run that runs now as a Rerun recording ``rrd_dir/<run_id>.rrd``.
     """
     from toa5g._backends import check_backend, execute
     from toa5g._machine import machine_line
@@ -406,9 +410,12 @@ def run_sweep(grid: SweepGrid | Iterable[RunSpec], out: str | os.PathLike, backe
         with progress_bar(len(specs), "sweep", "run", progress, initial=len(specs) - len(pending)) as bar:
             try:
                 items = [dataclasses.asdict(s) for s in pending]
-                if export_dir is not None:
-                    root = Path(export_dir).expanduser().absolute()
-                    items = [{**item, "_export": str(root / s.run_id)} for item, s in zip(items, pending, strict=True)]
+                for key, folder, suffix in (("_export", export_dir, ""), ("_record", rrd_dir, ".rrd")):
+                    if folder is not None:
+                        root = Path(folder).expanduser().absolute()
+                        root.mkdir(parents=True, exist_ok=True)
+                        items = [{**item, key: str(root / f"{s.run_id}{suffix}")}
+                                 for item, s in zip(items, pending, strict=True)]
                 for i, (record, arrays) in execute(run_task, items, backend, workers, address):
                     store.append(record, arrays)
                     latest[record["run_id"]] = record
