@@ -1,7 +1,7 @@
 """Build hooks of the documentation site (mkdocs.yml ``hooks``).
 
 * The package's modules live in folders mapped onto one namespace (``env/`` is ``toa5g.env``, see pyproject.toml),
-  which mkdocstrings cannot see in the source tree; ``on_config`` lays that namespace out as links under
+  which mkdocstrings cannot see in the source tree; ``on_startup`` lays that namespace out as links under
   ``build/docs-src/toa5g`` (the Python handler's ``paths`` in mkdocs.yml), so the API pages come from the source
   as it is.
 * ``<!-- cli-help: COMMAND -->`` in a page becomes the help text of ``toa5g COMMAND`` (``<!-- cli-help: -->`` the
@@ -22,7 +22,7 @@ MAPPED = {"env": "env", "estimators": "estimators", "radio": "radio", "assets": 
 _HELP = re.compile(r"<!-- cli-help: ?([a-z]*) -->")
 
 
-def on_config(config):
+def on_startup(**_) -> None:  # before any plugin reads its config: mkdocstrings drops paths that do not exist
     tree = ROOT / "build" / "docs-src" / "toa5g"
     if tree.parent.exists():
         shutil.rmtree(tree.parent)
@@ -32,7 +32,6 @@ def on_config(config):
             os.symlink(item, tree / item.name)
     for name, folder in MAPPED.items():
         os.symlink(ROOT / folder, tree / name)
-    return config
 
 
 def cli_help(command: str) -> str:
