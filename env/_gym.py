@@ -299,7 +299,7 @@ class ToA5GHoverEnv(gym.Env):
         self._dyn.reset_state(p0, q0, v_ref)
         n_imu = int(self.episode_s * IMU_RATE_HZ) + 2
         zeros = np.zeros((n_imu, 3))
-        noise, _ = self._imu_model.apply(ImuData(np.arange(n_imu) / IMU_RATE_HZ, zeros, zeros), imu_rng)
+        noise, self._bias = self._imu_model.apply(ImuData(np.arange(n_imu) / IMU_RATE_HZ, zeros, zeros), imu_rng)
         self._noise = np.hstack([noise.w_WB_B, noise.aproper_WB_B])  # (n, 6): gyro, accelerometer
         if self.radio == "signal":
             epochs = np.arange(self.episode_s * self._range_model.rate_hz + 1) / self._range_model.rate_hz
@@ -397,7 +397,8 @@ class ToA5GHoverEnv(gym.Env):
                     recorder.imu.append((t_imu, w_m, a_m))
             if self._feed_truth:  # only to estimators that ask for it (the ``truth`` baseline)
                 p_t, q_t, v_t, _ = dyn.state()
-                process(GroundTruth(self._now, p_t, q_t, v_t))
+                bias = self._bias[max(self._k_imu - 1, 0)]  # the IMU's biases at its last sample
+                process(GroundTruth(self._now, p_t, q_t, v_t, bias[:3], bias[3:]))
         truth = p_t, q_t, v_t, _ = dyn.state()
         self._last_action = a.astype(np.float32)
         obs, s = self._observe()

@@ -769,7 +769,8 @@ class DeadReckoning(Eskf):
 
 
 class TruthEstimator:
-    """Reports the latest GroundTruth message (the ``truth`` baseline, an upper bound)."""
+    """Reports the latest GroundTruth message (the ``truth`` baseline, an upper bound), with the IMU's true biases
+    where the message carries them (the envs' simulated IMU)."""
 
     uses_ground_truth = True  # the env sends GroundTruth messages only to estimators that declare this
 
@@ -783,9 +784,10 @@ class TruthEstimator:
         self._t = float(message.t)
         if isinstance(message, GroundTruth):
             s = self._state
+            b_g = s.b_g if message.b_g is None else np.array(message.b_g, float)
+            b_a = s.b_a if message.b_a is None else np.array(message.b_a, float)
             self._state = StateEstimate(message.t, np.array(message.p_WB, float),
-                                        np.array(message.q_WB, float), np.array(message.v_WB, float),
-                                        s.b_g, s.b_a, None)
+                                        np.array(message.q_WB, float), np.array(message.v_WB, float), b_g, b_a, None)
 
     def estimate(self) -> StateEstimate:
         return self._state

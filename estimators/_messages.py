@@ -31,12 +31,16 @@ class GroundTruth:
     Args:
         t: time [s].
         p_WB: (3,) position [m]. q_WB: (4,) orientation, wxyz. v_WB: (3,) velocity in W [m/s].
+        b_g, b_a: (3,) the IMU's true gyro [rad/s] and accelerometer [m/s²] biases where the source knows them
+            (a simulated IMU), else None.
     """
 
     t: float
     p_WB: np.ndarray
     q_WB: np.ndarray
     v_WB: np.ndarray
+    b_g: np.ndarray | None = None
+    b_a: np.ndarray | None = None
 
 
 @dataclass(frozen=True, kw_only=True)

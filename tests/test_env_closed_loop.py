@@ -7,7 +7,7 @@ import time
 import numpy as np
 import pytest
 
-from toa5g.env._closed_loop import HoverConfig, fly_hover
+from toa5g.env._closed_loop import HoverConfig, TrackConfig, fly_hover, fly_track
 from toa5g.env._control import EstimateFollower, GeometricController
 from toa5g.env._dynamics import DynamicsConfig, QuadrotorDynamics
 from toa5g.estimators import StateEstimate
@@ -134,8 +134,15 @@ def test_motor_lag_is_first_order_and_reset_does_not_recompile():
 
 
 def test_geometric_controller_with_the_truth_settles_on_the_target():
-    # the rate loop still flies on the noisy, vibrating gyro: measured 0.015 m (the bar: 0.02 m)
+    # the rate loop flies on the noisy, vibrating gyro less the IMU's true bias: measured 0.001 m
     r = fly_hover(HoverConfig(estimator="truth", duration_s=10.0))
+    assert not r["terminated"] and r["rms_pos_err_settled_m"] < 0.005
+
+
+def test_the_truth_baseline_tracks_the_figure8_within_2_cm():
+    # measured 0.013 m after 5 s; 0.021 m while the truth baseline left the gyro bias in the rate loop (a constant
+    # tilt: a 1.5 cm offset); what remains is the unmodelled drag and the attitude loop's lag
+    r = fly_track(TrackConfig(reference="builtin:figure8", estimator="truth", duration_s=30.0))
     assert not r["terminated"] and r["rms_pos_err_settled_m"] < 0.02
 
 

@@ -936,3 +936,12 @@ def test_the_graph_screens_nlos_ranges_against_its_imu_prediction():
     assert 25 <= graph.n_rejected <= 35 and err < clean + 0.3
     blind = make_estimator("graph", initial, nlos_gate_sigma=None)
     assert np.max(np.linalg.norm(_run(blind, biased) - kin.p_WB, axis=1)) > 1.0
+
+
+def test_the_truth_baseline_reports_the_imu_biases_a_ground_truth_message_carries():
+    est = make_estimator("truth", InitialState(t=0.0, p_WB=np.zeros(3), q_WB=[1, 0, 0, 0]))
+    est.process(GroundTruth(0.1, np.ones(3), np.array([1.0, 0, 0, 0]), np.zeros(3)))
+    assert np.array_equal(est.estimate().b_g, np.zeros(3))  # none known: the prior's
+    est.process(GroundTruth(0.2, np.ones(3), np.array([1.0, 0, 0, 0]), np.zeros(3), [0.01, -0.02, 0.03], [0.1, 0, 0]))
+    s = est.estimate()
+    assert s.b_g.tolist() == [0.01, -0.02, 0.03] and s.b_a.tolist() == [0.1, 0, 0] and s.t == 0.2
