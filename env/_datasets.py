@@ -8,6 +8,7 @@ Nanosecond stamps are converted on entry to float seconds relative to the first 
 from __future__ import annotations
 
 import gzip
+import math
 import zlib
 from dataclasses import dataclass, replace
 from pathlib import Path
@@ -84,7 +85,7 @@ def read_table(path: Path, n_columns: int, what: str, delimiter: str | None = ",
                 except ValueError:
                     kind = "an integer nanosecond stamp first (seconds? Wrong unit?)" if ns_stamps else "numbers"
                     raise DatasetError(f"{path}:{number}: {what} expects {kind}, got {text[:80]!r}") from None
-                if not all(np.isfinite(values)):
+                if not all(map(math.isfinite, values)):
                     raise DatasetError(f"{path}:{number}: {what} has NaN or inf: {text[:80]!r}")
                 rows.append(values)
                 lines.append(number)
