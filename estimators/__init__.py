@@ -25,7 +25,14 @@ from ._metrics import (
 )
 from ._multilat import Multilateration, gauss_newton_fix
 from ._quantized import QuantizedSites, cell_posterior
-from ._registry import Estimator, estimator_names, estimator_options, make_estimator, register_estimator
+from ._registry import (
+    Estimator,
+    UnsupportedMeasurement,
+    estimator_names,
+    estimator_options,
+    make_estimator,
+    register_estimator,
+)
 from ._so3 import (
     quat_conj,
     quat_exp,
@@ -104,6 +111,7 @@ __all__ = [
     "RestDetector",
     "StateEstimate",
     "TruthEstimator",
+    "UnsupportedMeasurement",
     "associate",
     "ate",
     "ate_se3",

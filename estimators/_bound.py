@@ -13,7 +13,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ._eskf import EskfConfig, P, prior_covariance, process_noise_diagonal
+from toa5g.radio import SPEED_OF_LIGHT, ClockModel
+
+from ._eskf import EskfConfig, P, prior_covariance, process_noise_diagonal, range_rows
 from ._kernels import eskf_propagate_covariance, eskf_range_update
 from ._so3 import quat_to_rot
 
@@ -45,7 +47,8 @@ class PositionBound:
 
 def position_bound(t: np.ndarray, p_WB: np.ndarray, q_WB: np.ndarray, w_WB_B: np.ndarray,
                    aproper_WB_B: np.ndarray, t_range: np.ndarray, p_WA: np.ndarray, sigma_m: np.ndarray,
-                   config: EskfConfig | None = None) -> PositionBound:
+                   config: EskfConfig | None = None, p_ref: np.ndarray | None = None,
+                   sigma_ref_m: np.ndarray | None = None, clock: ClockModel | None = None) -> PositionBound:
     """Filtering and smoothing position bounds for ranges (t_range, p_WA, sigma_m) along a true trajectory.
 
     Args:
@@ -53,6 +56,13 @@ def position_bound(t: np.ndarray, p_WB: np.ndarray, q_WB: np.ndarray, w_WB_B: np
             true (noise-free, bias-free) angular velocity and specific force in B.
         t_range: (M,) range times, sorted; p_WA: (M, 3) their BS positions; sigma_m: (M,) their sigmas.
         config: IMU noise densities and prior spread (default: the ESKF's).
+        p_ref, sigma_ref_m: (M, 3) and (M,): for range differences (TDoA, or pseudoranges differenced against one
+            of their epoch, which carries exactly the information of a free clock offset per epoch), each row's
+            reference antenna and σ; the rows of one epoch are then one stacked update with the covariance
+            diag(σ²) + σ_ref²·11ᵀ. None: independent ranges.
+        clock: the rows are pseudoranges with a UE clock of this model (its offset and drift join the state as in
+            the ESKF: the first epoch starts the clock, each later one is a stacked update of position and clock,
+            the smoothing pass runs on the joint state). None: ranges with a known clock.
     """
     config = config or EskfConfig()
     t = np.asarray(t, float)
@@ -69,6 +79,8 @@ def position_bound(t: np.ndarray, p_WB: np.ndarray, q_WB: np.ndarray, w_WB_B: np
     phis: list[np.ndarray] = []
     phi_acc = np.eye(15)
     j = 0  # next range
+    clock_blocks: list[np.ndarray] = []  # [P_xc (15, 2), P_cc (2, 2)] once the clock has started
+    t_clock = 0.0
     t_now = t[0]
 
     def propagate(i: int, t_to: float) -> None:
@@ -90,6 +102,35 @@ def position_bound(t: np.ndarray, p_WB: np.ndarray, q_WB: np.ndarray, w_WB_B: np
                 phis.append(phi_acc)
                 post.append(None)
                 phi_acc = np.eye(15)
+            if clock is not None:  # the epoch's pseudoranges: start the clock, or update position and clock
+                k = j
+                while k < len(t_range) and t_range[k] == t_range[j]:
+                    k += 1
+                F, Q = clock.transition(t_range[j] - t_clock)
+                if clock_blocks:
+                    P_xc = phis[-1] @ clock_blocks[0] @ F.T
+                    P_cc = F @ clock_blocks[1] @ F.T + Q * SPEED_OF_LIGHT ** 2
+                    joint = np.block([[cov, P_xc], [P_xc.T, P_cc]])
+                    pred[-1], phis[-1] = joint.copy(), _block_diag(phis[-1], F)
+                    joint = _pseudorange_update(joint, p_range[j], p_WA[j:k], sigma_m[j:k])
+                    cov[:], clock_blocks[:] = joint[:15, :15], [joint[:15, 15:], joint[15:, 15:]]
+                else:
+                    clock_blocks[:] = _start_clock(cov, p_range[j], p_WA[j:k], sigma_m[j:k],
+                                                   config.clock_drift0_sigma_ppb * 1e-9 * SPEED_OF_LIGHT)
+                    pred[-1] = np.block([[cov, clock_blocks[0]], [clock_blocks[0].T, clock_blocks[1]]])
+                    phis[-1] = np.eye(17)
+                post[-1] = np.block([[cov, clock_blocks[0]], [clock_blocks[0].T, clock_blocks[1]]])
+                t_clock = t_range[j]
+                j = k
+                continue
+            if p_ref is not None:  # the epoch's differences in one update
+                k = j
+                while k < len(t_range) and t_range[k] == t_range[j]:
+                    k += 1
+                _difference_update(cov, p_range[j], p_WA[j:k], sigma_m[j:k], p_ref[j], float(sigma_ref_m[j]))
+                post[-1] = cov.copy()
+                j = k
+                continue
             diff = p_range[j] - p_WA[j]
             u = diff / np.linalg.norm(diff)
             ph = cov[:, P] @ u
@@ -107,3 +148,41 @@ def position_bound(t: np.ndarray, p_WB: np.ndarray, q_WB: np.ndarray, w_WB_B: np
         smooth[k] = post[k] + gain @ (smooth[k + 1] - pred[k + 1]) @ gain.T
     sig_s = np.array([np.sqrt(np.trace(c[P, P])) for c in smooth])
     return PositionBound(t, sig_f, np.array(epochs_t), sig_s)
+
+
+def _difference_update(cov: np.ndarray, p: np.ndarray, p_WA: np.ndarray, sigma: np.ndarray, p_ref: np.ndarray,
+                       sigma_ref: float) -> None:
+    """P ← P − PHᵀ(HPHᵀ + R)⁻¹HP in place for the range differences to ``p_ref`` at the true position ``p``."""
+    H = np.zeros((len(p_WA), 15))
+    H[:, P] = range_rows(p, p_WA, p_ref)[1]
+    PHt = cov @ H.T
+    S = H @ PHt + np.diag(np.asarray(sigma, float) ** 2) + sigma_ref ** 2
+    cov -= PHt @ np.linalg.solve(S, PHt.T)
+    cov[:] = 0.5 * (cov + cov.T)
+
+
+def _block_diag(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    out = np.zeros((len(a) + len(b),) * 2)
+    out[:len(a), :len(a)], out[len(a):, len(a):] = a, b
+    return out
+
+
+def _start_clock(cov: np.ndarray, p: np.ndarray, p_WA: np.ndarray, sigma: np.ndarray,
+                 drift_sigma_mps: float) -> list[np.ndarray]:
+    """[P_xc, P_cc] of a clock offset started from one epoch's pseudoranges at ``p`` (``Eskf._start_clock``)."""
+    diff = p - p_WA
+    w = 1.0 / np.asarray(sigma, float) ** 2
+    u_bar = ((w / w.sum())[:, None] * diff / np.linalg.norm(diff, axis=1)[:, None]).sum(axis=0)
+    P_xc = np.zeros((15, 2))
+    P_xc[:, 0] = -cov[:, P] @ u_bar
+    return [P_xc, np.diag([1.0 / w.sum() + float(u_bar @ cov[P, P] @ u_bar), drift_sigma_mps ** 2])]
+
+
+def _pseudorange_update(joint: np.ndarray, p: np.ndarray, p_WA: np.ndarray, sigma: np.ndarray) -> np.ndarray:
+    """The joint (17, 17) covariance after one epoch's pseudoranges at the true position ``p``."""
+    H = np.zeros((len(p_WA), 17))
+    H[:, P] = range_rows(p, p_WA)[1]
+    H[:, 15] = 1.0
+    PHt = joint @ H.T
+    out = joint - PHt @ np.linalg.solve(H @ PHt + np.diag(np.asarray(sigma, float) ** 2), PHt.T)
+    return 0.5 * (out + out.T)

@@ -19,7 +19,7 @@ from toa5g.radio import RangeMeasurement
 from ._eskf import G_W, EskfConfig
 from ._messages import ImuSample, InitialState, Message, StateEstimate
 from ._quantized import cell_blur_m, cell_posterior, implied_site
-from ._registry import check_time, checked_imu, usable_range
+from ._registry import check_kind, check_time, checked_imu, usable_range
 from ._so3 import quat_conj, quat_mul_exp_single, skew
 
 PX, VX, QX, BGX, BAX = slice(0, 3), slice(3, 6), slice(6, 10), slice(10, 13), slice(13, 16)
@@ -111,6 +111,7 @@ class DirectEkf:
             self._imu = (w, a)
         elif isinstance(message, RangeMeasurement):
             check_time(self._t, message.t, "range")
+            check_kind("ekf", message, ("toa", "rtt"))  # no clock states
             if not usable_range(message):
                 self.n_rejected += 1
                 return

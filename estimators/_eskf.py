@@ -35,14 +35,14 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from toa5g.radio import RangeMeasurement
+from toa5g.radio import OSCILLATORS, SPEED_OF_LIGHT, ClockModel, RangeMeasurement
 from toa5g.radio._schema import OptionError, Spec, check_fields, nonnegative, positive
 
 from ._kernels import ep_smooth as ep_smooth_kernel
 from ._kernels import eskf_inject, eskf_propagate, eskf_propagate_covariance, eskf_range_fuse, eskf_range_geometry
 from ._messages import GroundTruth, ImuSample, InitialState, Message, StateEstimate
 from ._quantized import MIN_CELL_MASS, QuantizedSites, cell_blur_m, cell_posterior, implied_site, range_marginals
-from ._registry import check_time, checked_imu, usable_range
+from ._registry import check_kind, check_time, checked_imu, usable_range
 from ._so3 import quat_log_between_single, quat_mul_exp_single, quat_to_rot_single, skew
 from ._stationary import SENSOR_NOISE_DENSITIES, RestDetector
 
@@ -75,6 +75,19 @@ def transition(R_WB: np.ndarray, w: np.ndarray, a: np.ndarray, dt: float) -> np.
     F[P, V] = np.eye(3)
     Fdt = F * dt
     return np.eye(15) + Fdt + 0.5 * (Fdt @ Fdt)
+
+
+def range_rows(p: np.ndarray, p_WA: np.ndarray, p_ref: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """(h (m,), ∂h/∂p (m, 3)) of ranges from ``p`` to the antennas ``p_WA`` (m, 3): h = ‖p − p_WA,k‖, less
+    ‖p − p_ref‖ for range differences to ``p_ref``; the rows of the ESKF's and the bound's stacked updates."""
+    diff = np.asarray(p, float) - np.asarray(p_WA, float)
+    d = np.linalg.norm(diff, axis=1)
+    J = diff / d[:, None]
+    if p_ref is None:
+        return d, J
+    diff_ref = np.asarray(p, float) - np.asarray(p_ref, float)
+    d_ref = float(np.linalg.norm(diff_ref))
+    return d - d_ref, J - diff_ref / d_ref
 
 
 def process_noise_diagonal(config: EskfConfig) -> np.ndarray:
@@ -195,6 +208,9 @@ class EskfConfig:
             covariance at the last block boundary or update (at most ``cov_block_s`` old). Since the per-sample
             propagation is compiled it is also the faster one (``benchmarks/bench_estimators.py``): blocks only
             approximate it.
+        clock_oscillator, clock_drift0_sigma_ppb: the UE clock model of ``pseudorange`` ranges (the oscillator
+            class of ``toa5g.radio.OSCILLATORS`` and the prior spread of its drift [ppb]); the clock's offset is
+            initialized from the first epoch's pseudoranges.
     """
 
     gyro_noise_density: float = 4.0e-3
@@ -226,6 +242,8 @@ class EskfConfig:
     sensor_gyro_noise_density: float = SENSOR_NOISE_DENSITIES[1]
     zupt_sigma_mps: float = 0.01
     zupt_max_speed_mps: float = 0.3
+    clock_oscillator: str = "tcxo"
+    clock_drift0_sigma_ppb: float = 100.0
 
     def __post_init__(self) -> None:
         check_fields(self, ESKF_OPTIONS)
@@ -257,6 +275,7 @@ ESKF_OPTIONS: Mapping[str, Spec] = MappingProxyType({
     "zupt_gyro_std_radps": positive("rad/s", 10.0, optional=True), "zupt_sigma_mps": positive("m/s", 10.0),
     "zupt_max_speed_mps": positive("m/s", 100.0),
     "sensor_accel_noise_density": positive("m/s²/√Hz", 10.0), "sensor_gyro_noise_density": positive("rad/s/√Hz", 1.0),
+    "clock_oscillator": Spec(str, choices=tuple(OSCILLATORS)), "clock_drift0_sigma_ppb": positive("ppb", 1e6),
 })
 """Every ``EskfConfig`` field's type and range: bounds far outside any IMU, and caps on the work (passes, windows)."""
 
@@ -339,10 +358,20 @@ class Eskf:
         self._rest = rest_detector(config)
         self.n_zupt = 0  # zero-velocity updates applied
         self._epoch_zupt: list[bool] = []  # per smoother epoch: whether it began with a zero-velocity update
+        self._differences: list[RangeMeasurement] = []  # this epoch's pseudorange/tdoa rows, fused together
+        self._clock: list[tuple[float, float, float]] = []  # per pseudorange epoch: (t, UE offset [s], drift [s/s])
+        # the UE clock of pseudoranges, [c·b, c·ḃ] [m, m/s], with its covariance and its cross-covariance with the
+        # error state; None until the first pseudorange epoch initializes it
+        self._cx: np.ndarray | None = None
+        self._P_cc = np.zeros((2, 2))
+        self._P_xc = np.zeros((15, 2))
+        self._clock_model = ClockModel(oscillator=config.clock_oscillator)
 
     # -- protocol -----------------------------------------------------------------------------
     def process(self, message: Message) -> None:
         """Propagate with an IMU sample or update with a range; other messages are ignored."""
+        if self._differences and message.t > self._differences[0].t:
+            self._fuse_differences()
         if message.t > self._epoch_t and (self._post_due or self._window_due):  # the epoch is complete
             self._close_epoch()
             if self._window_due:
@@ -362,22 +391,17 @@ class Eskf:
                 self._ticks_epoch.append(len(self._epochs))
         elif isinstance(message, RangeMeasurement):
             check_time(self._t, message.t, "range")
-            if not usable_range(message):
+            check_kind("eskf", message, ("toa", "rtt", "pseudorange", "tdoa"))
+            if not usable_range(message) or (message.kind == "tdoa" and not _usable_reference(message)):
                 self.n_rejected += 1  # a NaN/inf range or a non-positive sigma carries no information
+                return
+            if message.kind in ("pseudorange", "tdoa"):  # fused as one stacked update when the epoch is complete
+                self._differences.append(message)
                 return
             self._propagate_to(message.t)
             self._flush_covariance()
             if self._epoch_t != self._t:  # the first range of a new epoch
-                self._epoch_t, self._epoch_p = self._t, self._p.copy()
-                if self.config.quantization_aware is None:
-                    self._cells = self._epoch_fused >= CELL_MIN_RANGES
-                self._epoch_fused = 0
-                if self.config.smoother:  # the predicted state, before any update of the epoch
-                    self._epochs.append([self._t, self._nominal(), self._P.copy(), None, None, self._phi_acc])
-                    self._phi_acc = np.eye(15)
-                zupt = zupt_applies(self._rest, self._v, self.config) and self._update_zero_velocity()
-                if self.config.smoother:
-                    self._epoch_zupt.append(zupt)
+                self._begin_epoch()
             site = self._update_range(message)
             self._epoch_fused += site is not None
             self._post_due = self.config.smoother  # the epoch's updated record is taken when it is complete
@@ -391,6 +415,147 @@ class Eskf:
                 self._site_lam.append(lam)
                 self._site_nu.append(nu)
                 self._window_due = self._window_due or (by_cell and self.config.window_s > 0)
+
+    def _begin_epoch(self) -> None:
+        """The first range of a new epoch: its linearization point, the cell rule, the smoother's predicted
+        record, and a zero-velocity update when one is due."""
+        self._epoch_t, self._epoch_p = self._t, self._p.copy()
+        if self.config.quantization_aware is None:
+            self._cells = self._epoch_fused >= CELL_MIN_RANGES
+        self._epoch_fused = 0
+        if self.config.smoother:  # the predicted state, before any update of the epoch
+            self._epochs.append([self._t, self._nominal(), self._P.copy(), None, None, self._phi_acc])
+        if self._cx is not None:  # the clock and its cross-covariance to now: Φ since the last epoch, F, Q
+            F, Q = self._clock_model.transition(self._t - self._clock_t)
+            self._cx = F @ self._cx
+            self._P_xc = self._phi_acc @ self._P_xc @ F.T
+            self._P_cc = F @ self._P_cc @ F.T + Q * SPEED_OF_LIGHT ** 2
+            self._clock_t = self._t
+        if self.config.smoother or self._cx is not None:
+            self._phi_acc = np.eye(15)
+        zupt = zupt_applies(self._rest, self._v, self.config) and self._update_zero_velocity()
+        if self.config.smoother:
+            self._epoch_zupt.append(zupt)
+
+    def _fuse_differences(self) -> None:
+        """Fuse the epoch's pseudoranges or TDoA rows (``_differences``) in one stacked update per group.
+
+        Pseudoranges update the error state and the UE clock [c·b, c·ḃ] together (``_update_pseudoranges``; the
+        clock follows the two-state oscillator model of ``clock_oscillator`` between epochs, its cross-covariance
+        with the error state carried by the epochs' Φ); the first epoch starts the clock (``_start_clock``). TDoA
+        rows are fused per reference BS with their shared-reference covariance diag(σ_i²) + σ_ref²·11ᵀ. Neither
+        goes through the NLOS test or the cells (both are built for a known clock); the χ² gate, when set, refuses
+        a whole group whose NIS per row exceeds it. The smoother's RTS pass runs on the error state alone (the
+        clock's cross-covariance is not smoothed).
+        """
+        rows, self._differences = self._differences, []
+        self._propagate_to(rows[0].t)
+        self._flush_covariance()
+        if self._epoch_t != self._t:
+            self._begin_epoch()
+        fused = 0
+        pseudo = [z for z in rows if z.kind == "pseudorange"]
+        if pseudo and self._cx is None:
+            self._start_clock(pseudo)
+        elif pseudo:
+            fused += self._update_pseudoranges(pseudo)
+        if pseudo:
+            self._clock.append((self._t, self._cx[0] / SPEED_OF_LIGHT, self._cx[1] / SPEED_OF_LIGHT))
+        tdoa = [z for z in rows if z.kind == "tdoa"]
+        for ref_id in dict.fromkeys(z.ref_id for z in tdoa):
+            group = [z for z in tdoa if z.ref_id == ref_id]
+            fused += self._update_differences(group, np.asarray(group[0].p_WA_ref, float),
+                                              np.array([z.range for z in group]), group[0].sigma_ref)
+        self._epoch_fused = fused
+        self._post_due = self.config.smoother
+
+    def _start_clock(self, rows: list[RangeMeasurement]) -> None:
+        """The UE clock from the first pseudorange epoch: c·b = the precision-weighted mean of ρ_k − ‖p̂ − p_WA,k‖,
+        with the covariance that estimate has (its ranges' noise and the position's error along the mean line of
+        sight ū: δb = n̄ − ūᵀδp), the drift from its prior. Those ranges are spent on it (not fused again)."""
+        a = np.array([z.p_WA for z in rows], float)
+        diff = self._p - a
+        d = np.linalg.norm(diff, axis=1)
+        w = np.array([1.0 / z.sigma ** 2 for z in rows])
+        w = w / w.sum()
+        u_bar = (w[:, None] * diff / d[:, None]).sum(axis=0)
+        offset = float(w @ (np.array([z.range for z in rows]) - d))
+        self._cx = np.array([offset, 0.0])
+        self._P_xc = np.zeros((15, 2))
+        self._P_xc[:, 0] = -self._P[:, P] @ u_bar
+        noise = 1.0 / sum(1.0 / z.sigma ** 2 for z in rows)
+        self._P_cc = np.diag([noise + float(u_bar @ self._P[P, P] @ u_bar),
+                              (self.config.clock_drift0_sigma_ppb * 1e-9 * SPEED_OF_LIGHT) ** 2])
+        self._clock_t = self._t
+
+    def _update_pseudoranges(self, rows: list[RangeMeasurement]) -> int:
+        """One stacked update of the error state and the clock with the epoch's pseudoranges: h = ‖p − p_WA,k‖ + c·b,
+        H = [0, …, u_kᵀ | 1, 0], R = diag(σ_k²), Joseph form on the joint covariance. Returns the rows fused."""
+        a = np.array([z.p_WA for z in rows], float)
+        if np.linalg.norm(self._p - a, axis=1).min() < 1e-9:
+            return 0  # the UE on an antenna: no direction
+        n = len(rows)
+        H = np.zeros((n, 17))
+        d, H[:, P] = range_rows(self._p, a)
+        H[:, 15] = 1.0
+        joint = np.block([[self._P, self._P_xc], [self._P_xc.T, self._P_cc]])
+        R = np.diag([z.sigma ** 2 for z in rows])
+        PHt = joint @ H.T
+        S = H @ PHt + R
+        r = np.array([z.range for z in rows]) - (d + self._cx[0])
+        if not (np.all(np.isfinite(S)) and math.isfinite(sum(self._p.tolist()))):
+            raise FloatingPointError(f"ESKF diverged before the pseudoranges at t={rows[0].t:.6f} s; check the IMU "
+                                     "data and the noise settings")
+        nis = float(r @ np.linalg.solve(S, r)) / n
+        self.nis.append(nis)
+        if self.config.gate_chi2 is not None and nis > self.config.gate_chi2:
+            self.n_rejected += n
+            return 0
+        K = np.linalg.solve(S, PHt.T).T
+        A = np.eye(17) - K @ H
+        joint = A @ joint @ A.T + K @ R @ K.T
+        joint = 0.5 * (joint + joint.T)
+        dx = K @ r
+        self._P, self._P_xc, self._P_cc = joint[:15, :15].copy(), joint[:15, 15:].copy(), joint[15:, 15:].copy()
+        self._cx = self._cx + dx[15:]
+        self._inject(dx[:15])
+        self.n_updates += n
+        return n
+
+    def _update_differences(self, rows: list[RangeMeasurement], p_ref: np.ndarray, z: np.ndarray,
+                            sigma_ref: float) -> int:
+        """One stacked update with the range differences ``z`` (m,) of ``rows`` to the reference antenna
+        ``p_ref``: h = ‖p − p_WA,k‖ − ‖p − p_ref‖, H = [0, …, (u_k − u_ref)ᵀ], R = diag(σ_k²) + σ_ref²·11ᵀ, Joseph
+        form. Returns the rows fused (0 when refused or degenerate)."""
+        a = np.array([r.p_WA for r in rows], float)
+        if min(np.linalg.norm(self._p - a, axis=1).min(), np.linalg.norm(self._p - p_ref)) < 1e-9:
+            return 0  # the UE on an antenna: no direction
+        h, H = np.zeros(len(rows)), np.zeros((len(rows), 15))
+        h[:], H[:, P] = range_rows(self._p, a, p_ref)
+        R = np.diag([r.sigma ** 2 for r in rows]) + sigma_ref ** 2
+        PHt = self._P @ H.T
+        S = H @ PHt + R
+        r = z - h
+        if not (np.all(np.isfinite(S)) and math.isfinite(sum(self._p.tolist()))):
+            raise FloatingPointError(f"ESKF diverged before the differenced ranges at t={rows[0].t:.6f} s; check "
+                                     "the IMU data and the noise settings")
+        nis = float(r @ np.linalg.solve(S, r)) / len(rows)
+        self.nis.append(nis)
+        if self.config.gate_chi2 is not None and nis > self.config.gate_chi2:
+            self.n_rejected += len(rows)
+            return 0
+        K = np.linalg.solve(S, PHt.T).T
+        A = np.eye(15) - K @ H
+        self._P = A @ self._P @ A.T + K @ R @ K.T
+        self._P = 0.5 * (self._P + self._P.T)
+        self._inject(K @ r)
+        self.n_updates += len(rows)
+        return len(rows)
+
+    def clock_estimates(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(t (n,), UE clock offset [s] (n,), drift [s/s] (n,)) after each pseudorange epoch's update (online)."""
+        arr = np.array(self._clock, float).reshape(-1, 3)
+        return arr[:, 0], arr[:, 1], arr[:, 2]
 
     def _close_epoch(self) -> None:
         """Record the newest epoch's updated state and covariance (after its last range)."""
@@ -412,6 +577,8 @@ class Eskf:
             raise RuntimeError("this ESKF was built with smoother=False: nothing recorded to smooth")
         if not self._ticks_t:
             raise RuntimeError("no IMU samples processed yet: nothing to smooth")
+        if self._differences:
+            self._fuse_differences()
         self._close_epoch()
         n = len(self._epochs)
         if self.config.ep_passes and any(row[4] > 0 for row in self._range_rows):
@@ -527,7 +694,7 @@ class Eskf:
                 self._flush_covariance()
             cov = phi = None
         else:
-            cov, phi = self._P, self._phi_acc if self.config.smoother else None
+            cov, phi = self._P, self._phi_acc if self.config.smoother or self._cx is not None else None
         # Φ and P ← ΦPΦᵀ + Q_d (unless blocked), then the nominal state, exact for constant ω and a over the
         # interval in the body frame: compiled (``estimators/_kernels.c``; ``transition`` is its NumPy reference).
         eskf_propagate(self._x, self._R, cov, phi, w_m, a_m, dt, self._qc, _G_Z)
@@ -535,7 +702,8 @@ class Eskf:
 
     def _propagate_covariance(self, R: np.ndarray, w: np.ndarray, a: np.ndarray, dt: float) -> None:
         """P ← ΦPΦᵀ + Q_d (and Φ_acc ← ΦΦ_acc for the smoother) for one covariance block (compiled)."""
-        eskf_propagate_covariance(self._P, self._phi_acc if self.config.smoother else None, R, w, a, dt, self._qc)
+        eskf_propagate_covariance(self._P, self._phi_acc if self.config.smoother or self._cx is not None else None, R,
+                                  w, a, dt, self._qc)
 
     def _flush_covariance(self) -> None:
         """Apply the covariance block accumulated so far (``cov_block_s``), if any."""
@@ -591,6 +759,12 @@ class Eskf:
         if float(self._v @ np.linalg.solve(S, self._v)) > _CHI2_3DOF_99:
             return False
         K = np.linalg.solve(S, self._P[V, :]).T  # P Hᵀ S⁻¹ with H = [0 0 I 0 0]
+        if self._cx is not None:  # the clock moves with the velocity it is correlated with
+            P_cv = self._P_xc[V, :].T
+            K_c = np.linalg.solve(S, P_cv.T).T
+            self._cx = self._cx + K_c @ -self._v
+            self._P_cc = self._P_cc - K_c @ P_cv.T
+            self._P_xc = self._P_xc - K @ P_cv.T
         A = self._P - K @ self._P[V, :]  # (I − KH)P
         self._P = A - A[:, V] @ K.T + var * (K @ K.T)
         self._P = 0.5 * (self._P + self._P.T)
@@ -732,6 +906,7 @@ class EskfPaper(Eskf):
             self._batch_update()
         if isinstance(message, RangeMeasurement):
             check_time(self._t, message.t, "range")
+            check_kind("eskf-paper", message, ("toa", "rtt"))  # the paper's filter knows the clock
             if not usable_range(message):
                 self.n_rejected += 1
                 return
@@ -792,3 +967,9 @@ class TruthEstimator:
     def estimate(self) -> StateEstimate:
         return self._state
 
+
+
+def _usable_reference(z: RangeMeasurement) -> bool:
+    """A TDoA row's reference: a finite antenna position and a positive σ."""
+    return (z.p_WA_ref is not None and z.sigma_ref > 0
+            and bool(np.all(np.isfinite(np.asarray(z.p_WA_ref, float)))))

@@ -10,6 +10,11 @@ Node policies:
 * ``paper``: nodes at a fixed interval, each range attached to the temporally nearest node with a
   ``RangeFactor3D`` to a BS landmark variable held by a tight prior (the paper's graph).
 
+``RangeMeasurement.kind`` (``epochs`` policy, BSs as fixed points): ``toa`` and ``rtt`` are the unary factors
+above; a ``pseudorange`` node frees its clock C(i) [s] and adds a drift D(i) [s/s], joined node to node by the
+two-state clock process (``clock_process_factor``); a ``tdoa`` epoch is one vector factor on the pose with the
+shared reference's correlated noise (``tdoa_factor``).
+
 ``estimate_bs=True`` makes the BS positions landmark variables with loose priors (the paper's future
 work) in either policy. ``lag_s`` switches iSAM2 to ``IncrementalFixedLagSmoother``: bounded cost,
 and ``smoothed_trajectory()`` then returns each node as it was when it left the window (delayed by the
@@ -26,17 +31,19 @@ from types import MappingProxyType
 
 import numpy as np
 
-from toa5g.radio import RangeMeasurement
+from toa5g.radio import MEASUREMENT_KINDS, SPEED_OF_LIGHT, ClockModel, RangeMeasurement
 from toa5g.radio._schema import OptionError, Spec, check_fields, nonnegative, positive
 
 from ._eskf import G_W, EskfConfig, NlosScreen, rest_detector, zupt_applies
 from ._messages import ImuSample, InitialState, Message, StateEstimate
 from ._quantized import QuantizedSites, cell_blur_m, cell_posterior, implied_site, range_marginals
-from ._registry import check_time, checked_imu, usable_range
+from ._registry import UnsupportedMeasurement, check_kind, check_time, checked_imu, usable_range
 from ._so3 import quat_mul_exp_single, quat_to_rot_single, rot_to_quat
 
 _CLOCK_SIGMA_S = 1e-12  # the per-node clock of the unary range factor is pinned to 0 (0.3 mm)
 _UNKNOWN_VAR = 1e6
+_KNOWN_CLOCK = ("toa", "rtt")  # kinds without a clock term: the unary range factor with the pinned clock
+_FIRST_FIX_FLOOR_M = 3.0  # least 1-sigma (x c) of the clock prior a first fix sets [m]
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -53,7 +60,8 @@ class GraphConfig:
             (factory-aisle) and 5.54 / 4.79 (factory-loop); huber 3.28 / 2.79 and 3.45 / 3.09; cauchy 3.32 / 2.79
             and 3.61 / 3.01; tukey 3.91 / 3.55 and 5.64 / 3.01; dcs diverges (628 and 1216 m online). Off by
             default: not measured on the paper's line-of-sight grid, where a quantized range's honest error
-            reaches 1.7 σ (half a cell) and a 1.345 σ Huber threshold would down-weight it.
+            reaches 1.7 σ (half a cell) and a 1.345 σ Huber threshold would down-weight it. Pseudoranges take it
+            too; a TDoA epoch does not (one kernel on its correlated vector would down-weight every clean epoch).
         estimate_bs: BS positions as variables with priors of ``bs_prior_sigma_m``.
         bs_prior_sigma_m: landmark prior sigma [m] (the paper's tight prior when not estimating).
         integration_sigma: preintegration integration-noise sigma (its square ≥ 1e-7 keeps the solves determinate).
@@ -76,6 +84,8 @@ class GraphConfig:
             coarse cells of the rougher scenarios (paper grid, V1_01, 5 BS: industrial's 2.44 m cells, smoothed
             ATE 0.50 → 2.29 m, online 1.88 → 2.79 m; 3GPP online 0.74 → 1.26 m), though it wins on mmMAGIC
             (online 0.33 → 0.21 m, smoothed equal).
+        clock: the UE clock's process model (``ClockModel.transition``) and drift spread (``ue_drift0_sigma_ppb``,
+            the first clock node's drift prior) for ``pseudorange`` ranges; None: ``ClockModel()``.
     """
 
     policy: str = "epochs"
@@ -92,11 +102,14 @@ class GraphConfig:
     ep_passes: int = 6
     ep_damping: float = 0.5
     imu: EskfConfig = field(default_factory=EskfConfig)
+    clock: ClockModel | None = None
 
     def __post_init__(self) -> None:
         check_fields(self, GRAPH_OPTIONS)
         if not isinstance(self.imu, EskfConfig):
             raise OptionError(f"GraphConfig.imu: expected an EskfConfig, got {self.imu!r}")
+        if self.clock is not None and not isinstance(self.clock, ClockModel):
+            raise OptionError(f"GraphConfig.clock: expected a ClockModel (or none), got {self.clock!r}")
         if self.imu.quantization_aware and (self.policy != "epochs" or self.estimate_bs):
             raise OptionError("imu.quantization_aware needs the unary range factors of policy='epochs' with "
                              f"estimate_bs=False, got policy={self.policy!r}, estimate_bs={self.estimate_bs!r}")
@@ -113,8 +126,10 @@ GRAPH_OPTIONS: Mapping[str, Spec] = MappingProxyType({
     "estimate_bs": Spec(bool), "bs_prior_sigma_m": positive("m", 1e4), "integration_sigma": positive(high=1.0),
     "relinearize_threshold": positive(high=1e3), "relinearize_skip": Spec(int, 1, 10_000), "covariance": Spec(bool),
     "ep_passes": nonnegative(high=100, kind=int), "ep_damping": Spec(float, 0.0, 1.0, low_open=True),
+    "clock": Spec(object, optional=True),
 })
-"""``GraphConfig``'s own fields (its ``imu`` takes ``ESKF_OPTIONS``); each EP pass is a batch solve, so at most 100."""
+"""``GraphConfig``'s own fields (its ``imu`` takes ``ESKF_OPTIONS``; ``clock`` a ``ClockModel``, checked by the
+config); each EP pass is a batch solve, so at most 100."""
 
 
 class FactorGraph:
@@ -171,6 +186,10 @@ class FactorGraph:
         self.n_rejected = 0
         self._rest = rest_detector(imu) if config.policy == "epochs" else None
         self.n_zupt = 0  # nodes given a zero-velocity prior
+        self._clock_model = config.clock or ClockModel()
+        self._open: list[tuple[int, RangeMeasurement]] = []  # pseudorange/TDoA rows of the newest node's epoch
+        self._clock_nodes: list[int] = []  # nodes with a free clock C(i) and drift D(i) (pseudoranges)
+        self._clock_est: list[tuple[float, float, float]] = []  # (t, offset, drift) of each after its first solve
         self.update_s: list[float] = []
         self._add_first_node(initial, bias)
 
@@ -178,8 +197,10 @@ class FactorGraph:
     def process(self, message: Message) -> None:
         """Integrate an IMU sample, or attach a range; solves when a later message closes an epoch."""
         check_time(self._t, message.t, type(message).__name__)
-        if self._graph.size() and message.t > self._node_t[-1]:
-            self._solve()
+        if message.t > self._node_t[-1]:
+            self._close_epoch()
+            if self._graph.size():
+                self._solve()
         if isinstance(message, ImuSample):
             w, a = checked_imu(message)
             self._advance(message.t)
@@ -188,7 +209,8 @@ class FactorGraph:
             if self._rest is not None:
                 self._rest.add(message.t, w, a)
         elif isinstance(message, RangeMeasurement):
-            if not usable_range(message):
+            check_kind("graph", message, MEASUREMENT_KINDS)
+            if not usable_range(message) or not _usable_reference(message):
                 self.n_rejected += 1
                 return
             self._advance(message.t)
@@ -215,6 +237,7 @@ class FactorGraph:
 
     def smoothed_trajectory(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(t, p_WB, q_WB) at every IMU sample: the smoothed nodes, the IMU integrated from each."""
+        self._close_epoch()
         if self._graph.size():
             self._solve()
         if self.config.lag_s is None:
@@ -243,6 +266,16 @@ class FactorGraph:
             out_p.append(state[1].copy())
             out_q.append(state[3].copy())
         return np.array(out_t), np.array(out_p), np.array(out_q)
+
+    def clock_estimates(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(t (n,), UE clock offset [s] (n,), drift [s/s] (n,)) at each node with pseudoranges, each as solved
+        online: the values right after the solve that first held the node (causal, like ``estimate()``; later
+        solves are not read back). Empty without pseudoranges. Closes and solves an open epoch first."""
+        self._close_epoch()
+        if self._graph.size():
+            self._solve()
+        arr = np.array(self._clock_est, float).reshape(-1, 3)
+        return arr[:, 0].copy(), arr[:, 1].copy(), arr[:, 2].copy()
 
     def bs_positions(self) -> dict[tuple[float, float, float], np.ndarray]:
         """Estimated BS positions (landmark policies), keyed by the position the ranges carried."""
@@ -325,10 +358,16 @@ class FactorGraph:
         return g.noiseModel.Robust.Create(kernel.Create(k), base)
 
     def _attach(self, z: RangeMeasurement) -> None:
+        if z.kind not in _KNOWN_CLOCK:
+            self._open_row(z)
+            return
         if self.config.policy == "epochs":
             if z.t > self._node_t[-1]:
                 self._add_node(z.t)
-            self._add_range(len(self._node_t) - 1, z)
+            i = len(self._node_t) - 1
+            if any(r.kind == "pseudorange" for _, r in self._open) or self._clock_nodes[-1:] == [i]:
+                raise self._mixed_clocks(z)
+            self._add_range(i, z)
             return
         nearest_is_last = z.t - self._node_t[-1] <= 0.5 * self.config.node_interval_s
         if nearest_is_last:
@@ -340,6 +379,87 @@ class FactorGraph:
         waiting, self._waiting = self._waiting, []
         for z in waiting:
             self._add_range(len(self._node_t) - 1, z)
+
+    def _open_row(self, z: RangeMeasurement) -> None:
+        """Hold a pseudorange or TDoA row for its node's ``_close_epoch`` (the node is made by the epoch's first
+        row, as for a ToA range)."""
+        if self.config.policy != "epochs" or self.config.estimate_bs:
+            raise UnsupportedMeasurement(
+                f"graph takes {z.kind} ranges only with policy='epochs' and estimate_bs=False (fixed BS points), got "
+                f"policy={self.config.policy!r}, estimate_bs={self.config.estimate_bs!r} (t={z.t:.6f} s, BS "
+                f"{z.bs_id}); toa and rtt ranges work with either")
+        if z.t > self._node_t[-1]:
+            self._add_node(z.t)
+        i = len(self._node_t) - 1
+        if z.kind == "pseudorange" and i in self._clocks:
+            raise self._mixed_clocks(z)
+        self._open.append((i, z))
+
+    def _mixed_clocks(self, z: RangeMeasurement) -> UnsupportedMeasurement:
+        return UnsupportedMeasurement(
+            f"graph: the epoch at t={z.t:.6f} s mixes pseudoranges (a free UE clock) with toa/rtt ranges (a known "
+            f"clock, pinned to 0) on one node (BS {z.bs_id}, {z.kind!r}); give them different epochs")
+
+    def _close_epoch(self) -> None:
+        """Add the open epoch's pseudorange and TDoA factors. Deferred to here (the next later message, or before
+        a solve) because a first clock fix and the TDoA rows' shared reference need all of the epoch's rows."""
+        if not self._open:
+            return
+        g = self._gtsam
+        from gtsam.symbol_shorthand import C, X
+
+        rows, self._open = self._open, []
+        i = rows[0][0]
+        pseudo = [z for _, z in rows if z.kind == "pseudorange"]
+        if pseudo and self._clock_nodes[-1:] != [i]:  # (a node already solved mid-epoch keeps its clock)
+            self._add_clock_node(i, pseudo)
+        for z in pseudo:  # no NLOS screen nor cells: both compare with a range that assumes a known clock
+            self._add(g.PseudorangeFactorArm(X(i), C(i), z.range, np.asarray(z.p_WA, float), np.zeros(3), 0.0,
+                                             self._noise(z.sigma)))
+        by_ref: dict[int, list[RangeMeasurement]] = {}
+        for _, z in rows:
+            if z.kind == "tdoa":
+                by_ref.setdefault(z.ref_id, []).append(z)
+        for zs in by_ref.values():  # one reference per epoch in practice; several are taken as independent
+            sig = np.array([z.sigma for z in zs])
+            cov = np.diag(sig ** 2) + zs[0].sigma_ref ** 2 * np.ones((len(zs), len(zs)))
+            self._add(tdoa_factor(X(i), np.array([z.range for z in zs]), np.array([z.p_WA for z in zs], float),
+                                  np.asarray(zs[0].p_WA_ref, float), cov))
+
+    def _add_clock_node(self, i: int, pseudo: list[RangeMeasurement]) -> None:
+        """Free clock C(i) [s] and drift D(i) [s/s] at node ``i``: joined to the previous clock node by the clock
+        process and started at its prediction, or, for the first, at the epoch's fix with honest priors."""
+        g = self._gtsam
+        from gtsam.symbol_shorthand import C, D
+
+        t = self._node_t[i]
+        if self._clock_nodes:
+            j = self._clock_nodes[-1]
+            F, Q = self._clock_model.transition(t - self._node_t[j])
+            x0 = F @ np.array(self._clock_est[-1][1:])  # the previous node as solved, predicted
+            self._add(clock_process_factor((C(j), D(j), C(i), D(i)), F, Q))
+        else:
+            offset, sigma = self._first_fix(i, pseudo)
+            x0 = np.array([offset, 0.0])
+            drift_sigma = max(self._clock_model.ue_drift0_sigma_ppb * 1e-9, 1e-15)  # 0 ppb: a known drift
+            self._add(g.PriorFactorDouble(C(i), offset, g.noiseModel.Isotropic.Sigma(1, sigma)))
+            self._add(g.PriorFactorDouble(D(i), 0.0, g.noiseModel.Isotropic.Sigma(1, drift_sigma)))
+        self._values.insert(C(i), float(x0[0]))
+        self._values.insert(D(i), float(x0[1]))
+        self._stamps[C(i)] = self._stamps[D(i)] = t
+        self._clock_nodes.append(i)
+
+    def _first_fix(self, i: int, pseudo: list[RangeMeasurement]) -> tuple[float, float]:
+        """(offset [s], its 1-sigma [s]) from the epoch's pseudoranges at node ``i``'s predicted position: the mean
+        residual, with a sigma from the residuals' spread, the position's and the ranges' (at least
+        ``_FIRST_FIX_FLOOR_M``); the clock model's 1.5 µs start spread (450 m) would be no prior at all."""
+        p = np.asarray(self._node_est[i][0].translation(), float)
+        res = np.array([z.range - np.linalg.norm(p - np.asarray(z.p_WA, float)) for z in pseudo])
+        sigma_p = (self.config.imu.sigma_p0_m if self._newest_cov is None
+                   else math.sqrt(float(np.linalg.eigvalsh(self._newest_cov[12:15, 12:15])[-1])))
+        sigma_r = math.sqrt(float(np.mean([z.sigma ** 2 for z in pseudo])))
+        sigma_m = max(_FIRST_FIX_FLOOR_M, math.hypot(float(np.std(res)), sigma_p, sigma_r))
+        return float(np.mean(res)) / SPEED_OF_LIGHT, sigma_m / SPEED_OF_LIGHT
 
     def _add_range(self, i: int, z: RangeMeasurement) -> None:
         g = self._gtsam
@@ -429,7 +549,7 @@ class FactorGraph:
                 for i in range(len(self._node_t))]
 
     def _solve(self) -> None:
-        from gtsam.symbol_shorthand import X
+        from gtsam.symbol_shorthand import C, D, X
 
         start = time.perf_counter()
         self._update_solver(self._stamps)
@@ -437,6 +557,9 @@ class FactorGraph:
             self._graph = self._cell_sites()
             self._update_solver({})
         self.update_s.append(time.perf_counter() - start)
+        for i in self._clock_nodes[len(self._clock_est):]:  # new clock nodes, as first solved
+            self._clock_est.append((self._node_t[i], self._solver.calculateEstimateDouble(C(i)),
+                                    self._solver.calculateEstimateDouble(D(i))))
         t_newest = self._node_t[-1]
         lag = self.config.lag_s
         if lag is None:
@@ -446,6 +569,8 @@ class FactorGraph:
         self._stamps = {key: t for key, t in self._stamps.items() if lag is not None and t >= t_newest - lag}
         for key in list(self._landmark_keys()):
             self._stamps[key] = t_newest
+        for i in self._clock_nodes[-1:]:  # the newest clock stays in the window: the next one is joined to it
+            self._stamps[C(i)] = self._stamps[D(i)] = t_newest
         newest = len(self._node_t) - 1
         self._pim.resetIntegrationAndSetBias(self._node_est[newest][2])
         self._reintegrate_since(newest)
@@ -544,3 +669,63 @@ def _hold(state: list, w_m: np.ndarray, a_m: np.ndarray, t: float) -> None:
     state[2] = state[2] + acc * dt
     state[3] = quat_mul_exp_single(state[3], (w_m - state[4]) * dt)
     state[0] = t
+
+
+def _usable_reference(z: RangeMeasurement) -> bool:
+    """A ``tdoa`` row's reference is finite (other kinds have none); a row without one is malformed."""
+    if z.kind != "tdoa":
+        return True
+    if z.p_WA_ref is None or z.ref_id is None:
+        raise ValueError(f"tdoa range at t={z.t:.6f} s (BS {z.bs_id}) has no reference BS (ref_id, p_WA_ref)")
+    return math.isfinite(z.sigma_ref) and z.sigma_ref >= 0 and bool(np.all(np.isfinite(z.p_WA_ref)))
+
+
+def clock_process_factor(keys: tuple[int, int, int, int], F: np.ndarray, Q: np.ndarray):
+    """The two-state clock process from clock node i to j (``keys``: C(i), D(i), C(j), D(j)): error
+    x_j − F x_i, x = [offset [s], drift [s/s]], whitened by the process noise's full 2×2 covariance ``Q``.
+
+    GTSAM has no such factor. A ``CustomFactor`` keeps the offsets plain doubles, as ``PseudorangeFactorArm``
+    needs (a Vector2 clock state cannot be its clock key), and carries F's offset–drift coupling exactly. The
+    error is linear, so its Jacobians are the constants −F and I, and its Gaussian is exact at any linearization
+    point; the clock's deltas, in seconds, never pass iSAM2's relinearization threshold, so the Python callback
+    runs a few times per factor over a run (3.7 on a 20 s flight), not at every solve.
+    """
+    import gtsam
+
+    F = np.array(F, float)
+    blocks = (-F[:, :1], -F[:, 1:], np.array([[1.0], [0.0]]), np.array([[0.0], [1.0]]))
+
+    def error(this, values, H):
+        x_i = np.array([values.atDouble(keys[0]), values.atDouble(keys[1])])
+        x_j = np.array([values.atDouble(keys[2]), values.atDouble(keys[3])])
+        if H is not None:
+            for k, block in enumerate(blocks):
+                H[k] = block
+        return x_j - F @ x_i
+
+    return gtsam.CustomFactor(gtsam.noiseModel.Gaussian.Covariance(np.array(Q, float)), list(keys), error)
+
+
+def tdoa_factor(key: int, measured: np.ndarray, p_WA: np.ndarray, p_WA_ref: np.ndarray, cov: np.ndarray):
+    """One TDoA epoch on pose ``key``: error h(x) − z with h_k = ‖t − a_k‖ − ‖t − a_ref‖ (t: the pose's
+    translation, the UE antenna; ``p_WA`` (m, 3) the a_k), whitened by the epoch's full covariance ``cov``
+    (diag(σ_k²) + σ_ref²·11ᵀ: the reference's error is in every row).
+
+    Pose3's local coordinates are [δθ, δt] and move the translation by R·δt, so the Jacobian is
+    [0, (u_k − u_ref)ᵀ R] with u = (t − a)/‖t − a‖.
+    """
+    import gtsam
+
+    measured, anchors, ref = np.array(measured, float), np.array(p_WA, float), np.array(p_WA_ref, float)
+
+    def error(this, values, H):
+        pose = values.atPose3(key)
+        t = np.asarray(pose.translation(), float)
+        diff, diff_ref = t - anchors, t - ref
+        d, d_ref = np.linalg.norm(diff, axis=1), float(np.linalg.norm(diff_ref))
+        if H is not None:
+            u = diff / np.maximum(d, 1e-9)[:, None] - diff_ref / max(d_ref, 1e-9)
+            H[0] = np.hstack([np.zeros((len(d), 3)), u @ pose.rotation().matrix()])
+        return d - d_ref - measured
+
+    return gtsam.CustomFactor(gtsam.noiseModel.Gaussian.Covariance(np.array(cov, float)), [key], error)

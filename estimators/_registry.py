@@ -93,3 +93,17 @@ def checked_imu(sample: ImuSample) -> tuple[np.ndarray, np.ndarray]:
 def usable_range(z: RangeMeasurement) -> bool:
     """A finite range with a positive sigma from a finite BS position (others are counted and skipped)."""
     return math.isfinite(z.range) and z.sigma > 0 and all_finite(np.ascontiguousarray(z.p_WA, float))
+
+
+class UnsupportedMeasurement(ValueError):
+    """A range of a kind (``RangeMeasurement.kind``) the estimator does not model."""
+
+
+def check_kind(estimator: str, z: RangeMeasurement, kinds: tuple[str, ...]) -> None:
+    """Raise ``UnsupportedMeasurement`` unless ``z.kind`` is one of the ``kinds`` the estimator models: a
+    pseudorange or a difference fused as a ToA range would be wrong by the clock terms, silently."""
+    if z.kind not in kinds:
+        raise UnsupportedMeasurement(
+            f"{estimator} takes {', '.join(kinds)} measurements, got a {z.kind!r} range (t={z.t:.6f} s, BS "
+            f"{z.bs_id}); use an estimator that models it (eskf, graph and multilat take toa, pseudorange, tdoa "
+            "and rtt) or --measurement toa")

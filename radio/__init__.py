@@ -14,6 +14,7 @@ from ._channel import (
     MultipathChannels,
     load_quadriga,
 )
+from ._clock import OSCILLATORS, ClockModel, ClockTruth, MeasurementMaker, check_measurement
 from ._deployment import (
     BUILTIN_DEPLOYMENTS,
     DEPLOYMENT_SUFFIXES,
@@ -31,7 +32,7 @@ from ._deployment import (
 from ._errors import UnknownNameError, unknown_name
 from ._files import OutputPathError, atomic_output, check_output_path, write_text_atomic
 from ._layout import PAPER_BS_POSITIONS, BsLayout
-from ._measurement import RangeMeasurement, ToaDiagnostics, flag_los
+from ._measurement import MEASUREMENT_KINDS, RangeMeasurement, ToaDiagnostics, flag_los
 from ._numerology import Numerology
 from ._prs import PrsConfig, gold_sequence, legal_periodicities_slots, prs_c_init, prs_occasions, qpsk
 from ._range_model import RANGE_MODELS, RangeModel, RangeSampler, epoch_times, simulate_ranges
@@ -65,6 +66,8 @@ __all__ = [
     "DETECTORS",
     "MATERIALS",
     "MAX_BS",
+    "MEASUREMENT_KINDS",
+    "OSCILLATORS",
     "PAPER_BS_POSITIONS",
     "RANGE_MODELS",
     "SCENARIOS",
@@ -75,11 +78,14 @@ __all__ = [
     "ChannelFileError",
     "ChannelModel",
     "ChannelParameters",
+    "ClockModel",
+    "ClockTruth",
     "Deployment",
     "DeploymentError",
     "Detection",
     "Detector",
     "GroupedSignalSampler",
+    "MeasurementMaker",
     "MultipathChannels",
     "NlosModel",
     "Numerology",
@@ -102,6 +108,7 @@ __all__ = [
     "ToaResult",
     "UnknownNameError",
     "atomic_output",
+    "check_measurement",
     "check_option",
     "check_options",
     "check_output_path",

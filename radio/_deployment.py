@@ -17,12 +17,13 @@ import json
 import math
 import os
 from collections.abc import Mapping
-from dataclasses import asdict, dataclass, field, replace
+from dataclasses import asdict, dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from ._clock import OSCILLATORS, ClockModel
 from ._errors import unknown_name
 from ._files import CONFIG_FORMATS, parse_config_text, write_text_atomic
 from ._layout import PAPER_BS_POSITIONS, BsLayout
@@ -183,6 +184,7 @@ class Deployment:
         obstacles: what blocks links.
         scenario: the radio scenario of every BS without one of its own (``industrial``, ``3gpp``, ``mmmagic``).
         radio: the radio chain defaults. nlos: the statistical radios' NLOS excess delay.
+        clock: the UE clock and the gNBs' synchronization (used by the measurement kinds other than ``toa``).
         source: where it was read from (messages only; not part of ``content_hash``).
     """
 
@@ -193,11 +195,12 @@ class Deployment:
     scenario: str = "mmmagic"
     radio: RadioSetup = field(default_factory=RadioSetup)
     nlos: NlosModel = field(default_factory=NlosModel)
+    clock: ClockModel = field(default_factory=ClockModel)
     source: str = field(default="", compare=False)
 
     def __post_init__(self) -> None:
         checked = _check(self.to_dict(), self.source or self.name or "deployment")
-        for key in ("room", "bs", "obstacles", "scenario", "radio", "nlos"):
+        for key in ("room", "bs", "obstacles", "scenario", "radio", "nlos", "clock"):
             object.__setattr__(self, key, getattr(checked, key))
 
     # -- construction ---------------------------------------------------------------------------
@@ -206,7 +209,8 @@ class Deployment:
         """A deployment from the file layout (``room``, ``bs``, ``obstacle``, ``radio``, ``nlos`` tables)."""
         checked = _check(data, source)
         return cls(name=checked.name, room=checked.room, bs=checked.bs, obstacles=checked.obstacles,
-                   scenario=checked.scenario, radio=checked.radio, nlos=checked.nlos, source=source)
+                   scenario=checked.scenario, radio=checked.radio, nlos=checked.nlos, clock=checked.clock,
+                   source=source)
 
     @classmethod
     def load(cls, path: str | os.PathLike) -> Deployment:
@@ -261,6 +265,8 @@ class Deployment:
         bs = [{k: v for k, v in asdict(b).items() if v is not None} for b in self.bs]
         data = {"name": self.name, "scenario": self.scenario, "room": asdict(self.room), "bs": bs,
                 "obstacle": obstacles, "radio": asdict(self.radio), "nlos": asdict(self.nlos)}
+        if self.clock != ClockModel():  # written only when set: sites without one keep their content hash
+            data["clock"] = {k: v for k, v in asdict(self.clock).items() if v is not None}
         return json.loads(json.dumps(data))  # tuples become lists: the same value as after a JSON round trip
 
     # -- derived views --------------------------------------------------------------------------
@@ -336,7 +342,7 @@ class Deployment:
 # -- validation ----------------------------------------------------------------------------------
 _NLOS_RANGES = {"lg_delay_mu": (-12.0, -5.0, ""), "lg_delay_sigma": (0.0, 2.0, ""),
                 "decorrelation_m": (0.0, MAX_COORDINATE_M, " m")}
-_TOP_KEYS = ("name", "scenario", "room", "bs", "obstacle", "obstacles", "radio", "nlos")
+_TOP_KEYS = ("name", "scenario", "room", "bs", "obstacle", "obstacles", "radio", "nlos", "clock")
 _BS_KEYS = ("id", "position", "scenario")
 _OBSTACLE_KEYS = ("kind", "center", "half_size", "radius", "half_height", "penetration_loss_db", "material", "name")
 
@@ -350,6 +356,7 @@ class _Checked:
     scenario: str
     radio: RadioSetup
     nlos: NlosModel
+    clock: ClockModel
 
 
 def _fail(source: str, key: str, expected: str, got: Any) -> DeploymentError:
@@ -523,7 +530,24 @@ def _check(data: Mapping[str, Any], source: str) -> _Checked:
     if values["decorrelation_m"] == 0:
         raise _fail(source, "nlos.decorrelation_m", "a distance > 0 [m]", 0)
     nlos = NlosModel(**values)
-    return _Checked(name, room, tuple(stations), tuple(obstacles), scenario, radio, nlos)
+
+    clock_d = _table(source, "clock", data.get("clock", {}))
+    _unknown_keys(source, "clock.", clock_d, tuple(f.name for f in fields(ClockModel)))
+    if "oscillator" in clock_d:
+        _name(source, "clock.oscillator", clock_d["oscillator"], "oscillator", OSCILLATORS)
+    for key, value in clock_d.items():
+        if key in ("oscillator", "tdoa_reference") or (key == "ue_offset0_ns" and value is None):
+            continue
+        _number(source, f"clock.{key}", value)
+    reference = clock_d.get("tdoa_reference")
+    if reference is not None and str(reference) not in ids:
+        raise _fail(source, "clock.tdoa_reference", f"one of the BS ids ({', '.join(sorted(ids))})", reference)
+    try:
+        clock = ClockModel(**{k: (str(v) if k == "tdoa_reference" else int(v) if k == "rtt_every" and
+                                  float(v).is_integer() else v) for k, v in clock_d.items()})
+    except ValueError as exc:
+        raise DeploymentError(f"{source}: {exc}") from None
+    return _Checked(name, room, tuple(stations), tuple(obstacles), scenario, radio, nlos, clock)
 
 
 def _toml(data: Mapping[str, Any]) -> str:
@@ -539,7 +563,9 @@ def _toml(data: Mapping[str, Any]) -> str:
         return repr(float(v)) if isinstance(v, float) else str(v)
 
     lines = [f"{k} = {value(data[k])}" for k in ("name", "scenario")]
-    for table in ("room", "radio", "nlos"):
+    for table in ("room", "radio", "nlos", "clock"):
+        if table not in data:
+            continue
         lines += ["", f"[{table}]"] + [f"{k} = {value(v)}" for k, v in data[table].items() if v is not None]
         if table == "radio" and data["radio"]["snr_db"] is None:
             lines.append('snr_db = "link_budget"')

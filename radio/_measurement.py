@@ -6,6 +6,9 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
+MEASUREMENT_KINDS = ("toa", "pseudorange", "tdoa", "rtt")
+"""What a ``RangeMeasurement`` can measure (its ``kind``; see there)."""
+
 
 @dataclass(frozen=True, slots=True)
 class ToaDiagnostics:
@@ -35,7 +38,7 @@ def flag_los(ranges: list, loss_db) -> list:
 
 @dataclass(frozen=True, slots=True)
 class RangeMeasurement:
-    """One ToA range from the UE antenna to a base station.
+    """One range-type measurement from the UE antenna to a base station (``kind``: what it measures).
 
     Args:
         t: time of the ToA epoch [s].
@@ -51,6 +54,18 @@ class RangeMeasurement:
             the industrial channels).
         los: whether the link was in line of sight (truth from the deployment's geometry, for scoring; None: not
             modelled, a site without obstacles). Estimators must not read it (unless an option makes them an oracle).
+        kind: what ``range`` measures (``MEASUREMENT_KINDS``), with d_i = ‖p − p_WA‖, the UE clock offset b_u [s],
+            BS i's synchronization error δ_i [s] and the radio's error n_i (σ = ``sigma``):
+
+            * ``toa``: d_i + n_i, the UE clock known (the paper's);
+            * ``pseudorange``: d_i + c·(b_u − δ_i) + n_i;
+            * ``tdoa``: (pseudorange i) − (pseudorange of the reference BS ``ref_id``) = d_i − d_ref − c·(δ_i −
+              δ_ref) + n_i − n_ref; all differences of one epoch share the reference's error, so their covariance
+              is diag(σ_i²) + σ_ref²·11ᵀ (``sigma_ref``); the reference has no row of its own;
+            * ``rtt``: a two-way range, d_i + (the BS's processing-delay error) + the mean of the downlink and
+              uplink errors: no clock term.
+        ref_id, p_WA_ref, sigma_ref: the reference BS of a ``tdoa`` row (its layout row, antenna position and
+            range σ [m]); None / 0 for the other kinds.
     """
 
     t: float
@@ -61,3 +76,7 @@ class RangeMeasurement:
     diagnostics: ToaDiagnostics | None = None
     quantization_m: float = 0.0
     los: bool | None = None
+    kind: str = "toa"
+    ref_id: int | None = None
+    p_WA_ref: np.ndarray | None = None
+    sigma_ref: float = 0.0
