@@ -38,6 +38,7 @@ class HoverConfig:
         settle_s: the first seconds are left out of ``rms_pos_err_settled_m`` (the start transient).
         vibration: rotor vibration in the IMU model. seed: the episode seed.
         estimator_options: keyword options for the estimator's factory (``--option`` on the CLI).
+        measurement: what the ranges measure (``toa``, ``pseudorange``, ``tdoa``, ``rtt``; see ``ReplayConfig``).
     """
 
     estimator: str = "eskf"
@@ -50,6 +51,7 @@ class HoverConfig:
     vibration: bool = True
     seed: int = 0
     estimator_options: dict[str, Any] | None = None
+    measurement: str = "toa"
     scenario: InitVar[str | None] = None
     bs: InitVar[int | None] = None
     radio: InitVar[str | None] = None
@@ -82,7 +84,7 @@ def _env_kwargs(config: HoverConfig, dynamics: DynamicsConfig | None, gains: Geo
     return dict(estimator=config.estimator, deployment=config.deployment,
                 control_hz=config.control_hz, start_offset_m=config.start_offset_m, vibration=config.vibration,
                 dynamics=dynamics, gains=gains, record_path=record_path, estimator_options=config.estimator_options,
-                export_dir=export_dir)
+                export_dir=export_dir, measurement=config.measurement)
 
 
 _BAR = "{desc}: {n:.0f}/{total:.0f} s simulated |{bar}| {elapsed}<{remaining}"
@@ -157,7 +159,7 @@ def _fly(env: ToA5GHoverEnv, config: HoverConfig, gains: GeometricGains | None, 
         "estimator": config.estimator, "deployment": deployment_summary(site), "scenario": site.scenario,
         "bs": len(site.bs), "radio": site.radio.model,
         "detector": site.radio.detector if site.radio.model == "signal" else None,
-        "seed": config.seed, "estimator_options": config.estimator_options or {},
+        "seed": config.seed, "measurement": config.measurement, "estimator_options": config.estimator_options or {},
         "gains": dataclasses.asdict(gains or GeometricGains()),
         "rms_pos_err_m": float(np.sqrt(np.mean(err ** 2))), "max_pos_err_m": float(err.max()),
         "rms_pos_err_settled_m": float(np.sqrt(np.mean(settled ** 2))) if settled.size else None,

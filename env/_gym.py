@@ -15,17 +15,18 @@ Reward = ``alive`` (1) − ``position`` (|e_p|) − 0.1·``velocity`` (|v − v_
 Termination: crash (contact with the floor or an obstacle, or z < 5 cm above the floor), tilt > 60°, leaving
 the deployment's flight volume, estimator divergence (non-finite estimate, or an estimate more than 3 m outside
 the volume); truncation after ``episode_s``.
-Info, the same keys, types and shapes at every step and reset (so Gymnasium's vector envs can stack it): ``t``
-(k·dt of an integer physics tick: exact multiples, no drift), ``truth`` (p, q, v, ω), ``estimate`` (p, q, v, biases,
+Info, the same keys, types and shapes at every step and reset (so Gymnasium's vector envs can stack it): ``t`` (k·dt of
+an integer physics tick: exact multiples, no drift), ``truth`` (p, q, v, ω), ``estimate`` (p, q, v, biases,
 ``position_cov``), ``estimator_health`` (``rejected_ranges`` so far, -1 for an estimator that does not count them;
 ``nis_last``), ``position_sigma_m``, ``position_error_m``, this step's ``ranges`` as (E, K) arrays, one row per range
-epoch the step can hold (E = ⌈range rate / control rate⌉, 1 by default) and one column per BS (``t`` (E,),
-``range_m``, ``valid``, ``los``: the geometry's line-of-sight flag, truth for scoring; 0 / False where no range
-came), ``reward_terms`` (zeros at reset) and ``reason`` ("" while the episode runs). Never None and never NaN (NaN
-is unequal to itself, which Gymnasium's determinism check reads as a difference): a value the estimator does not
-provide is 0 (``position_cov``, ``position_sigma_m`` of ``truth``; ``nis_last`` before the first innovation), and
-``position_error_m`` of a non-finite estimate is inf. The step's wall time is ``env.unwrapped.last_step_s`` (kept
-out of ``info`` so that same-seed infos are identical).
+epoch the step can hold (E = ⌈range rate / control rate⌉, 1 by default) and one column per BS (``t`` (E,), ``range_m``
+(the row's value: a difference to the reference BS for ``measurement="tdoa"``, whose column is then empty), ``valid``,
+``los``: the geometry's line-of-sight flag, truth for scoring; 0 / False where no range came), ``reward_terms`` (zeros
+at reset) and ``reason`` ("" while the episode runs). Never None and never NaN (NaN is unequal to itself, which
+Gymnasium's determinism check reads as a difference): a value the estimator does not provide is 0 (``position_cov``,
+``position_sigma_m`` of ``truth``; ``nis_last`` before the first innovation), and ``position_error_m`` of a non-finite
+estimate is inf. The step's wall time is ``env.unwrapped.last_step_s`` (kept out of ``info`` so that same-seed infos are
+identical).
 
 ``gym.make`` wraps the env in a ``TimeLimit`` of ``max_episode_steps`` = ⌈``episode_s`` · ``control_hz``⌉ (from the
 kwargs given), so ``env.spec.max_episode_steps`` is set; the env also truncates itself at that step.
@@ -54,11 +55,13 @@ from toa5g.radio import (
     ChannelModel,
     Deployment,
     GroupedSignalSampler,
+    MeasurementMaker,
     RangeModel,
     RangeSampler,
     SignalRadio,
     SignalSampler,
     Snr,
+    check_measurement,
     get_deployment,
     scenario_groups,
     unknown_name,
@@ -167,7 +170,7 @@ class ToA5GHoverEnv(gym.Env):
                  gains: GeometricGains | None = None, setpoint_range_m: float = 1.0, max_rate_radps: float = 3.0,
                  render_mode: str | None = None, record_path: str | os.PathLike | None = None,
                  estimator_options: dict[str, Any] | None = None,
-                 export_dir: str | os.PathLike | None = None) -> None:
+                 export_dir: str | os.PathLike | None = None, measurement: str = "toa") -> None:
         if action not in ACTIONS:
             raise ValueError(f"action must be one of {ACTIONS}, got {action!r}")
         if observation not in OBSERVATIONS:
@@ -180,6 +183,7 @@ class ToA5GHoverEnv(gym.Env):
                 ("max_rate_radps", max_rate_radps)))
         if radio is not None and radio not in RADIOS:
             raise unknown_name("radio", radio, RADIOS)
+        self.measurement = check_measurement(measurement)
         site = get_deployment(deployment)
         if bs is not None and not np.isscalar(bs):  # BS positions given as an array: in the deployment's room
             p = np.asarray(bs, float)
@@ -292,9 +296,11 @@ class ToA5GHoverEnv(gym.Env):
     # -- Gymnasium API ------------------------------------------------------------------------
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
         super().reset(seed=seed)
-        start_rng, imu_rng, radio_rng, self._dyn_rng = self.np_random.spawn(4)
+        start_rng, imu_rng, radio_rng, self._dyn_rng, clock_rng = self.np_random.spawn(5)  # (4 first as before)
         p_ref, v_ref, _ = self.reference(0.0)
         p0 = p_ref + start_rng.uniform(-self.start_offset_m, self.start_offset_m, 3)
+        site = self.deployment
+        self._maker = MeasurementMaker(self.measurement, site.clock, [b.id for b in site.bs], site.p_WA, p0, clock_rng)
         q0 = np.array([1.0, 0.0, 0.0, 0.0])
         self._dyn.reset_state(p0, q0, v_ref)
         n_imu = int(self.episode_s * IMU_RATE_HZ) + 2
@@ -366,18 +372,21 @@ class ToA5GHoverEnv(gym.Env):
                 else:
                     zs = self._ranges.measure(t_now, p_now, self._line_of_sight.loss_db(p_now))
                 distances = np.linalg.norm(p_now - self.layout.p_WA, axis=1).tolist()
-                true_m += distances
-                for z in zs:
+                zs = self._maker(zs, distances)  # toa: as the radio made them
+                truths = [distances[z.bs_id] - (distances[z.ref_id] if z.kind == "tdoa" else 0.0)
+                          + self._maker.clock_term_m(z) for z in zs]  # each row's noise-free value
+                true_m += truths
+                for z, true_z in zip(zs, truths, strict=True):
                     rejected = getattr(self._estimator, "n_rejected", 0)
                     process(z)
                     if recorder is not None:
-                        recorder.ranges.append((z.t, z.bs_id, z.range, z.sigma, distances[z.bs_id],
+                        recorder.ranges.append((z.t, z.bs_id, z.range, z.sigma, true_z,
                                                 getattr(self._estimator, "n_rejected", 0) > rejected,
                                                 z.los is not False))
                 measured += zs
                 if self._streams is not None:
                     self._streams.ranges += zs
-                    self._streams.true_m += [distances[z.bs_id] for z in zs]
+                    self._streams.true_m += truths
             _, ideal = dyn.advance(thrusts, self._steps_per_imu, self._dyn_rng)  # thrusts are in range
             self._step += self._steps_per_imu
             # the sensors read at the start of the block's last step; stamped in whole ns and converted as the
@@ -469,7 +478,8 @@ class ToA5GHoverEnv(gym.Env):
         site = self.deployment
         return {"estimator": self.estimator_name, "deployment": f"{site.name}#{site.content_hash}",
                 "scenario": self._scenario, "bs": self.layout.p_WA.tolist(),
-                "radio": self.radio, "action": self.action_type, "observation": self.observation_type,
+                "radio": self.radio, "measurement": self.measurement, "action": self.action_type,
+                "observation": self.observation_type,
                 "control_hz": self.control_hz, "episode_s": self.episode_s, "target": self.target.tolist(),
                 "start_offset_m": self.start_offset_m.tolist(), "imu": self._imu_model.profile.name,
                 "vibration": self._imu_model.vibration is not None}

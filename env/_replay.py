@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import itertools
 import json
 import math
 import os
@@ -41,12 +42,15 @@ from toa5g.radio import (
     BsLayout,
     ChannelFileError,
     ChannelModel,
+    ClockModel,
     Deployment,
+    MeasurementMaker,
     MultipathChannels,
     RangeMeasurement,
     RangeModel,
     SignalRadio,
     Snr,
+    check_measurement,
     epoch_times,
     flag_los,
     get_deployment,
@@ -101,6 +105,9 @@ class ReplayConfig:
             the signal chain's detector and per-RE SNR [dB] (``"link_budget"``: from the path loss), the ToA rate.
         channel: ``signal`` radio channels: ``model`` (our generator, drawn from ``seed``) or a stored-channel .npz
             for this sequence (the paper's BS positions).
+        measurement: what the ranges measure (``toa5g.radio.MEASUREMENT_KINDS``): ``toa`` (the paper's, the UE clock
+            known), ``pseudorange`` (the UE clock's offset in every range), ``tdoa`` (differences to a reference BS)
+            or ``rtt`` (two-way ranges); the clocks are the deployment's (``Deployment.clock``).
         recorded_ranges: replay the ranges recorded in the sequence's ``mav0/toa0/`` (``toa5g export`` writes them;
             see ``toa5g.env.load_toa``) instead of simulating any; the deployment is then the one stored with them
             (``radio="file"`` is the shorthand).
@@ -121,6 +128,7 @@ class ReplayConfig:
     duration_s: float | None = None
     rpe_delta: int = 1
     recorded_ranges: bool = False
+    measurement: str = "toa"
     scenario: InitVar[str | None] = None
     bs: InitVar[int | None] = None
     radio: InitVar[str | None] = None
@@ -144,6 +152,10 @@ class ReplayConfig:
                                                                     detector=detector, snr_db=snr_db,
                                                                     rate_hz=rate_hz)
         object.__setattr__(self, "deployment", deployment)
+        check_measurement(self.measurement)
+        if self.recorded_ranges and self.measurement != "toa":
+            raise ValueError(f"measurement={self.measurement!r} makes simulated ranges; recorded ranges (radio='file') "
+                             "carry their own kind in mav0/toa0/data.csv: drop the measurement")
         radio = deployment.radio
         if radio.model == "signal" and len(set(deployment.scenarios)) > 1 and self.channel != "model":
             raise ValueError(f"deployment {deployment.name}: stored channels hold one scenario, but its BS use "
@@ -400,7 +412,7 @@ def run_replay(config: ReplayConfig = ReplayConfig(), estimator: Estimator | Non
         raise ValueError("bag= is written into the export folder: pass export= too")
     wall0 = time.perf_counter()
     rng = np.random.default_rng(config.seed)
-    imu_rng, radio_rng = rng.spawn(2)
+    imu_rng, radio_rng, clock_rng = rng.spawn(3)  # (the third child leaves the first two's draws as they were)
     motion, reference, real_imu, name = load_motion(config)
     imu, truth = synthesize_imu(config, motion, real_imu, imu_rng)
     initial = InitialState(t=float(imu.t[0]), p_WB=truth.p_WB[0], q_WB=truth.q_WB[0], v_WB=truth.v_WB[0])
@@ -415,6 +427,9 @@ def run_replay(config: ReplayConfig = ReplayConfig(), estimator: Estimator | Non
     # sample) to the IMU stream's end
     ranges, range_sigma, los_s = simulate_replay_ranges(config, motion, initial.t, imu.t[-1], reference.t0_ns,
                                                         radio_rng)
+    maker = MeasurementMaker(config.measurement, config.deployment.clock, [b.id for b in config.deployment.bs],
+                             config.deployment.p_WA, initial.p_WB, clock_rng)
+    ranges = measurements_of(maker, ranges, motion)
     deployment = config.deployment
     layout = deployment.layout
 
@@ -430,7 +445,7 @@ def run_replay(config: ReplayConfig = ReplayConfig(), estimator: Estimator | Non
         if record_path is not None:
             n = int(np.argmax(bad))
             log = _run_log(name, estimator_name, deployment, truth, est_t[:n], est_p[:n], est_q[:n], est_cov[:n],
-                           ranges, gated, motion, imu, config)
+                           ranges, gated, motion, imu, config, maker)
             log.events.append((float(est_t[n]), "ERROR", f"estimator {estimator_name!r} diverged (non-finite pose)"))
             write_recording(record_path, log)
         raise FloatingPointError(f"estimator {estimator_name!r} produced a non-finite pose at t={est_t[bad][0]:.3f} s "
@@ -453,13 +468,14 @@ def run_replay(config: ReplayConfig = ReplayConfig(), estimator: Estimator | Non
         ideal_f = np.einsum("nji,nj->ni", truth.R_WB, truth.a_WB - G_W)  # R_WBᵀ(a − g)
         imu_model = getattr(estimator, "config", None)
         imu_model = getattr(imu_model, "imu", imu_model)  # a graph keeps its IMU model in config.imu
-        bound = position_bound(truth.t, truth.p_WB, truth.q_WB, truth.w_WB_B, ideal_f,
-                               np.array([z.t for z in ranges]), np.array([z.p_WA for z in ranges]),
-                               np.array([z.sigma for z in ranges]),
-                               imu_model if isinstance(imu_model, EskfConfig) else None)
+        t_b, p_b, sigma_b, p_ref, sigma_ref = bound_rows(ranges)
+        bound = position_bound(truth.t, truth.p_WB, truth.q_WB, truth.w_WB_B, ideal_f, t_b, p_b, sigma_b,
+                               imu_model if isinstance(imu_model, EskfConfig) else None, p_ref, sigma_ref,
+                               ClockModel(oscillator=getattr(imu_model, "clock_oscillator", "tcxo"))
+                               if config.measurement == "pseudorange" else None)
 
     radio = deployment.radio
-    true_m = true_ranges_m(ranges, motion)
+    true_m = true_ranges_m(ranges, motion, maker)
     summary: dict[str, Any] = {
         "sequence": name,
         "imu": config.imu,
@@ -481,6 +497,8 @@ def run_replay(config: ReplayConfig = ReplayConfig(), estimator: Estimator | Non
         "rpe_t_m": rel.translation_rmse_m,
         "rpe_r_deg": rel.rotation_rmse_deg,
         "rpe_delta": {"value": rel.delta, "unit": rel.delta_unit, "pairs": rel.n_pairs},
+        "measurement": config.measurement,
+        **clock_scores(estimator, maker),
         "ate_smoothed_m": ate_smoothed,
         "smoothed": scored_smoothed,  # ATE, E_x/E_y/E_z, RPE of the smoothed track (None without one)
         "bound_filter_m": None if bound is None else bound.filter_rms_m(),
@@ -556,8 +574,9 @@ def deployment_summary(deployment: Deployment) -> dict[str, Any]:
 
 def _run_log(name: str, estimator_name: str, deployment: Deployment, truth: Kinematics, t: np.ndarray,
              p: np.ndarray, q: np.ndarray, cov: list, ranges: list[RangeMeasurement], gated: list[bool],
-             motion: Motion, imu: ImuData, config: ReplayConfig) -> RunLog:
-    """The replay's arrays for its recording (estimates on the truth's ticks; ranges with their true distance)."""
+             motion: Motion, imu: ImuData, config: ReplayConfig, maker: MeasurementMaker | None = None) -> RunLog:
+    """The replay's arrays for its recording (estimates on the truth's ticks; ranges with their noise-free
+    value)."""
     n = len(t)
     cov_p = np.full((n, 3, 3), np.nan)
     for i, c in enumerate(cov[:n]):
@@ -567,7 +586,7 @@ def _run_log(name: str, estimator_name: str, deployment: Deployment, truth: Kine
     return RunLog(name=name, estimator=estimator_name, bs_p=deployment.p_WA, t=t, truth_p=truth.p_WB[:n],
                   truth_q=truth.q_WB[:n], est_p=p, est_q=q, est_cov_p=cov_p, range_t=np.array([z.t for z in ranges]),
                   range_bs=np.array([z.bs_id for z in ranges], int), range_m=np.array([z.range for z in ranges]),
-                  range_sigma=np.array([z.sigma for z in ranges]), range_true_m=true_ranges_m(ranges, motion),
+                  range_sigma=np.array([z.sigma for z in ranges]), range_true_m=true_ranges_m(ranges, motion, maker),
                   range_gated=np.array(gated, bool), range_los=np.array([z.los is not False for z in ranges], bool),
                   imu_t=imu.t, gyro=imu.w_WB_B, accel=imu.aproper_WB_B, config=config.to_dict(),
                   deployment=deployment,
@@ -697,12 +716,67 @@ def consistency(t: np.ndarray, cov: list[np.ndarray | None], p_WB: np.ndarray, q
             "attitude_offset_deg": float(np.degrees(np.linalg.norm(quat_log(q_off[None])[0])))}
 
 
-def true_ranges_m(ranges: list[RangeMeasurement], motion: Motion) -> np.ndarray:
-    """(N,) the true distance from each range's BS to the trajectory at its time [m]."""
+def true_ranges_m(ranges: list[RangeMeasurement], motion: Motion, maker: MeasurementMaker | None = None) -> np.ndarray:
+    """(N,) each row's noise-free value [m]: the true distance from its BS to the trajectory at its time, less the
+    reference's for a ``tdoa`` row, plus the clock terms ``maker`` drew (``MeasurementMaker.clock_term_m``)."""
     if not ranges:
         return np.zeros(0)
     t = np.array([z.t for z in ranges])
-    return np.linalg.norm(motion.evaluate(t).p_WB - np.array([z.p_WA for z in ranges]), axis=1)
+    p = motion.evaluate(t).p_WB
+    out = np.linalg.norm(p - np.array([z.p_WA for z in ranges]), axis=1)
+    if maker is not None and maker.kind != "toa":
+        for i, z in enumerate(ranges):
+            if z.kind == "tdoa":
+                out[i] -= np.linalg.norm(p[i] - np.asarray(z.p_WA_ref, float))
+            out[i] += maker.clock_term_m(z)
+    return out
+
+
+def measurements_of(maker: MeasurementMaker, ranges: list[RangeMeasurement], motion: Motion) -> list[RangeMeasurement]:
+    """The run's ToA ranges (time, then BS order) as ``maker.kind`` measurements, epoch by epoch."""
+    if maker.kind == "toa" or not ranges:
+        return ranges
+    cut = [0] + [i for i in range(1, len(ranges)) if ranges[i].t != ranges[i - 1].t] + [len(ranges)]
+    t = np.array([ranges[i].t for i in cut[:-1]])
+    true = (np.linalg.norm(motion.evaluate(t).p_WB[:, None, :] - maker.p_WA[None], axis=2)
+            if maker.kind == "rtt" else None)
+    out: list[RangeMeasurement] = []
+    for k, (a, b) in enumerate(itertools.pairwise(cut)):
+        out += maker(ranges[a:b], None if true is None else true[k])
+    return out
+
+
+def clock_scores(estimator: Any, maker: MeasurementMaker) -> dict[str, Any]:
+    """``clock``: the clocks drawn (``MeasurementMaker.summary``; None for ``toa``), and where the estimator
+    reports its UE clock (``clock_estimates()``): ``clock_offset_rmse_ns`` (after its first 5 s: the first fix
+    and the drift take a few epochs), and ``clock_drift_rmse_ppb`` where it estimates the drift."""
+    out: dict[str, Any] = {"clock": maker.summary() if maker.kind != "toa" else None, "clock_offset_rmse_ns": None,
+                           "clock_drift_rmse_ppb": None}
+    if maker.kind != "pseudorange" or not callable(getattr(estimator, "clock_estimates", None)) or not maker.log:
+        return out
+    t, offset, drift = estimator.clock_estimates()
+    if not len(t):
+        return out
+    log = np.array(maker.log)
+    keep = t >= t[0] + 5.0 if t[-1] - t[0] > 10.0 else np.ones(len(t), bool)
+    err = offset[keep] - np.interp(t[keep], log[:, 0], log[:, 1])
+    out["clock_offset_rmse_ns"] = float(np.sqrt(np.mean(err ** 2)) * 1e9)
+    if drift is not None:
+        err = np.asarray(drift)[keep] - np.interp(t[keep], log[:, 0], log[:, 2])
+        out["clock_drift_rmse_ppb"] = float(np.sqrt(np.mean(err ** 2)) * 1e9)
+    return out
+
+
+def bound_rows(ranges: list[RangeMeasurement]) -> tuple[np.ndarray, ...]:
+    """``position_bound``'s range rows: (t, p_WA, sigma, p_ref, sigma_ref): ``tdoa`` rows with their reference,
+    the other kinds as they are (p_ref None; a pseudorange's clock joins the bound's state)."""
+    rows = [z for z in ranges if z.kind == "tdoa"]
+    if not rows:  # toa, rtt, and pseudoranges (their clock is in the bound's state)
+        return (np.array([z.t for z in ranges]), np.array([z.p_WA for z in ranges]),
+                np.array([z.sigma for z in ranges]), None, None)
+    refs = [(z.p_WA_ref, z.sigma_ref) for z in rows]
+    return (np.array([z.t for z in rows]), np.array([z.p_WA for z in rows]), np.array([z.sigma for z in rows]),
+            np.array([r[0] for r in refs], float), np.array([r[1] for r in refs], float))
 
 
 def range_error_stats(ranges: list[RangeMeasurement], true_m: np.ndarray) -> dict[str, Any]:

@@ -11,11 +11,11 @@ from typing import Any
 from toa5g._backends import BACKENDS, check_backend  # standard library only: cheap for every toa5g command
 
 GRID_KEYS = ("sequences", "euroc", "imu", "deployments", "scenarios", "bs", "estimators", "radio", "detectors",
-             "channel", "quadriga", "seeds", "option", "duration_s")
+             "measurements", "channel", "quadriga", "seeds", "option", "duration_s")
 RUN_KEYS = ("out", "backend", "workers", "address")
 CONFIG_KEYS = (*GRID_KEYS, *RUN_KEYS, "paper", "options")
-LIST_KEYS = ("sequences", "imu", "deployments", "scenarios", "estimators", "radio", "detectors", "bs", "seeds",
-             "option")
+LIST_KEYS = ("sequences", "imu", "deployments", "scenarios", "estimators", "radio", "detectors", "measurements", "bs",
+             "seeds", "option")
 """The keys that hold lists (a single value is a list of one)."""
 
 
@@ -65,6 +65,9 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
     g.add_argument("--radio", nargs="+", type=_items(), default=None,
                    help="gaussian, quantized, signal [default: the deployment's; paper: quantized]")
     g.add_argument("--detectors", nargs="+", type=_items(), default=None, help="ToA detectors of --radio signal")
+    g.add_argument("--measurements", nargs="+", type=_items(), default=None,
+                   help="what the ranges measure: toa, pseudorange, tdoa, rtt; the report groups rows by it "
+                        "[default: toa]")
     g.add_argument("--channel", choices=("model", "quadriga"), default=None,
                    help="--radio signal channels: generated, or stored files under --quadriga")
     g.add_argument("--quadriga", default=None, help="stored channels, <SEQUENCE>/<MODEL>.npz "
@@ -183,7 +186,8 @@ def _grid(args: argparse.Namespace, config: dict[str, Any]):
     for name, key, kind in (("sequences", "sequences", str), ("imu", "imu", str),
                             ("deployments", "deployments", str), ("scenarios", "scenarios", str),
                             ("bs", "bs", int), ("estimators", "estimators", str), ("radio", "radios", str),
-                            ("detectors", "detectors", str), ("seeds", "seeds", int)):
+                            ("detectors", "detectors", str), ("measurements", "measurements", str),
+                            ("seeds", "seeds", int)):
         value = pick(name)
         if value is not None:
             fields[key] = tuple(kind(v) for v in value)

@@ -20,7 +20,7 @@ from toa5g._options import estimator_options_from, gains_from, parse_options  # 
 def _run_arguments(p: argparse.ArgumentParser, what: str) -> None:
     """The flags replay, hover and track share (``what`` names the run in the help texts)."""
     from toa5g.estimators import estimator_names
-    from toa5g.radio import BUILTIN_DEPLOYMENTS, DETECTORS, RANGE_MODELS, SCENARIOS
+    from toa5g.radio import BUILTIN_DEPLOYMENTS, DETECTORS, MEASUREMENT_KINDS, RANGE_MODELS, SCENARIOS
 
     p.add_argument("--estimator", default="eskf", help=f"one of {', '.join(estimator_names())} [default: %(default)s]")
     p.add_argument("--deployment", default="paper", metavar="NAME|FILE",
@@ -37,6 +37,10 @@ def _run_arguments(p: argparse.ArgumentParser, what: str) -> None:
                         "quantized]")
     p.add_argument("--detector", choices=sorted(DETECTORS), default=None,
                    help="ToA detector of --radio signal [default: the deployment's; paper: paper]")
+    p.add_argument("--measurement", choices=MEASUREMENT_KINDS, default="toa",
+                   help="what the ranges measure: toa (the UE clock known, the paper's), pseudorange (the UE clock's "
+                        "offset in every range), tdoa (differences to a reference BS), rtt (two-way ranges, every "
+                        "2nd epoch); the clocks are the deployment's [clock] table [default: %(default)s]")
     p.add_argument("--option", action="append", default=[], metavar="KEY=VALUE",
                    help="estimator option, repeatable (e.g. lag_s=2.0, robust=huber, policy=paper, gate_chi2=9, "
                         "quantization_aware=true)")
@@ -125,7 +129,7 @@ def _run_replay(args: argparse.Namespace) -> int:
     config = ReplayConfig(sequence=args.sequence, ground_truth=args.ground_truth, imu=args.imu,
                           vibration=not args.no_vibration, deployment=deployment, channel=args.channel,
                           estimator=args.estimator, seed=args.seed, duration_s=args.duration_s,
-                          rpe_delta=args.rpe_delta, recorded_ranges=recorded)
+                          rpe_delta=args.rpe_delta, recorded_ranges=recorded, measurement=args.measurement)
     if args.bag and export is None:
         raise ValueError("--bag is written into the export folder: add --export-dir DIR (or use toa5g export)")
     result = run_replay(config, estimator_options=options, record_path=args.rrd, progress=not args.no_progress,
@@ -313,7 +317,8 @@ def _run_closed_loop(args: argparse.Namespace) -> int:
     if args.command == "track":
         _refuse_no_ops(args, args.reference)
     common = dict(estimator=args.estimator, deployment=_deployment(args), duration_s=args.seconds,
-                  seed=args.seed, estimator_options=estimator_options_from(args.option, args.estimator))
+                  seed=args.seed, estimator_options=estimator_options_from(args.option, args.estimator),
+                  measurement=args.measurement)
     gains = gains_from(args.gain)
     if args.command == "hover":
         r = fly_hover(HoverConfig(**common), gains=gains, record_path=args.rrd, progress=not args.no_progress,

@@ -72,10 +72,13 @@ def deployment_label(spec: dict[str, Any], summary: dict[str, Any] | None = None
 
 
 def setup_label(spec: dict[str, Any], summary: dict[str, Any] | None = None) -> str:
-    """What a run shares with its row's other runs besides the grid position: deployment, IMU, radio, options."""
+    """What a run shares with its row's other runs besides the grid position: deployment, IMU, radio, measurement,
+    options."""
     site = deployment_label(spec, summary)
     prefix = "" if site == "paper" else f"{site}: "
     radio = spec["radio"] + (f"/{spec['detector']}/{Path(spec['channel']).stem}" if spec["radio"] == "signal" else "")
+    if spec.get("measurement", "toa") != "toa":
+        radio += f" {spec['measurement']}"
     opts = " ".join(f"{k}={v}" for k, v in sorted(spec["options"].items()))
     return f"{prefix}{spec['imu']} IMU, {radio}" + (f", {opts}" if opts else "") + (
         f", first {spec['duration_s']:g} s" if spec.get("duration_s") else "")
@@ -153,7 +156,7 @@ def build_rows(records: Iterable[dict[str, Any]], evaluate: str = "paper",
         row.run_ids.append(rec["run_id"])
         row.seeds.append(spec["seed"])
         approach = PAPER_APPROACH.get(spec["estimator"])
-        if deployment_label(spec, s) != "paper":  # another site: the paper has no number to compare with
+        if deployment_label(spec, s) != "paper" or spec.get("measurement", "toa") != "toa":  # nothing to compare with
             continue
         row.paper = paper.get((row.dataset, PAPER_SCENARIO_NAMES.get(row.scenario, ""), approach or "", row.bs))
     order = {n: i for i, n in enumerate(PAPER_NAMES)}

@@ -77,6 +77,7 @@ class RunSpec:
     options: dict[str, Any] = field(default_factory=dict)
     seed: int = 0
     duration_s: float | None = None
+    measurement: str = "toa"
 
     @property
     def run_id(self) -> str:
@@ -85,6 +86,8 @@ class RunSpec:
         identity = {**dataclasses.asdict(self), "sequence": sequence_name(self.sequence),
                     "ground_truth": self.ground_truth and Path(self.ground_truth).name,
                     "channel": Path(self.channel).name}
+        if self.measurement == "toa":
+            del identity["measurement"]  # nor do those from before the measurement kinds
         if self.deployment == "paper":
             del identity["deployment"]  # the ids of runs from before deployments existed stay valid
         else:
@@ -99,7 +102,9 @@ class RunSpec:
         radio = self.radio + (f"/{self.detector}" if self.radio == "signal" else "")
         opts = " ".join(f"{k}={v}" for k, v in sorted(self.options.items()))
         site = "" if self.deployment == "paper" else f"{Path(self.deployment).stem} "
-        return (f"{site}{sequence_name(self.sequence)} {self.imu} {self.scenario} {self.bs}BS {radio} {self.estimator}"
+        kind = "" if self.measurement == "toa" else f" {self.measurement}"
+        return (f"{site}{sequence_name(self.sequence)} {self.imu} {self.scenario} {self.bs}BS {radio}{kind} "
+                f"{self.estimator}"
                 + (f" [{opts}]" if opts else "") + f" seed{self.seed}")
 
     def replay_config(self):  # -> toa5g.env.ReplayConfig (imported lazily: workers pay MuJoCo once)
@@ -107,7 +112,8 @@ class RunSpec:
 
         return ReplayConfig(sequence=self.sequence, ground_truth=self.ground_truth, imu=self.imu,
                             deployment=self.site(), channel=self.channel, estimator=self.estimator, seed=self.seed,
-                            duration_s=self.duration_s, recorded_ranges=self.radio == "file")
+                            duration_s=self.duration_s, recorded_ranges=self.radio == "file",
+                            measurement=self.measurement)
 
     def site(self):  # -> toa5g.radio.Deployment
         """The run's deployment with the grid's scenario, BS count, radio and detector applied (``file``: the one
@@ -153,6 +159,8 @@ class SweepGrid:
         imu: ``real`` (the dataset's IMU, the paper's setting) and/or ``sim``.
         scenarios, bs, estimators, radios, seeds: the grid's other axes.
         detectors: ToA detectors of the ``signal`` radio (ignored by the statistical ones).
+        measurements: what the ranges measure (``toa``, ``pseudorange``, ``tdoa``, ``rtt``; not with ``radio=file``,
+            whose recorded rows carry their own).
         channel: ``signal`` radio channels: ``model`` (generated) or ``quadriga`` (stored files in
             ``quadriga/<SEQUENCE>/<MODEL>.npz``).
         options: estimator options, ``{"*": every estimator, NAME: that one}``.
@@ -169,6 +177,7 @@ class SweepGrid:
     estimators: tuple[str, ...] = PAPER_ESTIMATORS
     radios: tuple[str, ...] | None = None
     detectors: tuple[str, ...] | None = None
+    measurements: tuple[str, ...] = ("toa",)
     channel: str = "model"
     quadriga: str | None = None
     seeds: tuple[int, ...] = (0,)
@@ -198,7 +207,7 @@ class SweepGrid:
     def runs(self) -> list[RunSpec]:
         """Every run of the grid, in a stable order; raises :class:`SweepError` on anything it cannot run."""
         from toa5g.estimators import estimator_names
-        from toa5g.radio import SCENARIOS, get_deployment, get_scenario
+        from toa5g.radio import SCENARIOS, check_measurement, get_deployment, get_scenario
         from toa5g.radio._errors import unknown_name
 
         found, missing = self.resolved_sequences()
@@ -217,7 +226,10 @@ class SweepGrid:
             if scope != "*" and scope not in self.estimators:
                 raise SweepError(f"--option {scope}:...: {scope!r} is not among the sweep's estimators "
                                  f"({', '.join(self.estimators)})")
-        for axis in ("imu", "deployments", "scenarios", "bs", "estimators", "radios", "detectors", "seeds"):
+        for kind in self.measurements:
+            check_measurement(kind)
+        for axis in ("imu", "deployments", "scenarios", "bs", "estimators", "radios", "detectors", "seeds",
+                     "measurements"):
             if getattr(self, axis) is not None and not getattr(self, axis):
                 raise SweepError(f"the sweep's {axis} list is empty; give at least one value")
         sites = {}
@@ -246,15 +258,16 @@ class SweepGrid:
                         channel = str(Path(self.quadriga or ".") / sequence_name(sequence)
                                       / f"{get_scenario(scenario).channel_model}.npz")
                     detectors = (self.detectors or (site.radio.detector,)) if radio == "signal" else ("paper",)
-                    for bs in bs_counts:
-                        for detector in detectors:
-                            for estimator in self.estimators:
-                                options = {**self.options.get("*", {}), **self.options.get(estimator, {})}
-                                specs += [RunSpec(sequence=sequence, ground_truth=ground_truth, imu=imu,
-                                                  deployment=name, scenario=scenario, bs=bs, radio=radio,
-                                                  detector=detector, channel=channel, estimator=estimator,
-                                                  options=options, seed=seed, duration_s=self.duration_s)
-                                          for seed in self.seeds]
+                    kinds = ("toa",) if radio == "file" else self.measurements
+                    for bs, detector, kind in ((b, d, k) for b in bs_counts for d in detectors for k in kinds):
+                        for estimator in self.estimators:
+                            options = {**self.options.get("*", {}), **self.options.get(estimator, {})}
+                            specs += [RunSpec(sequence=sequence, ground_truth=ground_truth, imu=imu,
+                                              deployment=name, scenario=scenario, bs=bs, radio=radio,
+                                              detector=detector, channel=channel, estimator=estimator,
+                                              options=options, seed=seed, duration_s=self.duration_s,
+                                              measurement=kind)
+                                      for seed in self.seeds]
         if not any(s.radio == "signal" for s in specs):
             for given, what in ((self.detectors, "detectors"), (self.channel == "quadriga", "channel quadriga")):
                 if given:

@@ -1,0 +1,177 @@
+"""Measurement kinds beyond the paper's known-clock ToA: clocks, pseudoranges, DL-TDoA, RTT, and the estimators
+and outputs that handle them."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+import toa5g  # noqa: F401  (registers the envs)
+from toa5g.env import ReplayConfig, run_replay
+from toa5g.estimators import InitialState, UnsupportedMeasurement, make_estimator
+from toa5g.estimators._eskf import range_rows
+from toa5g.radio import (
+    MEASUREMENT_KINDS,
+    SPEED_OF_LIGHT,
+    ClockModel,
+    ClockTruth,
+    Deployment,
+    DeploymentError,
+    MeasurementMaker,
+    RangeMeasurement,
+    get_deployment,
+)
+from toa5g.sweep import RunSpec, SweepGrid
+
+C = SPEED_OF_LIGHT
+
+
+def _epoch(t: float, p: np.ndarray, p_WA: np.ndarray, sigma: float = 0.1) -> list[RangeMeasurement]:
+    return [RangeMeasurement(t, k, p_WA[k], float(np.linalg.norm(p - p_WA[k])), sigma) for k in range(len(p_WA))]
+
+
+def test_the_clock_process_is_the_two_state_oscillator_model_and_reproducible():
+    model = ClockModel()
+    s_f, s_g = model.spectral_densities
+    assert s_f == pytest.approx(1e-21) and s_g == pytest.approx(2 * math.pi ** 2 * 2e-20)
+    F, Q = model.transition(0.5)
+    assert F.tolist() == [[1.0, 0.5], [0.0, 1.0]]
+    assert Q[0, 0] == pytest.approx(s_f * 0.5 + s_g * 0.5 ** 3 / 3) and Q[0, 1] == pytest.approx(s_g * 0.125)
+    a = ClockTruth(ClockModel(bs_sync_t1_ns=50.0), 64, np.random.default_rng(3))
+    b = ClockTruth(ClockModel(bs_sync_t1_ns=50.0), 64, np.random.default_rng(3))
+    assert [a.at(t)[0] for t in (0.1, 0.2, 1.0)] == [b.at(t)[0] for t in (0.1, 0.2, 1.0)]
+    assert np.all(np.abs(a.sync0_s) <= 50e-9) and np.std(a.sync0_s) > 10e-9  # truncated N(0, (T1/2)²)
+    with pytest.raises(ValueError, match="time runs forward"):
+        a.at(0.5)
+    # the offset's spread over many runs after 10 s matches the model (drift start spread included)
+    ends = np.array([ClockTruth(ClockModel(ue_offset0_ns=0.0, ue_drift0_sigma_ppb=0.0), 1,
+                                np.random.default_rng(s)).at(10.0)[0] for s in range(400)])
+    assert np.std(ends) == pytest.approx(math.sqrt(model.transition(10.0)[1][0, 0]), rel=0.15)
+
+
+def test_measurement_kinds_are_built_from_the_toa_ranges_with_the_clock_terms():
+    p_WA = get_deployment("paper").p_WA
+    p = np.array([1.0, 2.0, 1.0])
+    zs = _epoch(0.2, p, p_WA)
+    toa = MeasurementMaker("toa", ClockModel(), [f"BS{k + 1}" for k in range(5)], p_WA, p, np.random.default_rng(0))
+    assert toa(zs) is zs and toa.clock is None  # passed through, nothing drawn
+    model = ClockModel(bs_sync_t1_ns=50.0, ue_offset0_ns=1e6)
+    pr_maker = MeasurementMaker("pseudorange", model, [f"BS{k + 1}" for k in range(5)], p_WA, p,
+                                np.random.default_rng(1))
+    pr = pr_maker(zs)
+    b, sync = pr_maker._clocks[0.2]
+    assert abs(b - 1e-3) < 1e-6  # 1 ms off: 300 km in every range
+    for z, q in zip(zs, pr, strict=True):
+        assert q.kind == "pseudorange" and q.range == pytest.approx(z.range + C * (b - sync[z.bs_id]), abs=1e-6)
+        assert q.range - z.range == pytest.approx(pr_maker.clock_term_m(q), abs=1e-6)
+    td_maker = MeasurementMaker("tdoa", model, [f"BS{k + 1}" for k in range(5)], p_WA, p, np.random.default_rng(1))
+    td = td_maker(zs)
+    ref = int(np.argmin(np.linalg.norm(p_WA - p, axis=1)))  # the closest BS to the start by default
+    assert len(td) == 4 and {z.ref_id for z in td} == {ref} and ref not in {z.bs_id for z in td}
+    for q in td:  # the UE clock cancels; the sync errors' difference stays
+        true = np.linalg.norm(p - p_WA[q.bs_id]) - np.linalg.norm(p - p_WA[ref])
+        assert q.range == pytest.approx(true - C * (sync[q.bs_id] - sync[ref]), abs=1e-6)
+        assert q.sigma_ref == 0.1 and np.array_equal(q.p_WA_ref, p_WA[ref])
+    named = MeasurementMaker("tdoa", dataclasses.replace(model, tdoa_reference="BS3"), [f"BS{k + 1}" for k in range(5)],
+                             p_WA, p, np.random.default_rng(1))
+    assert named.reference == 2
+    rtt = MeasurementMaker("rtt", ClockModel(), [f"BS{k + 1}" for k in range(5)], p_WA, p, np.random.default_rng(2))
+    true = np.linalg.norm(p - p_WA, axis=1)
+    first, second = rtt(zs, true), rtt(_epoch(0.4, p, p_WA), true)
+    assert len(first) == 5 and second == []  # every 2nd epoch (rtt_every)
+    assert all(q.kind == "rtt" and q.sigma == pytest.approx(0.1 / math.sqrt(2)) for q in first)
+
+
+def test_a_deployment_carries_its_clocks_and_checks_them(tmp_path):
+    paper = get_deployment("paper")
+    site = dataclasses.replace(paper, clock=ClockModel(bs_sync_t1_ns=50.0, tdoa_reference="BS2"))
+    assert site.content_hash != paper.content_hash and "clock" not in paper.to_dict()  # old hashes stay
+    for suffix in ("toml", "json", "yaml"):
+        assert Deployment.load(site.save(tmp_path / f"lab.{suffix}")).clock == site.clock
+    data = paper.to_dict()
+    for clock, message in (({"oscilator": "tcxo"}, "Did you mean 'oscillator'"),
+                           ({"oscillator": "rubidium"}, "valid: ocxo, tcxo, tcxo-low"),
+                           ({"tdoa_reference": "BS9"}, "one of the BS ids"),
+                           ({"bs_sync_t1_ns": -5}, r"clock.bs_sync_t1_ns must be a number in \[0, 1e9\]")):
+        with pytest.raises(DeploymentError, match=message):
+            Deployment.from_dict({**data, "clock": clock})
+
+
+def test_range_rows_jacobians_match_finite_differences():
+    rng = np.random.default_rng(4)
+    p, p_WA, p_ref = rng.normal(size=3), rng.normal(size=(4, 3)) * 10, rng.normal(size=3) * 10
+    for ref in (None, p_ref):
+        J = range_rows(p, p_WA, ref)[1]
+        numeric = np.column_stack([(range_rows(p + e, p_WA, ref)[0] - range_rows(p - e, p_WA, ref)[0]) / 2e-6
+                                   for e in np.eye(3) * 1e-6])
+        assert np.allclose(J, numeric, atol=1e-8)
+
+
+def test_estimators_without_a_clock_model_refuse_pseudoranges_clearly():
+    initial = InitialState(t=0.0, p_WB=np.zeros(3), q_WB=[1, 0, 0, 0])
+    z = RangeMeasurement(0.1, 0, np.array([5.0, 0, 0]), 5.0, 0.1, kind="pseudorange")
+    for name in ("ekf", "eskf-paper"):
+        with pytest.raises(UnsupportedMeasurement, match="eskf, graph and multilat take"):
+            make_estimator(name, initial).process(z)
+    make_estimator("eskf", initial).process(z)  # buffered for the epoch's stacked update
+
+
+@pytest.fixture(scope="module")
+def kinds():
+    """A 40 s figure-8 replay per measurement kind (sim IMU, the gaussian radio: no cells, so the kinds differ by
+    their clock handling alone), the UE clock starting 1 ms off."""
+    site = dataclasses.replace(get_deployment("paper"), clock=ClockModel(ue_offset0_ns=1e6))
+    return {kind: run_replay(ReplayConfig(sequence="builtin:figure8", measurement=kind, duration_s=40.0,
+                                          radio="gaussian", deployment=site)).summary for kind in MEASUREMENT_KINDS}
+
+
+def test_every_measurement_kind_replays_near_its_bound(kinds):
+    toa = kinds["toa"]
+    for kind, s in kinds.items():
+        assert s["measurement"] == kind
+        assert s["ate_m"] < 1.3 * s["bound_filter_m"] and s["ate_smoothed_m"] < 1.3 * s["bound_smooth_m"], kind
+        assert s["ate_m"] < 1.8 * toa["ate_m"], kind  # measured 1.5x for pseudorange and tdoa, 1.0x for rtt
+        # the noise-free values are the right ones: errors of the radio's size (√2 of it for a difference)
+        assert max(map(abs, s["range_error"]["mean_m"])) < 0.1 and s["range_error"]["rms_m"] < 2 * s["range_sigma_m"]
+    assert kinds["pseudorange"]["bound_filter_m"] > toa["bound_filter_m"]  # the clock costs information
+    assert toa["clock"] is None and toa["clock_offset_rmse_ns"] is None
+
+
+def test_a_ue_clock_1_ms_off_converges_and_is_reported(kinds):
+    s = kinds["pseudorange"]
+    assert s["clock"]["ue_offset0_ns"] == pytest.approx(1e6, abs=1.0)
+    assert s["clock_offset_rmse_ns"] < 1.0  # 0.3 m; measured 0.27 ns
+    assert s["clock_drift_rmse_ppb"] is not None and s["clock_drift_rmse_ppb"] < 5.0
+    assert len(s["clock"]["bs_sync_ns"]) == 5 and kinds["tdoa"]["clock"]["tdoa_reference"] is not None
+
+
+def test_the_envs_take_a_measurement_kind_with_fixed_info_shapes():
+    env = gym.make("ToA5GHover-v0", measurement="tdoa", episode_s=2.0)
+    _, info = env.reset(seed=0)
+    shapes = {k: np.shape(v) for k, v in info["ranges"].items()}
+    total = 0
+    for _ in range(40):
+        _, _, terminated, _, info = env.step(np.zeros(4, np.float32))
+        assert {k: np.shape(v) for k, v in info["ranges"].items()} == shapes
+        total += int(np.sum(info["ranges"]["valid"]))
+    assert total > 0 and not terminated
+    assert env.unwrapped.last_ranges == [] or env.unwrapped.last_ranges[0].kind == "tdoa"
+    with pytest.raises(ValueError, match="unknown measurement 'toda'"):
+        gym.make("ToA5GHover-v0", measurement="toda")
+
+
+def test_the_sweep_has_a_measurements_axis_and_keeps_the_toa_run_ids():
+    spec = RunSpec(sequence="builtin:figure8", imu="sim")
+    assert spec.run_id == RunSpec(sequence="builtin:figure8", imu="sim", measurement="toa").run_id
+    assert RunSpec(sequence="builtin:figure8", imu="sim", measurement="tdoa").run_id != spec.run_id
+    grid = SweepGrid(sequences=("builtin:figure8",), imu=("sim",), scenarios=("mmmagic",), bs=(5,),
+                     estimators=("eskf",), measurements=("toa", "pseudorange", "tdoa"))
+    runs = grid.runs()
+    assert [r.measurement for r in runs] == ["toa", "pseudorange", "tdoa"]
+    assert "tdoa" in runs[2].label and runs[2].replay_config().measurement == "tdoa"
+    with pytest.raises(ValueError, match="unknown measurement"):
+        dataclasses.replace(grid, measurements=("pseudo",)).runs()
