@@ -6,11 +6,13 @@
     mav0/imu0/sensor.yaml                    the IMU's noise densities and rate (the ASL keys)
     mav0/state_groundtruth_estimate0/data.csv  EuRoC ASL ground truth (17 columns; biases 0: not modelled there)
     mav0/toa0/data.csv                       #timestamp [ns], bs_id, range [m], sigma [m], quantization [m],
-                                             kind (``MEASUREMENT_KINDS``; optional, ``toa`` when absent),
-                                             t [s] (optional: the epoch time on the run's clock to full precision;
-                                             the ns stamp rounds it, and the filters notice sub-ns shifts: V1_03's
-                                             ESKF ATE moves from 0.17388 to 0.17412 m when its range times are
-                                             rounded to whole ns)
+                                             kind (``toa5g.radio.MEASUREMENT_KINDS``; optional, ``toa`` when
+                                             absent), t [s] (optional: the epoch time on the run's clock to full
+                                             precision; the ns stamp rounds it, and the filters notice sub-ns
+                                             shifts: V1_03's ESKF ATE moves from 0.17388 to 0.17412 m when its
+                                             range times are rounded to whole ns), ref_id and sigma_ref [m]
+                                             (optional, with t: a ``tdoa`` row's reference BS and its σ; -1 and 0
+                                             for the other kinds)
     mav0/toa0/truth.csv                      #timestamp [ns], bs_id, true_range [m], los, first_to_max, snr_db,
                                              peak_index (for scoring only; los -1: not modelled; peak_index -1:
                                              no receiver diagnostics, then first_to_max and snr_db are 0)
@@ -47,16 +49,20 @@ from typing import Any
 import numpy as np
 
 from toa5g.estimators import InitialState
-from toa5g.radio import Deployment, DeploymentError, RangeMeasurement, ToaDiagnostics, write_text_atomic
+from toa5g.radio import (
+    MEASUREMENT_KINDS,
+    Deployment,
+    DeploymentError,
+    RangeMeasurement,
+    ToaDiagnostics,
+    write_text_atomic,
+)
 
 from ._datasets import DatasetError, ns_stamps, read_table, save_tum
 from ._imu import ImuData, ImuProfile
 
 INITIAL_STATE_FILE = "initial_state.json"
-TOA_HEADER = "#timestamp [ns],bs_id,range [m],sigma [m],quantization [m],kind,t [s]"
-MEASUREMENT_KINDS = ("toa",)
-"""What a ``toa0`` row's ``kind`` column may say: ``toa``, a one-way range c·ToA on a clock known to the receiver (the
-paper's model, and every range this package makes)."""
+TOA_HEADER = "#timestamp [ns],bs_id,range [m],sigma [m],quantization [m],kind,t [s],ref_id,sigma_ref [m]"
 TRUTH_HEADER = "#timestamp [ns],bs_id,true_range [m],los,first_to_max,snr_db,peak_index"
 IMU_HEADER = ("#timestamp [ns],w_RS_S_x [rad s^-1],w_RS_S_y [rad s^-1],w_RS_S_z [rad s^-1],"
               "a_RS_S_x [m s^-2],a_RS_S_y [m s^-2],a_RS_S_z [m s^-2]")
@@ -122,7 +128,9 @@ def export_run(folder: str | Path, *, imu: ImuData, truth_t: np.ndarray, truth_p
     written.append(_table(mav0 / "toa0" / "data.csv", TOA_HEADER, stamps,
                           [bs, r, np.array([z.sigma for z in ranges], float),
                            np.array([z.quantization_m for z in ranges], float),
-                           np.full(len(ranges), MEASUREMENT_KINDS[0]), t_r]))
+                           np.array([z.kind for z in ranges], dtype=str), t_r,
+                           np.array([-1 if z.ref_id is None else z.ref_id for z in ranges], int),
+                           np.array([z.sigma_ref for z in ranges], float)]))
     diag = [z.diagnostics for z in ranges]
     written.append(_table(mav0 / "toa0" / "truth.csv", TRUTH_HEADER, stamps,
                           [bs, np.asarray(true_range_m, float),
@@ -136,10 +144,12 @@ def export_run(folder: str | Path, *, imu: ImuData, truth_t: np.ndarray, truth_p
         save_tum(folder / "tum" / f"{name}.txt", t, p, q, t0_ns)
         written.append(folder / "tum" / f"{name}.txt")
     names = [b.id for b in deployment.bs]
-    tidy = [["t", "bs_id", "bs", "range_m", "sigma_m", "quantization_m", "true_range_m", "error_m", "los"]]
+    tidy = [["t", "bs_id", "bs", "kind", "ref_id", "range_m", "sigma_m", "quantization_m", "true_range_m", "error_m",
+             "los"]]
     for z, true in zip(ranges, np.asarray(true_range_m, float).tolist(), strict=True):
-        tidy.append([f"{z.t:.9f}", z.bs_id, names[z.bs_id] if z.bs_id < len(names) else "", f"{z.range:.17g}",
-                     f"{z.sigma:.17g}", f"{z.quantization_m:.17g}", f"{true:.17g}", f"{z.range - true:.17g}",
+        tidy.append([f"{z.t:.9f}", z.bs_id, names[z.bs_id] if z.bs_id < len(names) else "", z.kind,
+                     "" if z.ref_id is None else z.ref_id, f"{z.range:.17g}", f"{z.sigma:.17g}",
+                     f"{z.quantization_m:.17g}", f"{true:.17g}", f"{z.range - true:.17g}",
                      "" if z.los is None else str(z.los).lower()])
     written.append(_csv(folder / "ranges.csv", tidy))
     if initial is not None:
@@ -184,9 +194,9 @@ def load_toa(sequence: str | Path, t0_ns: int) -> tuple[list[RangeMeasurement], 
     except DeploymentError as exc:
         raise DatasetError(f"{yaml_path}: not a deployment file: {exc}") from None
     width = _first_row_width(data)
-    if width not in (0, 5, 6, 7):  # 0: no data row, which read_table reports
+    if width not in (0, 5, 6, 7, 9):  # 0: no data row, which read_table reports
         raise DatasetError(f"{data}: toa0 ranges need 5 columns (timestamp [ns], bs_id, range, sigma, quantization), "
-                           f"6 (and kind) or 7 (and t [s]), found {width}")
+                           f"6 (and kind), 7 (and t [s]) or 9 (and ref_id, sigma_ref), found {width}")
     a, lines, stamps = read_table(data, width, "toa0 ranges", ns_stamps=True,
                                   words={5: MEASUREMENT_KINDS} if width > 5 else None)
     bs = a[:, 1]
@@ -206,14 +216,37 @@ def load_toa(sequence: str | Path, t0_ns: int) -> tuple[list[RangeMeasurement], 
                                                                                           strict=True)}
     p_WA = deployment.p_WA
     out = []
-    for stamp, row in zip(stamps.tolist(), a, strict=True):
+    for stamp, row, line in zip(stamps.tolist(), a, lines.tolist(), strict=True):
         i = int(row[1])
         los, ratio, snr, peak = diag.get((int(stamp), i), (-1, 0.0, 0.0, -1))
         d = None if peak < 0 else ToaDiagnostics(int(peak), float(ratio), float(snr))
-        t = float(row[6]) if len(row) == 7 else (stamp - t0_ns) * 1e-9
+        t = float(row[6]) if len(row) >= 7 else (stamp - t0_ns) * 1e-9
+        kind = MEASUREMENT_KINDS[int(row[5])] if len(row) > 5 else "toa"
+        ref, sigma_ref = (int(row[7]), float(row[8])) if len(row) == 9 else (-1, 0.0)
+        if kind == "tdoa" and not (0 <= ref < k and ref != i and sigma_ref > 0):
+            raise DatasetError(f"{data}:{line}: a tdoa row needs ref_id (another BS of {yaml_path}, 0..{k - 1}) and "
+                               f"sigma_ref > 0, got ref_id {row[7] if len(row) == 9 else 'none'} and sigma_ref "
+                               f"{sigma_ref:g}")
         out.append(RangeMeasurement(t, i, p_WA[i], float(row[2]), float(row[3]), d, float(row[4]),
-                                    None if los < 0 else bool(los)))
+                                    None if los < 0 else bool(los), kind=kind,
+                                    ref_id=ref if kind == "tdoa" else None,
+                                    p_WA_ref=p_WA[ref] if kind == "tdoa" else None,
+                                    sigma_ref=sigma_ref if kind == "tdoa" else 0.0))
     return out, deployment
+
+
+def recorded_true_ranges(sequence: str | Path, t0_ns: int, ranges: list[RangeMeasurement]) -> np.ndarray | None:
+    """Each recorded range's noise-free value from ``mav0/toa0/truth.csv`` (clock terms included: what the
+    exporting run knew), aligned with ``ranges`` (``load_toa``'s); None without the file or with a row it lacks."""
+    truth = toa_folder(sequence) / "truth.csv"
+    if not truth.is_file() or not ranges:
+        return None
+    b, _, stamps = read_table(truth, 7, "toa0 truth", ns_stamps=True)
+    table = {(int(s), int(row[1])): float(row[2]) for s, row in zip(stamps.tolist(), b, strict=True)}
+    keys = zip(ns_stamps(t0_ns, np.array([z.t for z in ranges], float)).tolist(), (z.bs_id for z in ranges),
+               strict=True)
+    values = [table.get(key) for key in keys]
+    return None if any(v is None for v in values) else np.array(values)
 
 
 def load_initial_state(sequence: str | Path, t0_ns: int) -> InitialState | None:
@@ -243,13 +276,16 @@ def _first_row_width(path: Path) -> int:
 
 
 TOA_RANGE_MSG = """\
-# toa5g_msgs/msg/ToaRange: one 5G ToA range from the UE antenna to a base station.
+# toa5g_msgs/msg/ToaRange: one 5G range-type measurement from the UE antenna to a base station.
 # header.frame_id is the BS frame (its pose in /tf_static, child of "world"); header.stamp the ToA epoch.
 std_msgs/Header header
 uint16 bs_id          # the BS's row in the deployment (mav0/toa0/sensor.yaml)
-float64 range         # c * ToA [m]
+float64 range         # c * ToA [m] (kind toa); with the UE clock in it (pseudorange); the difference to ref_id's (tdoa)
 float64 sigma         # 1-sigma of the range error the radio model declares [m]
 float64 quantization  # width of the range cell for a quantized range, else 0 [m]
+string kind           # toa, pseudorange, tdoa or rtt
+int16 ref_id          # a tdoa row's reference BS, else -1
+float64 sigma_ref     # the reference's 1-sigma [m] (tdoa), else 0
 """
 """The bag's range message (``toa5g_msgs/msg/ToaRange``); its definition is stored in the bag with the topic."""
 
@@ -327,7 +363,8 @@ def export_bag(path: str | Path, *, storage: str, imu: ImuData, truth_t: np.ndar
         Toa = T["toa5g_msgs/msg/ToaRange"]
         for z, ns in zip(ranges, ns_stamps(t0_ns, np.array([z.t for z in ranges], float)).tolist(), strict=True):
             msg = Toa(header=header(ns, f"bs{z.bs_id}"), bs_id=z.bs_id, range=z.range, sigma=z.sigma,
-                      quantization=z.quantization_m)
+                      quantization=z.quantization_m, kind=z.kind, ref_id=-1 if z.ref_id is None else z.ref_id,
+                      sigma_ref=z.sigma_ref)
             writer.write(conn, ns, store.serialize_cdr(msg, "toa5g_msgs/msg/ToaRange"))
     return path
 

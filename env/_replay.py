@@ -71,7 +71,7 @@ from ._datasets import (
     resolve_ground_truth_path,
     save_tum,
 )
-from ._export import export_run, load_initial_state, load_toa, toa_folder
+from ._export import export_run, load_initial_state, load_toa, recorded_true_ranges, toa_folder
 from ._imu import ImuData, ImuNoiseModel, ImuProfile, VibrationModel, noise_at_rest, sensor_options
 from ._physics import QuadrotorPhysics
 from ._plausibility import check_sequence, raise_on_errors
@@ -221,7 +221,7 @@ class ReplayResult:
     cov: list | None = field(default=None, repr=False)
     """(N,) the estimate's (15, 15) error covariance at each pose, or None where the estimator gives none."""
     true_range_m: np.ndarray | None = field(default=None, repr=False)
-    """(M,) the true distance behind each of ``measurements``."""
+    """(M,) the noise-free value behind each of ``measurements`` (the true distance, for ``toa``)."""
 
     @property
     def position_sigma_m(self) -> np.ndarray | None:
@@ -475,7 +475,8 @@ def run_replay(config: ReplayConfig = ReplayConfig(), estimator: Estimator | Non
                                if config.measurement == "pseudorange" else None)
 
     radio = deployment.radio
-    true_m = true_ranges_m(ranges, motion, maker)
+    recorded_true = recorded_true_ranges(config.sequence, reference.t0_ns, ranges) if config.recorded_ranges else None
+    true_m = true_ranges_m(ranges, motion, maker) if recorded_true is None else recorded_true
     summary: dict[str, Any] = {
         "sequence": name,
         "imu": config.imu,

@@ -82,9 +82,10 @@ def test_recorded_ranges_refuse_what_does_not_fit(tmp_path, capsys):
         run_replay(ReplayConfig(sequence=str(out), imu="real", radio="file"))
     assert lines[2].split(",")[5] == "toa"  # each row says what it is
     fields = lines[2].split(",")
-    fields[5] = "pseudorange"  # a kind this version does not read
+    fields[5] = "pseudo"  # not a measurement kind
     data.write_text("\n".join([*lines[:2], ",".join(fields), *lines[3:]]) + "\n")
-    with pytest.raises(DatasetError, match=r"data.csv:3: toa0 ranges column 6 must be one of toa, got 'pseudorange'"):
+    with pytest.raises(DatasetError, match=r"data.csv:3: toa0 ranges column 6 must be one of toa, pseudorange, tdoa, "
+                                           r"rtt, got 'pseudo'"):
         load_toa(out, 0)
     data.write_text("\n".join([lines[0], *(",".join(x.split(",")[:5]) for x in lines[1:])]) + "\n")
     five, _ = load_toa(out, 0)  # the five ASL-like columns alone: kind toa, times from the ns stamps

@@ -175,3 +175,18 @@ def test_the_sweep_has_a_measurements_axis_and_keeps_the_toa_run_ids():
     assert "tdoa" in runs[2].label and runs[2].replay_config().measurement == "tdoa"
     with pytest.raises(ValueError, match="unknown measurement"):
         dataclasses.replace(grid, measurements=("pseudo",)).runs()
+
+
+def test_exported_measurement_kinds_load_back_with_their_reference(tmp_path):
+    from toa5g.env._export import load_toa
+
+    r = run_replay(ReplayConfig(sequence="builtin:figure8", measurement="tdoa", duration_s=4.0), export=tmp_path)
+    back, _ = load_toa(tmp_path, 0)
+    assert [(z.kind, z.bs_id, z.ref_id, z.range, z.sigma_ref) for z in back] == \
+        [(z.kind, z.bs_id, z.ref_id, z.range, z.sigma_ref) for z in r.measurements]
+    assert all(np.array_equal(z.p_WA_ref, y.p_WA_ref) for z, y in zip(back, r.measurements, strict=True))
+    data = tmp_path / "mav0" / "toa0" / "data.csv"
+    lines = data.read_text().splitlines()
+    data.write_text("\n".join([lines[0], lines[1].rsplit(",", 2)[0] + ",-1,0.1", *lines[2:]]) + "\n")
+    with pytest.raises(ValueError, match="a tdoa row needs ref_id"):
+        load_toa(tmp_path, 0)
