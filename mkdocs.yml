@@ -48,6 +48,7 @@ nav:
   - How-to guides:
       - Bring your own estimator: guides/estimators.md
       - Your own deployment and flight: guides/deployments.md
+      - Real-network timing: guides/timing.md
       - A closed-loop controller experiment: guides/closed-loop.md
       - Sweeps, locally and on a Ray cluster: guides/sweeps.md
       - Read a Rerun recording: guides/recordings.md

@@ -110,8 +110,21 @@ class QuadrotorDynamics(QuadrotorPhysics):
         mujoco.mj_forward(self.model, d)
 
     def thrusts_for(self, collective_n: float, torque_B: np.ndarray) -> np.ndarray:
-        """Rotor thrusts [N] for a collective thrust and body torque, clipped to the actuator range."""
-        f = self.unmix @ np.concatenate([[collective_n], torque_B])
+        """Rotor thrusts [N] for a collective thrust and body torque, clipped to the actuator range.
+
+        Where a rotor would leave [0, thrust_max] the yaw torque gives way first, as flight stacks mix: the
+        largest share of it that keeps every rotor in range with the thrust, roll and pitch as commanded (yaw,
+        driven by the rotors' drag torque, has the least authority and matters least for staying in the air).
+        A random yaw setpoint at 100 Hz then spins the vehicle instead of tipping it over."""
+        u = np.concatenate([[collective_n], torque_B])
+        f = self.unmix @ u
+        if np.any((f < 0.0) | (f > self.thrust_max_n)):
+            base, yaw = self.unmix[:, :3] @ u[:3], self.unmix[:, 3] * u[3]
+            with np.errstate(divide="ignore", invalid="ignore"):
+                room = np.where(yaw > 0, (self.thrust_max_n - base) / yaw, np.where(yaw < 0, -base / yaw, np.inf))
+            over = (base + yaw > self.thrust_max_n) & (yaw > 0) | (base + yaw < 0) & (yaw < 0)
+            share = min(1.0, max(0.0, float(room[over].min()))) if over.any() else 1.0
+            f = base + share * yaw
         return np.clip(f, 0.0, self.thrust_max_n)
 
     def step(self, thrust_cmd: np.ndarray, rng: np.random.Generator | None = None) -> tuple[np.ndarray, np.ndarray]:

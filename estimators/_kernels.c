@@ -20,7 +20,8 @@
  *                        |a_xy| to params[9]·(a_z − g_z) (the tilt limit);  F = m(a − g_W),  T = F·R e_z
  *                        b3 = F/|F|,  b2 = b3 × (cos ψ, sin ψ, 0) normalized,  b1 = b2 × b3,  R_d = [b1 b2 b3]
  *                        e_R = ½ vee(R_dᵀR − RᵀR_d),  τ = −k_R J e_R − k_ω J ω + ω × Jω
- *                        f = clip(M⁻¹ [max(T, 0), τ], 0, f_max)
+ *                        f = clip(M⁻¹ [max(T, 0), τ], 0, f_max), the yaw torque scaled down first where a rotor
+ *                        would leave [0, f_max] (``QuadrotorDynamics.thrusts_for``)
  *   observation        the envs' observation layout (env/_gym.py)
  *
  * Arrays are C-contiguous float64 (float32 where the observation says so); only the buffer protocol is used,
@@ -532,10 +533,24 @@ static PyObject *geometric_thrusts(PyObject *self, PyObject *args) {
     const double wxJw[3] = {w[1] * Jw[2] - w[2] * Jw[1], w[2] * Jw[0] - w[0] * Jw[2], w[0] * Jw[1] - w[1] * Jw[0]};
     double u[4] = {thrust > 0.0 ? thrust : 0.0, 0.0, 0.0, 0.0};
     for (int i = 0; i < 3; i++) u[1 + i] = -kr * J[i] * e[i] - kw * Jw[i] + wxJw[i];
+    double f[4];
+    int saturated = 0;
     for (int i = 0; i < 4; i++) {
-        double f = unmix[i * 4] * u[0] + unmix[i * 4 + 1] * u[1] + unmix[i * 4 + 2] * u[2] + unmix[i * 4 + 3] * u[3];
-        out[i] = f < 0.0 ? 0.0 : (f > fmax ? fmax : f); /* NaN stays NaN: the env checks for it */
+        f[i] = unmix[i * 4] * u[0] + unmix[i * 4 + 1] * u[1] + unmix[i * 4 + 2] * u[2] + unmix[i * 4 + 3] * u[3];
+        saturated |= f[i] < 0.0 || f[i] > fmax;
     }
+    if (saturated) { /* yaw gives way first: the largest share of the yaw torque that keeps every rotor in range */
+        double share = 1.0, base[4], yaw_part[4];
+        for (int i = 0; i < 4; i++) {
+            base[i] = unmix[i * 4] * u[0] + unmix[i * 4 + 1] * u[1] + unmix[i * 4 + 2] * u[2];
+            yaw_part[i] = unmix[i * 4 + 3] * u[3];
+            const double y = yaw_part[i];
+            if (y > 0.0 && base[i] + y > fmax) share = fmin(share, fmax0((fmax - base[i]) / y, 0.0));
+            if (y < 0.0 && base[i] + y < 0.0) share = fmin(share, fmax0(-base[i] / y, 0.0));
+        }
+        for (int i = 0; i < 4; i++) f[i] = base[i] + share * yaw_part[i];
+    }
+    for (int i = 0; i < 4; i++) out[i] = f[i] < 0.0 ? 0.0 : (f[i] > fmax ? fmax : f[i]); /* NaN stays NaN */
     release(b, 10);
     return PyFloat_FromDouble(u[0]);
 }

@@ -10,6 +10,7 @@ import pytest
 from toa5g.env._closed_loop import HoverConfig, TrackConfig, fly_hover, fly_track
 from toa5g.env._control import EstimateFollower, GeometricController
 from toa5g.env._dynamics import DynamicsConfig, QuadrotorDynamics
+from toa5g.env._gym import ToA5GHoverEnv
 from toa5g.estimators import StateEstimate
 
 
@@ -27,6 +28,31 @@ def test_mixer_hover_and_torque_signs():
         dyn.step(dyn.thrusts_for(dyn.mass * 9.81, np.array([0.005, 0.0, 0.0])))
     w = dyn.state()[3]
     assert w[0] > 0.1 and abs(w[1]) < 1e-9 and abs(w[2]) < 1e-9
+
+
+def test_the_mixer_gives_up_yaw_first_and_keeps_thrust_roll_and_pitch():
+    dyn = QuadrotorDynamics(DynamicsConfig(motor_tau_s=0.0, drag_n_per_mps=0.0))
+    collective, roll = dyn.mass * 9.81, 0.02
+    for yaw in (0.05, -0.05, 1.0, -1.0):  # yaw torques beyond what the rotors can add to this roll
+        f = dyn.thrusts_for(collective, np.array([roll, 0.0, yaw]))
+        got = dyn.mixer @ f
+        assert np.all(f >= 0) and np.all(f <= dyn.thrust_max_n)
+        assert np.allclose(got[:3], [collective, roll, 0.0]) and 0 <= got[3] / yaw < 1  # yaw alone reduced
+    unsaturated = np.array([roll, 0.001, 0.0005])
+    assert np.array_equal(dyn.thrusts_for(collective, unsaturated),  # in range: the plain inverse, same bits
+                          np.clip(dyn.unmix @ np.r_[collective, unsaturated], 0.0, dyn.thrust_max_n))
+
+
+def test_random_yaw_setpoints_spin_the_vehicle_instead_of_tipping_it_over():
+    # a policy exploring yaw at 100 Hz (setpoint action, 0.3 spread): "left the room" at 1.6 s before the mixer
+    # gave yaw up first
+    env = ToA5GHoverEnv(estimator="truth", observation="truth", episode_s=10.0)
+    env.reset(seed=1)
+    rng = np.random.default_rng(0)
+    for _ in range(1000):
+        _, _, terminated, truncated, info = env.step(np.r_[0.0, 0.0, 0.0, 0.3 * rng.normal()].astype(np.float32))
+        assert not terminated, info["reason"]
+    assert truncated
 
 
 def test_compiled_control_law_matches_the_numpy_controller_and_mixer():
