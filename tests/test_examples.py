@@ -139,3 +139,12 @@ def test_ray_rollouts_example_gives_the_same_bytes_on_ray_and_locally(tmp_path, 
     assert "4 vehicles (2 workers × 2)" in capsys.readouterr().out
     with pytest.raises(SystemExit):
         example.main(["--workers", "0", "--local"])
+
+
+def test_the_rl_example_trains_and_evaluates_where_stable_baselines3_is_installed(tmp_path, capsys):
+    pytest.importorskip("stable_baselines3")  # the optional [rl] extra: not part of the default install
+    rows = _load("rl_hover").main(["--timesteps", "512", "--envs", "1", "--eval-episodes", "1", "--seconds", "3",
+                                   "--out", str(tmp_path)])
+    assert [r["policy"].split(" ")[0] for r in rows] == ["controller", "PPO", "PPO"]
+    assert {p.name for p in tmp_path.iterdir()} == {"ppo_truth.zip", "ppo_estimate.zip"}
+    assert "| controller alone (zero actions) |" in capsys.readouterr().out
