@@ -3,6 +3,7 @@
 A built-in Lissajous flight (simulated IMU with vibration, mmMAGIC quantized ranges, 5 BS at 5 Hz)
 is fed to each estimator; the medians are printed beside the paper's timings, and the graph's
 per-update cost is compared between the first and the last minute of the flight (flat = bounded).
+The same flight's ranges as pseudoranges and TDoA give the cost of each measurement kind beside ``toa``.
 
     python benchmarks/bench_estimators.py [--quick] [--minutes 10]
 """
@@ -17,21 +18,24 @@ from _common import machine_line
 
 from toa5g.env import ImuNoiseModel, QuadrotorPhysics, VibrationModel, builtin_motion
 from toa5g.estimators import InitialState, make_estimator
-from toa5g.radio import BsLayout, RangeMeasurement, RangeModel, simulate_ranges
+from toa5g.radio import BsLayout, ClockModel, MeasurementMaker, RangeMeasurement, RangeModel, simulate_ranges
 
 PAPER_ESKF_MS = 0.39  # per predict + update cycle, V101 (paper_timing.csv)
 PAPER_GRAPH_MS = 3.08  # per optimization, V101
 
 
-def flight(duration_s: float, seed: int = 0) -> tuple[list, InitialState]:
-    """Time-ordered IMU + range messages of a built-in flight, and its prior."""
+def flight(duration_s: float, seed: int = 0, kind: str = "toa") -> tuple[list, InitialState]:
+    """Time-ordered IMU + range messages of a built-in flight (ranges of measurement ``kind``), and its prior."""
     rng = np.random.default_rng(seed)
     motion = builtin_motion("lissajous", duration_s)
     t = np.arange(motion.t_start, motion.t_end, 0.005)
     kin = motion.evaluate(t)
     imu, _ = ImuNoiseModel(vibration=VibrationModel()).apply(QuadrotorPhysics().ideal_imu(kin), rng)
     t_toa = np.arange(motion.t_start, motion.t_end, 0.2)
-    ranges = simulate_ranges(t_toa, motion.evaluate(t_toa).p_WB, BsLayout.paper(5), "mmmagic", RangeModel(), rng)
+    layout = BsLayout.paper(5)
+    ranges = simulate_ranges(t_toa, motion.evaluate(t_toa).p_WB, layout, "mmmagic", RangeModel(), rng)
+    maker = MeasurementMaker(kind, ClockModel(), layout.names, layout.p_WA, kin.p_WB[0], np.random.default_rng(seed))
+    ranges = [z for k in range(len(t_toa)) for z in maker(ranges[5 * k:5 * k + 5])]
     msgs = sorted([(s.t, 0, s) for s in imu.samples()] + [(z.t, 2, z) for z in ranges], key=lambda m: m[:2])
     return [m for _, _, m in msgs], InitialState(t=t[0], p_WB=kin.p_WB[0], q_WB=kin.q_WB[0], v_WB=kin.v_WB[0])
 
@@ -84,6 +88,17 @@ def main() -> None:
         print(f"{label:24s} {np.median(s) * 1e3:16.3f} {np.percentile(s, 95) * 1e3:8.3f} {len(s):7d} "
               f"{PAPER_GRAPH_MS:9.2f}")
     print(f"# {n_epochs} range epochs in {short_s:g} s")
+
+    print("\n# measurement kinds (the same flight; toa with the Gaussian update, as the others): medians, and "
+          "the ratio to toa")
+    print(f"{'kind':12s} {'eskf update µs':>15s} {'÷ toa':>6s} {'graph solve ms':>15s} {'÷ toa':>6s}")
+    base = None
+    for kind in ("toa", "pseudorange", "tdoa"):
+        msgs_k, initial_k = flight(short_s, kind=kind)
+        upd = np.median(timed_run("eskf", msgs_k, initial_k, quantization_aware=False)["epoch"]) * 1e6
+        solve = np.median(timed_run("graph", msgs_k, initial_k)["solve"]) * 1e3
+        base = base or (upd, solve)
+        print(f"{kind:12s} {upd:15.1f} {upd / base[0]:6.2f} {solve:15.3f} {solve / base[1]:6.2f}")
 
     msgs, initial = flight(long_s)
     print(f"\n# growth over a {long_s / 60:g}-minute flight: median solve of the first and the last minute")
