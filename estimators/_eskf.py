@@ -62,6 +62,8 @@ cell likelihood assumes every fused range's error lies in its cell, and where ra
 that slip under the test are about."""
 
 TH, BG, V, BA, P = slice(0, 3), slice(3, 6), slice(6, 9), slice(9, 12), slice(12, 15)
+_POSITION_COLUMNS = np.arange(12, 15)  # δp in the error state
+_CLOCKED_COLUMNS = np.arange(12, 16)  # δp and the clock offset in [error state, c·b, c·ḃ]
 _NOMINAL = ((0, 4), (4, 7), (7, 10), (10, 13), (13, 16))  # q, b_g, v, b_a, p in ``Eskf._x``
 
 
@@ -366,6 +368,7 @@ class Eskf:
         self._P_cc = np.zeros((2, 2))
         self._P_xc = np.zeros((15, 2))
         self._clock_model = ClockModel(oscillator=config.clock_oscillator)
+        self._joint = np.zeros((17, 17))  # scratch: [error state, clock] covariance of a pseudorange update
 
     # -- protocol -----------------------------------------------------------------------------
     def process(self, message: Message) -> None:
@@ -490,67 +493,64 @@ class Eskf:
 
     def _update_pseudoranges(self, rows: list[RangeMeasurement]) -> int:
         """One stacked update of the error state and the clock with the epoch's pseudoranges: h = ‖p − p_WA,k‖ + c·b,
-        H = [0, …, u_kᵀ | 1, 0], R = diag(σ_k²), Joseph form on the joint covariance. Returns the rows fused."""
+        H = [0, …, u_kᵀ | 1, 0], R = diag(σ_k²), on the joint covariance. Returns the rows fused."""
         a = np.array([z.p_WA for z in rows], float)
         if np.linalg.norm(self._p - a, axis=1).min() < 1e-9:
             return 0  # the UE on an antenna: no direction
-        n = len(rows)
-        H = np.zeros((n, 17))
-        d, H[:, P] = range_rows(self._p, a)
-        H[:, 15] = 1.0
-        joint = np.block([[self._P, self._P_xc], [self._P_xc.T, self._P_cc]])
-        R = np.diag([z.sigma ** 2 for z in rows])
-        PHt = joint @ H.T
-        S = H @ PHt + R
-        r = np.array([z.range for z in rows]) - (d + self._cx[0])
-        if not (np.all(np.isfinite(S)) and math.isfinite(sum(self._p.tolist()))):
-            raise FloatingPointError(f"ESKF diverged before the pseudoranges at t={rows[0].t:.6f} s; check the IMU "
-                                     "data and the noise settings")
-        nis = float(r @ np.linalg.solve(S, r)) / n
-        self.nis.append(nis)
-        if self.config.gate_chi2 is not None and nis > self.config.gate_chi2:
-            self.n_rejected += n
+        joint = self._joint
+        joint[:15, :15], joint[:15, 15:], joint[15:, :15], joint[15:, 15:] = self._P, self._P_xc, self._P_xc.T, \
+            self._P_cc
+        d, J = range_rows(self._p, a)
+        update = self._stacked_update(joint, _CLOCKED_COLUMNS, np.column_stack([J, np.ones(len(rows))]),
+                                      np.diag([z.sigma ** 2 for z in rows]),
+                                      np.array([z.range for z in rows]) - (d + self._cx[0]), rows[0].t)
+        if update is None:
             return 0
-        K = np.linalg.solve(S, PHt.T).T
-        A = np.eye(17) - K @ H
-        joint = A @ joint @ A.T + K @ R @ K.T
-        joint = 0.5 * (joint + joint.T)
-        dx = K @ r
+        dx, joint = update
         self._P, self._P_xc, self._P_cc = joint[:15, :15].copy(), joint[:15, 15:].copy(), joint[15:, 15:].copy()
         self._cx = self._cx + dx[15:]
         self._inject(dx[:15])
-        self.n_updates += n
-        return n
+        return len(rows)
 
     def _update_differences(self, rows: list[RangeMeasurement], p_ref: np.ndarray, z: np.ndarray,
                             sigma_ref: float) -> int:
         """One stacked update with the range differences ``z`` (m,) of ``rows`` to the reference antenna
-        ``p_ref``: h = ‖p − p_WA,k‖ − ‖p − p_ref‖, H = [0, …, (u_k − u_ref)ᵀ], R = diag(σ_k²) + σ_ref²·11ᵀ, Joseph
-        form. Returns the rows fused (0 when refused or degenerate)."""
+        ``p_ref``: h = ‖p − p_WA,k‖ − ‖p − p_ref‖, H = [0, …, (u_k − u_ref)ᵀ], R = diag(σ_k²) + σ_ref²·11ᵀ.
+        Returns the rows fused (0 when refused or degenerate)."""
         a = np.array([r.p_WA for r in rows], float)
         if min(np.linalg.norm(self._p - a, axis=1).min(), np.linalg.norm(self._p - p_ref)) < 1e-9:
             return 0  # the UE on an antenna: no direction
-        h, H = np.zeros(len(rows)), np.zeros((len(rows), 15))
-        h[:], H[:, P] = range_rows(self._p, a, p_ref)
-        R = np.diag([r.sigma ** 2 for r in rows]) + sigma_ref ** 2
-        PHt = self._P @ H.T
-        S = H @ PHt + R
-        r = z - h
+        h, J = range_rows(self._p, a, p_ref)
+        update = self._stacked_update(self._P, _POSITION_COLUMNS, J,
+                                      np.diag([r.sigma ** 2 for r in rows]) + sigma_ref ** 2, z - h, rows[0].t)
+        if update is None:
+            return 0
+        dx, self._P = update
+        self._inject(dx)
+        return len(rows)
+
+    def _stacked_update(self, P: np.ndarray, cols: np.ndarray, H: np.ndarray, R: np.ndarray, r: np.ndarray,
+                        t: float) -> tuple[np.ndarray, np.ndarray] | None:
+        """(δx, P⁺) of one vector update whose H is nonzero only in the columns ``cols`` (H: those columns),
+        Joseph form; None when the χ² gate (``gate_chi2``, on the NIS per row) refuses it. Counts and NIS."""
+        n, m = len(P), len(r)
+        PHt = P[:, cols] @ H.T
+        S = H @ PHt[cols] + R
         if not (np.all(np.isfinite(S)) and math.isfinite(sum(self._p.tolist()))):
-            raise FloatingPointError(f"ESKF diverged before the differenced ranges at t={rows[0].t:.6f} s; check "
-                                     "the IMU data and the noise settings")
-        nis = float(r @ np.linalg.solve(S, r)) / len(rows)
+            raise FloatingPointError(f"ESKF diverged before the stacked update at t={t:.6f} s; check the IMU data and "
+                                     "the noise settings")
+        X = np.linalg.solve(S, np.column_stack([PHt.T, r]))  # S⁻¹ [H P | r] in one solve
+        nis = float(r @ X[:, n]) / m
         self.nis.append(nis)
         if self.config.gate_chi2 is not None and nis > self.config.gate_chi2:
-            self.n_rejected += len(rows)
-            return 0
-        K = np.linalg.solve(S, PHt.T).T
-        A = np.eye(15) - K @ H
-        self._P = A @ self._P @ A.T + K @ R @ K.T
-        self._P = 0.5 * (self._P + self._P.T)
-        self._inject(K @ r)
-        self.n_updates += len(rows)
-        return len(rows)
+            self.n_rejected += m
+            return None
+        K = X[:, :n].T
+        A = np.eye(n)
+        A[:, cols] -= K @ H
+        P = A @ P @ A.T + K @ R @ K.T
+        self.n_updates += m
+        return K @ r, 0.5 * (P + P.T)
 
     def clock_estimates(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(t (n,), UE clock offset [s] (n,), drift [s/s] (n,)) after each pseudorange epoch's update (online)."""
