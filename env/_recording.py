@@ -16,7 +16,8 @@ Entity paths (W is ``world``, z up, metres; one timeline ``time``, seconds since
   truth orange, both labelled);
 * ``plots/error/<est>/{x,y,z,norm,running_ate,attitude_deg}``, ``plots/consistency/<est>/{nees_position,
   sigma_position_m}``, ``plots/residual/<est>/bs<k>``, ``plots/range/bs<k>``, ``plots/imu/{gyro,accel}/{x,y,z}``,
-  ``plots/reward/<est>/<term>`` (env episodes);
+  ``plots/reward/<est>/<term>`` (env episodes), ``plots/clock/{<est>,truth}/offset_ns`` and
+  ``plots/clock/<est>/error_ns`` (the UE clock of a pseudorange run);
 * ``log`` (text events: gated ranges, divergence, the end of the run and why) and ``run/<est>`` (the config
   and the summary as JSON; ``run/<est>/config`` holds the config alone).
 
@@ -64,6 +65,7 @@ class RunLog:
     ``range_los`` (bool, or None: not modelled) says which links were in line of sight; ``deployment`` (a
     ``toa5g.radio.Deployment``, or None: the paper's room) draws the room, the obstacles and the BS ids.
     ``events``: (t, level, text). ``smoothed``: (t, p) of the offline smoother. ``config``/``summary``: JSON-ready.
+    ``clock``: (t, estimated, true) UE clock offset [s] of a pseudorange run, or None.
     ``recording_id``: runs that differ only in the estimator should share it (default: ``name``), so their
     files open as ONE recording in the viewer (``rerun a.rrd b.rrd``) with the estimators side by side.
     """
@@ -95,6 +97,7 @@ class RunLog:
     config: dict[str, Any] = field(default_factory=dict)
     summary: dict[str, Any] | None = None
     recording_id: str | None = None
+    clock: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
 
 
 class EpisodeRecorder:
@@ -144,6 +147,7 @@ def blueprint(estimator: str):
             rrb.TimeSeriesView(origin="plots/range", name="ranges [m]"),
             rrb.TimeSeriesView(origin="plots/imu", name="IMU"),
             rrb.TimeSeriesView(origin="plots/reward", name="reward terms"),
+            rrb.TimeSeriesView(origin="plots/clock", name="UE clock [ns]"),
             rrb.TextLogView(origin="log", name="events"),
             rrb.TextDocumentView(origin="run", name="config"),
         ),
@@ -312,6 +316,11 @@ def _series(rec, rr, log: RunLog) -> None:
                 _scalars(rec, rr, f"plots/imu/{name}/{axis}", log.imu_t, data[:, i])
     for term, values in log.reward.items():
         _scalars(rec, rr, f"plots/reward/{est}/{term}", log.t, values)
+    if log.clock is not None:
+        t, estimated, true = (np.asarray(a, float) for a in log.clock)
+        _scalars(rec, rr, f"plots/clock/{est}/offset_ns", t, estimated * 1e9)
+        _scalars(rec, rr, "plots/clock/truth/offset_ns", t, true * 1e9)
+        _scalars(rec, rr, f"plots/clock/{est}/error_ns", t, (estimated - true) * 1e9)
 
 
 def _text(rec, rr, log: RunLog) -> None:

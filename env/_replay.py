@@ -524,6 +524,7 @@ def run_replay(config: ReplayConfig = ReplayConfig(), estimator: Estimator | Non
         log = _run_log(name, estimator_name, deployment, truth, est_t, est_p, est_q, est_cov, ranges, gated, motion,
                        imu, config)
         log.smoothed = None if smoothed is None else smoothed[:2]
+        log.clock = clock_series(estimator, maker)
         log.summary = {k: v for k, v in summary.items() if k != "config"}
         log.events.append((float(est_t[-1]), "INFO", f"replay finished: ATE {summary['ate_m']:.3f} m"
                            + ("" if ate_smoothed is None else f", smoothed {ate_smoothed:.3f} m")
@@ -747,20 +748,29 @@ def measurements_of(maker: MeasurementMaker, ranges: list[RangeMeasurement], mot
     return out
 
 
+def clock_series(estimator: Any, maker: MeasurementMaker) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+    """(t, the estimator's UE clock offset, the true one) [s] of a pseudorange run, for its recording; else None."""
+    if maker.kind != "pseudorange" or not callable(getattr(estimator, "clock_estimates", None)) or not maker.log:
+        return None
+    t, offset, _ = estimator.clock_estimates()
+    log = np.array(maker.log)
+    return t, offset, np.interp(t, log[:, 0], log[:, 1])
+
+
 def clock_scores(estimator: Any, maker: MeasurementMaker) -> dict[str, Any]:
     """``clock``: the clocks drawn (``MeasurementMaker.summary``; None for ``toa``), and where the estimator
     reports its UE clock (``clock_estimates()``): ``clock_offset_rmse_ns`` (after its first 5 s: the first fix
     and the drift take a few epochs), and ``clock_drift_rmse_ppb`` where it estimates the drift."""
     out: dict[str, Any] = {"clock": maker.summary() if maker.kind != "toa" else None, "clock_offset_rmse_ns": None,
                            "clock_drift_rmse_ppb": None}
-    if maker.kind != "pseudorange" or not callable(getattr(estimator, "clock_estimates", None)) or not maker.log:
+    series = clock_series(estimator, maker)
+    if series is None or not len(series[0]):
         return out
-    t, offset, drift = estimator.clock_estimates()
-    if not len(t):
-        return out
+    t, offset, _ = series
+    drift = estimator.clock_estimates()[2]
     log = np.array(maker.log)
     keep = t >= t[0] + 5.0 if t[-1] - t[0] > 10.0 else np.ones(len(t), bool)
-    err = offset[keep] - np.interp(t[keep], log[:, 0], log[:, 1])
+    err = offset[keep] - series[2][keep]
     out["clock_offset_rmse_ns"] = float(np.sqrt(np.mean(err ** 2)) * 1e9)
     if drift is not None:
         err = np.asarray(drift)[keep] - np.interp(t[keep], log[:, 0], log[:, 2])

@@ -190,3 +190,18 @@ def test_exported_measurement_kinds_load_back_with_their_reference(tmp_path):
     data.write_text("\n".join([lines[0], lines[1].rsplit(",", 2)[0] + ",-1,0.1", *lines[2:]]) + "\n")
     with pytest.raises(ValueError, match="a tdoa row needs ref_id"):
         load_toa(tmp_path, 0)
+
+
+def test_a_pseudorange_recording_plots_the_clock_against_the_truth(tmp_path):
+    from rerun.chunk import RrdReader
+
+    path = tmp_path / "pr.rrd"
+    s = run_replay(ReplayConfig(sequence="builtin:figure8", measurement="pseudorange", duration_s=6.0),
+                   record_path=path).summary
+    rows: dict[str, int] = {}
+    for chunk in RrdReader(path).store().stream():
+        rows[str(chunk.entity_path)] = rows.get(str(chunk.entity_path), 0) + chunk.num_rows
+    epochs = round(6.0 * 5)  # one clock estimate per ToA epoch after the first (5 Hz)
+    for entity in ("/plots/clock/eskf/offset_ns", "/plots/clock/truth/offset_ns", "/plots/clock/eskf/error_ns"):
+        assert epochs - 1 <= rows[entity] <= epochs + 1, (entity, rows.get(entity))
+    assert s["clock_offset_rmse_ns"] is not None
