@@ -49,7 +49,7 @@ class ClockModel:
         oscillator: the UE oscillator class (``OSCILLATORS``).
         ue_offset0_ns: the UE clock's offset at t = 0 [ns]; None: drawn from N(0, ``ue_offset0_sigma_ns``).
         ue_offset0_sigma_ns, ue_drift0_sigma_ppb: spreads of the drawn start offset [ns] and drift [ppb].
-        bs_sync_t1_ns: each gNB's constant synchronization error is N(0, (T1/2)²) truncated to [−T1, T1] [ns].
+        bs_sync_t1_ns: T1 [ns]: each gNB's constant synchronization error is N(0, (T1/2)²) truncated to ±T1.
         bs_sync_wander_ns: a random walk on each gNB's error [ns/√s] (0: constant over the run).
         rtt_delay_sigma_ns: each gNB's constant processing-delay error of a round trip [ns].
         rtt_every: a round trip every this many ToA epochs.
