@@ -38,8 +38,16 @@ import numpy as np
 from toa5g.radio import OSCILLATORS, SPEED_OF_LIGHT, ClockModel, RangeMeasurement
 from toa5g.radio._schema import OptionError, Spec, check_fields, nonnegative, positive
 
+from ._kernels import (
+    all_finite,
+    eskf_inject,
+    eskf_propagate,
+    eskf_propagate_covariance,
+    eskf_range_fuse,
+    eskf_range_geometry,
+    stacked_update,
+)
 from ._kernels import ep_smooth as ep_smooth_kernel
-from ._kernels import eskf_inject, eskf_propagate, eskf_propagate_covariance, eskf_range_fuse, eskf_range_geometry
 from ._messages import GroundTruth, ImuSample, InitialState, Message, StateEstimate
 from ._quantized import MIN_CELL_MASS, QuantizedSites, cell_blur_m, cell_posterior, implied_site, range_marginals
 from ._registry import check_kind, check_time, checked_imu, usable_range
@@ -62,8 +70,8 @@ cell likelihood assumes every fused range's error lies in its cell, and where ra
 that slip under the test are about."""
 
 TH, BG, V, BA, P = slice(0, 3), slice(3, 6), slice(6, 9), slice(9, 12), slice(12, 15)
-_POSITION_COLUMNS = np.arange(12, 15)  # δp in the error state
-_CLOCKED_COLUMNS = np.arange(12, 16)  # δp and the clock offset in [error state, c·b, c·ḃ]
+_POSITION_COLUMNS = np.arange(12.0, 15.0)  # δp in the error state (float64 indices, as the kernel reads them)
+_CLOCKED_COLUMNS = np.arange(12.0, 16.0)  # δp and the clock offset in [error state, c·b, c·ḃ]
 _NOMINAL = ((0, 4), (4, 7), (7, 10), (10, 13), (13, 16))  # q, b_g, v, b_a, p in ``Eskf._x``
 
 
@@ -90,6 +98,21 @@ def range_rows(p: np.ndarray, p_WA: np.ndarray, p_ref: np.ndarray | None = None)
     diff_ref = np.asarray(p, float) - np.asarray(p_ref, float)
     d_ref = float(np.linalg.norm(diff_ref))
     return d - d_ref, J - diff_ref / d_ref
+
+
+def stacked_update_reference(P: np.ndarray, cols: np.ndarray, H: np.ndarray, R: np.ndarray,
+                             r: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
+    """(δx, P⁺, NIS) of one vector update in the Joseph form, H nonzero only in the columns ``cols`` (H: those
+    columns): the NumPy reference of the compiled ``stacked_update``."""
+    cols = np.asarray(cols, int)
+    PHt = P[:, cols] @ H.T
+    S = H @ PHt[cols] + R
+    X = np.linalg.solve(S, np.column_stack([PHt.T, r]))  # S⁻¹ [H P | r]
+    K = X[:, :len(P)].T
+    A = np.eye(len(P))
+    A[:, cols] -= K @ H
+    out = A @ P @ A.T + K @ R @ K.T
+    return K @ r, 0.5 * (out + out.T), float(r @ X[:, len(P)])
 
 
 def process_noise_diagonal(config: EskfConfig) -> np.ndarray:
@@ -494,13 +517,13 @@ class Eskf:
     def _update_pseudoranges(self, rows: list[RangeMeasurement]) -> int:
         """One stacked update of the error state and the clock with the epoch's pseudoranges: h = ‖p − p_WA,k‖ + c·b,
         H = [0, …, u_kᵀ | 1, 0], R = diag(σ_k²), on the joint covariance. Returns the rows fused."""
-        a = np.array([z.p_WA for z in rows], float)
-        if np.linalg.norm(self._p - a, axis=1).min() < 1e-9:
+        with np.errstate(divide="ignore", invalid="ignore"):
+            d, J = range_rows(self._p, np.array([z.p_WA for z in rows], float))
+        if not all_finite(J):
             return 0  # the UE on an antenna: no direction
         joint = self._joint
         joint[:15, :15], joint[:15, 15:], joint[15:, :15], joint[15:, 15:] = self._P, self._P_xc, self._P_xc.T, \
             self._P_cc
-        d, J = range_rows(self._p, a)
         update = self._stacked_update(joint, _CLOCKED_COLUMNS, np.column_stack([J, np.ones(len(rows))]),
                                       np.diag([z.sigma ** 2 for z in rows]),
                                       np.array([z.range for z in rows]) - (d + self._cx[0]), rows[0].t)
@@ -517,10 +540,10 @@ class Eskf:
         """One stacked update with the range differences ``z`` (m,) of ``rows`` to the reference antenna
         ``p_ref``: h = ‖p − p_WA,k‖ − ‖p − p_ref‖, H = [0, …, (u_k − u_ref)ᵀ], R = diag(σ_k²) + σ_ref²·11ᵀ.
         Returns the rows fused (0 when refused or degenerate)."""
-        a = np.array([r.p_WA for r in rows], float)
-        if min(np.linalg.norm(self._p - a, axis=1).min(), np.linalg.norm(self._p - p_ref)) < 1e-9:
+        with np.errstate(divide="ignore", invalid="ignore"):
+            h, J = range_rows(self._p, np.array([r.p_WA for r in rows], float), p_ref)
+        if not all_finite(J):
             return 0  # the UE on an antenna: no direction
-        h, J = range_rows(self._p, a, p_ref)
         update = self._stacked_update(self._P, _POSITION_COLUMNS, J,
                                       np.diag([r.sigma ** 2 for r in rows]) + sigma_ref ** 2, z - h, rows[0].t)
         if update is None:
@@ -532,25 +555,20 @@ class Eskf:
     def _stacked_update(self, P: np.ndarray, cols: np.ndarray, H: np.ndarray, R: np.ndarray, r: np.ndarray,
                         t: float) -> tuple[np.ndarray, np.ndarray] | None:
         """(δx, P⁺) of one vector update whose H is nonzero only in the columns ``cols`` (H: those columns),
-        Joseph form; None when the χ² gate (``gate_chi2``, on the NIS per row) refuses it. Counts and NIS."""
-        n, m = len(P), len(r)
-        PHt = P[:, cols] @ H.T
-        S = H @ PHt[cols] + R
-        if not (np.all(np.isfinite(S)) and math.isfinite(sum(self._p.tolist()))):
-            raise FloatingPointError(f"ESKF diverged before the stacked update at t={t:.6f} s; check the IMU data and "
-                                     "the noise settings")
-        X = np.linalg.solve(S, np.column_stack([PHt.T, r]))  # S⁻¹ [H P | r] in one solve
-        nis = float(r @ X[:, n]) / m
-        self.nis.append(nis)
-        if self.config.gate_chi2 is not None and nis > self.config.gate_chi2:
+        Joseph form, P updated in place; None when the χ² gate (``gate_chi2``, on the NIS per row) refuses it.
+        Counts and NIS. Compiled (``stacked_update``; ``stacked_update_reference`` is its NumPy reference)."""
+        m, dx = len(r), np.zeros(len(P))
+        gate = -1.0 if self.config.gate_chi2 is None else float(self.config.gate_chi2)
+        nis = stacked_update(P, dx, H, cols, R, r, gate)
+        if not (math.isfinite(nis) and math.isfinite(sum(self._p.tolist()))):
+            raise FloatingPointError(f"ESKF diverged before the stacked update at t={t:.6f} s (NIS {nis!r}); check "
+                                     "the IMU data and the noise settings")
+        self.nis.append(nis / m)
+        if gate >= 0 and nis / m > gate:
             self.n_rejected += m
             return None
-        K = X[:, :n].T
-        A = np.eye(n)
-        A[:, cols] -= K @ H
-        P = A @ P @ A.T + K @ R @ K.T
         self.n_updates += m
-        return K @ r, 0.5 * (P + P.T)
+        return dx, P
 
     def clock_estimates(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(t (n,), UE clock offset [s] (n,), drift [s/s] (n,)) after each pseudorange epoch's update (online)."""

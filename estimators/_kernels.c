@@ -14,6 +14,8 @@
  *   eskf_range_geometry, eskf_range_fuse  ``Eskf._update_range`` in two calls: a range's linearization and P Hᵀ,
  *                      then the gain, the Joseph / plain / given-posterior covariance update and the injection
  *   ep_smooth          ``ep_smooth_reference``: expectation propagation over recorded epochs (the EP window)
+ *   stacked_update     ``stacked_update_reference``: one vector update (Joseph form) with an H that is nonzero in a
+ *                      few columns (the ESKF's pseudorange and TDoA epochs)
  *   eskf_inject        x ⊕ δx, as ``_boxplus``
  *   geometric_thrusts  ``GeometricController.__call__`` then ``QuadrotorDynamics.thrusts_for`` (env/):
  *                        a = −k_p(p − p_ref) − k_v(v − v_ref) + a_ref, a_z clipped to [params 10, 11], then
@@ -30,6 +32,7 @@
 #define PY_SSIZE_T_CLEAN
 #include <Python.h>
 #include <math.h>
+#include <stdlib.h>
 #include <string.h>
 
 #define N 15 /* error-state dimension */
@@ -898,6 +901,150 @@ nomem:
     return PyErr_NoMemory();
 }
 
+PyDoc_STRVAR(stacked_update_doc,
+"stacked_update(P, dx, H, cols, R, r, gate) -> float\n--\n\n"
+"One vector Kalman update of the (n, n) covariance P in place, Joseph form: K = P Hᵀ S⁻¹, S = H P Hᵀ + R,\n"
+"P ← (I − KH) P (I − KH)ᵀ + K R Kᵀ (symmetrized), dx (n,) ← K r. H (m, k) holds the nonzero columns cols (k,\n"
+"float64 indices) of the (m, n) measurement matrix; R (m, m), r (m,). Returns the NIS rᵀS⁻¹r; when gate >= 0 and\n"
+"NIS / m exceeds it, or S is not positive definite (then NaN), P and dx are left as they were.");
+
+static PyObject *stacked_update(PyObject *self, PyObject *args) {
+    PyObject *o[6];
+    double gate;
+    if (!PyArg_ParseTuple(args, "OOOOOOd", &o[0], &o[1], &o[2], &o[3], &o[4], &o[5], &gate)) return NULL;
+    Py_buffer shape[2];
+    for (int i = 0; i < 2; i++) { /* n from dx, m from r: the other sizes follow */
+        if (PyObject_GetBuffer(o[i == 0 ? 1 : 5], &shape[i], PyBUF_C_CONTIGUOUS | PyBUF_FORMAT) != 0) {
+            if (i) PyBuffer_Release(&shape[0]);
+            return NULL;
+        }
+    }
+    const Py_ssize_t n = shape[0].len / (Py_ssize_t)sizeof(double), m = shape[1].len / (Py_ssize_t)sizeof(double);
+    PyBuffer_Release(&shape[0]);
+    PyBuffer_Release(&shape[1]);
+    Py_buffer cb;
+    if (PyObject_GetBuffer(o[3], &cb, PyBUF_C_CONTIGUOUS | PyBUF_FORMAT) != 0) return NULL;
+    const Py_ssize_t k = cb.len / (Py_ssize_t)sizeof(double);
+    PyBuffer_Release(&cb);
+    if (n < 1 || n > 64 || m < 1 || m > 128 || k < 1 || k > n) {
+        PyErr_Format(PyExc_ValueError, "stacked_update: expected 1..64 states, 1..128 rows and 1..n columns, got %zd, "
+                     "%zd and %zd", n, m, k);
+        return NULL;
+    }
+    const Arg spec[6] = {{"P", n * n, "d", 1, 0}, {"dx", n, "d", 1, 0}, {"H", m * k, "d", 0, 0},
+                         {"cols", k, "d", 0, 0},  {"R", m * m, "d", 0, 0}, {"r", m, "d", 0, 0}};
+    Py_buffer b[6];
+    if (acquire(o, spec, 6, b) < 0) return NULL;
+    double *P = b[0].buf, *dx = b[1].buf;
+    const double *H = b[2].buf, *colsf = b[3].buf, *R = b[4].buf, *r = b[5].buf;
+    int col[64];
+    for (Py_ssize_t l = 0; l < k; l++) {
+        col[l] = (int)colsf[l];
+        if (colsf[l] != col[l] || col[l] < 0 || col[l] >= n) {
+            release(b, 6);
+            PyErr_Format(PyExc_ValueError, "stacked_update: column %zd is %g, not an index 0..%zd", l, colsf[l], n - 1);
+            return NULL;
+        }
+    }
+    const Py_ssize_t w = n + 1; /* columns of X = S⁻¹ [H P | r] */
+    double *buf = malloc(sizeof(double) * (size_t)(n * m + m * m + m * w + 3 * n * n + n * m));
+    if (buf == NULL) {
+        release(b, 6);
+        return PyErr_NoMemory();
+    }
+    double *PHt = buf, *S = PHt + n * m, *X = S + m * m, *A = X + m * w, *T = A + n * n, *Pn = T + n * n,
+           *KR = Pn + n * n;
+    for (Py_ssize_t i = 0; i < n; i++) /* P Hᵀ (n, m) over H's nonzero columns */
+        for (Py_ssize_t j = 0; j < m; j++) {
+            double v = 0.0;
+            for (Py_ssize_t l = 0; l < k; l++) v += P[i * n + col[l]] * H[j * k + l];
+            PHt[i * m + j] = v;
+        }
+    for (Py_ssize_t a = 0; a < m; a++) /* S = H (P Hᵀ) + R */
+        for (Py_ssize_t c = 0; c < m; c++) {
+            double v = R[a * m + c];
+            for (Py_ssize_t l = 0; l < k; l++) v += H[a * k + l] * PHt[col[l] * m + c];
+            S[a * m + c] = v;
+        }
+    double nis = NAN;
+    int ok = 1;
+    for (Py_ssize_t j = 0; j < m && ok; j++) { /* Cholesky S = L Lᵀ, L in the lower triangle of S */
+        for (Py_ssize_t i = j; i < m; i++) {
+            double v = 0.5 * (S[i * m + j] + S[j * m + i]);
+            for (Py_ssize_t q = 0; q < j; q++) v -= S[i * m + q] * S[j * m + q];
+            if (i == j) {
+                if (!(v > 0.0)) {
+                    ok = 0;
+                    break;
+                }
+                S[j * m + j] = sqrt(v);
+            } else {
+                S[i * m + j] = v / S[j * m + j];
+            }
+        }
+    }
+    if (ok) {
+        for (Py_ssize_t a = 0; a < m; a++) { /* X = S⁻¹ [(P Hᵀ)ᵀ | r] by forward and back substitution */
+            for (Py_ssize_t i = 0; i < n; i++) X[a * w + i] = PHt[i * m + a];
+            X[a * w + n] = r[a];
+        }
+        for (Py_ssize_t c = 0; c < w; c++) {
+            for (Py_ssize_t a = 0; a < m; a++) {
+                double v = X[a * w + c];
+                for (Py_ssize_t q = 0; q < a; q++) v -= S[a * m + q] * X[q * w + c];
+                X[a * w + c] = v / S[a * m + a];
+            }
+            for (Py_ssize_t a = m - 1; a >= 0; a--) {
+                double v = X[a * w + c];
+                for (Py_ssize_t q = a + 1; q < m; q++) v -= S[q * m + a] * X[q * w + c];
+                X[a * w + c] = v / S[a * m + a];
+            }
+        }
+        nis = 0.0;
+        for (Py_ssize_t a = 0; a < m; a++) nis += r[a] * X[a * w + n];
+        ok = !(gate >= 0.0 && nis / (double)m > gate);
+    }
+    if (ok) { /* K = Xᵀ (n, m): K[i][a] = X[a][i] */
+        for (Py_ssize_t i = 0; i < n; i++) {
+            double v = 0.0;
+            for (Py_ssize_t a = 0; a < m; a++) v += X[a * w + i] * r[a];
+            dx[i] = v;
+        }
+        for (Py_ssize_t i = 0; i < n; i++) { /* A = I − K H over H's columns */
+            for (Py_ssize_t j = 0; j < n; j++) A[i * n + j] = i == j ? 1.0 : 0.0;
+            for (Py_ssize_t l = 0; l < k; l++) {
+                double v = 0.0;
+                for (Py_ssize_t a = 0; a < m; a++) v += X[a * w + i] * H[a * k + l];
+                A[i * n + col[l]] -= v;
+            }
+        }
+        for (Py_ssize_t i = 0; i < n; i++) /* T = A P */
+            for (Py_ssize_t j = 0; j < n; j++) {
+                double v = 0.0;
+                for (Py_ssize_t q = 0; q < n; q++) v += A[i * n + q] * P[q * n + j];
+                T[i * n + j] = v;
+            }
+        for (Py_ssize_t i = 0; i < n; i++) /* K R (n, m) */
+            for (Py_ssize_t c = 0; c < m; c++) {
+                double v = 0.0;
+                for (Py_ssize_t a = 0; a < m; a++) v += X[a * w + i] * R[a * m + c];
+                KR[i * m + c] = v;
+            }
+        for (Py_ssize_t i = 0; i < n; i++) /* T Aᵀ + K R Kᵀ */
+            for (Py_ssize_t j = 0; j < n; j++) {
+                double v = 0.0;
+                for (Py_ssize_t q = 0; q < n; q++) v += T[i * n + q] * A[j * n + q];
+                for (Py_ssize_t a = 0; a < m; a++) v += KR[i * m + a] * X[a * w + j];
+                Pn[i * n + j] = v;
+            }
+        for (Py_ssize_t i = 0; i < n; i++)
+            for (Py_ssize_t j = 0; j < n; j++) P[i * n + j] = 0.5 * (Pn[i * n + j] + Pn[j * n + i]);
+    }
+    free(buf);
+    release(b, 6);
+    return PyFloat_FromDouble(nis);
+}
+
 static PyMethodDef methods[] = {
     {"eskf_propagate", eskf_propagate, METH_VARARGS, eskf_propagate_doc},
     {"eskf_propagate_covariance", eskf_propagate_covariance, METH_VARARGS, eskf_propagate_covariance_doc},
@@ -909,6 +1056,7 @@ static PyMethodDef methods[] = {
     {"geometric_thrusts", geometric_thrusts, METH_VARARGS, geometric_thrusts_doc},
     {"observation", observation, METH_VARARGS, observation_doc},
     {"ep_smooth", ep_smooth, METH_VARARGS, ep_smooth_doc},
+    {"stacked_update", stacked_update, METH_VARARGS, stacked_update_doc},
     {NULL, NULL, 0, NULL},
 };
 

@@ -205,3 +205,29 @@ def test_a_pseudorange_recording_plots_the_clock_against_the_truth(tmp_path):
     for entity in ("/plots/clock/eskf/offset_ns", "/plots/clock/truth/offset_ns", "/plots/clock/eskf/error_ns"):
         assert epochs - 1 <= rows[entity] <= epochs + 1, (entity, rows.get(entity))
     assert s["clock_offset_rmse_ns"] is not None
+
+
+def test_the_compiled_stacked_update_matches_its_numpy_reference():
+    from toa5g.estimators._eskf import stacked_update_reference
+    from toa5g.estimators._kernels import stacked_update
+
+    rng = np.random.default_rng(7)
+    for n, cols, m in ((15, [12.0, 13.0, 14.0], 4), (17, [12.0, 13.0, 14.0, 15.0], 6), (17, [0.0, 16.0], 1)):
+        L = rng.normal(size=(n, n))
+        P = L @ L.T + n * np.eye(n)
+        H, r = rng.normal(size=(m, len(cols))), rng.normal(size=m)
+        R = np.diag(rng.uniform(0.1, 1.0, m)) + 0.05
+        dx_ref, P_ref, nis_ref = stacked_update_reference(P, np.array(cols), H, R, r)
+        got, dx = P.copy(), np.zeros(n)
+        nis = stacked_update(got, dx, H, np.array(cols), R, r, -1.0)
+        assert nis == pytest.approx(nis_ref, rel=1e-12)
+        np.testing.assert_allclose(dx, dx_ref, rtol=1e-10, atol=1e-12)
+        np.testing.assert_allclose(got, P_ref, rtol=1e-10, atol=1e-12)
+        untouched, dx = P.copy(), np.zeros(n)  # gated: nothing changes, the NIS is still reported
+        assert stacked_update(untouched, dx, H, np.array(cols), R, r, nis / m / 2) == pytest.approx(nis)
+        assert np.array_equal(untouched, P) and not dx.any()
+    bad = np.zeros((15, 15))  # S = 0: not positive definite
+    assert math.isnan(stacked_update(bad, np.zeros(15), np.ones((1, 1)), np.array([12.0]), np.zeros((1, 1)),
+                                     np.ones(1), -1.0))
+    with pytest.raises(ValueError, match="not an index"):
+        stacked_update(P, np.zeros(n), H, np.array([99.0] * len(cols)), R, r, -1.0)
