@@ -12,8 +12,8 @@ Node policies:
 
 ``RangeMeasurement.kind`` (``epochs`` policy, BSs as fixed points): ``toa`` and ``rtt`` are the unary factors
 above; a ``pseudorange`` node frees its clock C(i) [s] and adds a drift D(i) [s/s], joined node to node by the
-two-state clock process (``clock_process_factor``); a ``tdoa`` epoch is one vector factor on the pose with the
-shared reference's correlated noise (``tdoa_factor``).
+two-state clock process (``clock_process_factor``, its exact Gaussian); a ``tdoa`` epoch is the pseudoranges it
+differences, sharing a free clock E(k) [s] of the epoch (``tdoa_factors``): every factor is C++.
 
 ``estimate_bs=True`` makes the BS positions landmark variables with loose priors (the paper's future
 work) in either policy. ``lag_s`` switches iSAM2 to ``IncrementalFixedLagSmoother``: bounded cost,
@@ -190,6 +190,7 @@ class FactorGraph:
         self._open: list[tuple[int, RangeMeasurement]] = []  # pseudorange/TDoA rows of the newest node's epoch
         self._clock_nodes: list[int] = []  # nodes with a free clock C(i) and drift D(i) (pseudoranges)
         self._clock_est: list[tuple[float, float, float]] = []  # (t, offset, drift) of each after its first solve
+        self._n_tdoa = 0  # TDoA epochs added: the index of the next one's free clock E(k)
         self.update_s: list[float] = []
         self._add_first_node(initial, bias)
 
@@ -421,10 +422,20 @@ class FactorGraph:
             if z.kind == "tdoa":
                 by_ref.setdefault(z.ref_id, []).append(z)
         for zs in by_ref.values():  # one reference per epoch in practice; several are taken as independent
-            sig = np.array([z.sigma for z in zs])
-            cov = np.diag(sig ** 2) + zs[0].sigma_ref ** 2 * np.ones((len(zs), len(zs)))
-            self._add(tdoa_factor(X(i), np.array([z.range for z in zs]), np.array([z.p_WA for z in zs], float),
-                                  np.asarray(zs[0].p_WA_ref, float), cov))
+            self._add_tdoa_epoch(i, zs)
+
+    def _add_tdoa_epoch(self, i: int, zs: list[RangeMeasurement]) -> None:
+        """The TDoA rows ``zs`` of one reference at node ``i`` (``tdoa_factors``) with their free clock E(k), started
+        where the reference's row is 0 and stamped with the node, so that it leaves the fixed-lag window with it."""
+        from gtsam.symbol_shorthand import E, X
+
+        key = E(self._n_tdoa)
+        self._n_tdoa += 1
+        for factor in tdoa_factors(X(i), key, zs):
+            self._add(factor)
+        p = np.asarray(self._node_est[i][0].translation(), float)
+        self._values.insert(key, -float(np.linalg.norm(p - np.asarray(zs[0].p_WA_ref, float))) / SPEED_OF_LIGHT)
+        self._stamps[key] = self._node_t[i]
 
     def _add_clock_node(self, i: int, pseudo: list[RangeMeasurement]) -> None:
         """Free clock C(i) [s] and drift D(i) [s/s] at node ``i``: joined to the previous clock node by the clock
@@ -436,8 +447,9 @@ class FactorGraph:
         if self._clock_nodes:
             j = self._clock_nodes[-1]
             F, Q = self._clock_model.transition(t - self._node_t[j])
-            x0 = F @ np.array(self._clock_est[-1][1:])  # the previous node as solved, predicted
-            self._add(clock_process_factor((C(j), D(j), C(i), D(i)), F, Q))
+            x_prev = np.array(self._clock_est[-1][1:])  # the previous node as solved
+            x0 = F @ x_prev  # predicted
+            self._add(clock_process_factor((C(j), D(j), C(i), D(i)), F, Q, x_prev, x0))
         else:
             offset, sigma = self._first_fix(i, pseudo)
             x0 = np.array([offset, 0.0])
@@ -672,60 +684,64 @@ def _hold(state: list, w_m: np.ndarray, a_m: np.ndarray, t: float) -> None:
 
 
 def _usable_reference(z: RangeMeasurement) -> bool:
-    """A ``tdoa`` row's reference is finite (other kinds have none); a row without one is malformed."""
+    """A ``tdoa`` row's reference is finite with a positive σ (other kinds have none; its row in the graph needs
+    a weight, as the ESKF's); a row without a reference is malformed."""
     if z.kind != "tdoa":
         return True
     if z.p_WA_ref is None or z.ref_id is None:
         raise ValueError(f"tdoa range at t={z.t:.6f} s (BS {z.bs_id}) has no reference BS (ref_id, p_WA_ref)")
-    return math.isfinite(z.sigma_ref) and z.sigma_ref >= 0 and bool(np.all(np.isfinite(z.p_WA_ref)))
+    return math.isfinite(z.sigma_ref) and z.sigma_ref > 0 and bool(np.all(np.isfinite(z.p_WA_ref)))
 
 
-def clock_process_factor(keys: tuple[int, int, int, int], F: np.ndarray, Q: np.ndarray):
+def clock_process_factor(keys: tuple[int, int, int, int], F: np.ndarray, Q: np.ndarray, x_i: np.ndarray,
+                         x_j: np.ndarray):
     """The two-state clock process from clock node i to j (``keys``: C(i), D(i), C(j), D(j)): error
-    x_j − F x_i, x = [offset [s], drift [s/s]], whitened by the process noise's full 2×2 covariance ``Q``.
+    r = x_j − F x_i, x = [offset [s], drift [s/s]], whitened by the process noise's full 2×2 covariance ``Q``.
 
-    GTSAM has no such factor. A ``CustomFactor`` keeps the offsets plain doubles, as ``PseudorangeFactorArm``
-    needs (a Vector2 clock state cannot be its clock key), and carries F's offset–drift coupling exactly. The
-    error is linear, so its Jacobians are the constants −F and I, and its Gaussian is exact at any linearization
-    point; the clock's deltas, in seconds, never pass iSAM2's relinearization threshold, so the Python callback
-    runs a few times per factor over a run (3.7 on a 20 s flight), not at every solve.
+    r is linear (Jacobian J = [−F | I]), so its Gaussian, information JᵀQ⁻¹J, is exact at any point: a
+    ``LinearContainerFactor`` holds it, linearized at (``x_i``, ``x_j``), where the solver starts (small deltas:
+    no cancellation on 1 ms offsets), and shifts its linear and constant terms exactly to wherever GTSAM
+    linearizes it (iSAM2, the fixed-lag smoother's marginalization, a batch solve). The offsets stay plain
+    doubles, as ``PseudorangeFactorArm`` needs. The bindings build Gaussian factors of at most 3 keys and GTSAM
+    finds no square root of this rank-2 information, so it is a ``HessianFactor`` summed from 3-key pieces (each
+    block once: exact). Q enters as its inverse: ``noiseModel.Gaussian.Covariance`` would make this Q diagonal
+    (its test drops off-diagonals under 1e-9 absolute), as it did in the Python ``CustomFactor`` this replaces.
     """
     import gtsam
 
-    F = np.array(F, float)
-    blocks = (-F[:, :1], -F[:, 1:], np.array([[1.0], [0.0]]), np.array([[0.0], [1.0]]))
+    jac = np.hstack([-np.asarray(F, float), np.eye(2)])
+    info = np.linalg.inv(np.asarray(Q, float))
+    r0 = np.asarray(x_j, float) - np.asarray(F, float) @ np.asarray(x_i, float)
+    G, g, f = jac.T @ info @ jac, -jac.T @ info @ r0, float(r0 @ info @ r0)  # E(δ) = ½(δᵀGδ − 2δᵀg + f)
+    k0, k1, k2, k3 = keys
+    z, z0 = np.zeros((1, 1)), np.zeros(1)
 
-    def error(this, values, H):
-        x_i = np.array([values.atDouble(keys[0]), values.atDouble(keys[1])])
-        x_j = np.array([values.atDouble(keys[2]), values.atDouble(keys[3])])
-        if H is not None:
-            for k, block in enumerate(blocks):
-                H[k] = block
-        return x_j - F @ x_i
+    def b(r: int, c: int) -> np.ndarray:
+        return G[r:r + 1, c:c + 1]
 
-    return gtsam.CustomFactor(gtsam.noiseModel.Gaussian.Covariance(np.array(Q, float)), list(keys), error)
+    pieces = gtsam.GaussianFactorGraph()  # (C(i), D(i), C(j)); D(j) with the first two; D(j) with C(j)
+    pieces.add(gtsam.HessianFactor(k0, k1, k2, b(0, 0), b(0, 1), b(0, 2), g[:1], b(1, 1), b(1, 2), g[1:2], b(2, 2),
+                                   g[2:3], f))
+    pieces.add(gtsam.HessianFactor(k0, k1, k3, z, z, b(0, 3), z0, z, b(1, 3), z0, b(3, 3), g[3:], 0.0))
+    pieces.add(gtsam.HessianFactor(k2, k3, z, b(2, 3), z0, z, z0, 0.0))
+    point = gtsam.Values()
+    for key, value in zip(keys, (*x_i, *x_j), strict=True):
+        point.insert(key, float(value))
+    return gtsam.LinearContainerFactor(gtsam.HessianFactor(pieces), point)
 
 
-def tdoa_factor(key: int, measured: np.ndarray, p_WA: np.ndarray, p_WA_ref: np.ndarray, cov: np.ndarray):
-    """One TDoA epoch on pose ``key``: error h(x) − z with h_k = ‖t − a_k‖ − ‖t − a_ref‖ (t: the pose's
-    translation, the UE antenna; ``p_WA`` (m, 3) the a_k), whitened by the epoch's full covariance ``cov``
-    (diag(σ_k²) + σ_ref²·11ᵀ: the reference's error is in every row).
+def tdoa_factors(pose_key: int, clock_key: int, zs: list[RangeMeasurement]) -> list:
+    """One TDoA epoch (the rows ``zs``, one reference) on pose ``pose_key`` as the pseudoranges it differences,
+    with a free clock ``clock_key`` [s] of its own (no prior): ``PseudorangeFactorArm`` rows, the reference's
+    measured 0 with σ_ref and row j's measured z_j with σ_j.
 
-    Pose3's local coordinates are [δθ, δt] and move the translation by R·δt, so the Jacobian is
-    [0, (u_k − u_ref)ᵀ R] with u = (t − a)/‖t − a‖.
+    The clock enters every row linearly with the same coefficient c, so eliminating it leaves exactly the
+    differences z_j = ρ_j − ρ_ref with their covariance diag(σ_j²) + σ_ref²·11ᵀ, at any linearization point; the
+    m + 1 rows determine it. Plain Gaussian rows (see ``GraphConfig.robust``). C++ factors: the Python
+    ``CustomFactor`` on the correlated vector they replace was the TDoA graph's cost.
     """
     import gtsam
 
-    measured, anchors, ref = np.array(measured, float), np.array(p_WA, float), np.array(p_WA_ref, float)
-
-    def error(this, values, H):
-        pose = values.atPose3(key)
-        t = np.asarray(pose.translation(), float)
-        diff, diff_ref = t - anchors, t - ref
-        d, d_ref = np.linalg.norm(diff, axis=1), float(np.linalg.norm(diff_ref))
-        if H is not None:
-            u = diff / np.maximum(d, 1e-9)[:, None] - diff_ref / max(d_ref, 1e-9)
-            H[0] = np.hstack([np.zeros((len(d), 3)), u @ pose.rotation().matrix()])
-        return d - d_ref - measured
-
-    return gtsam.CustomFactor(gtsam.noiseModel.Gaussian.Covariance(np.array(cov, float)), [key], error)
+    rows = [(0.0, zs[0].p_WA_ref, zs[0].sigma_ref)] + [(z.range, z.p_WA, z.sigma) for z in zs]
+    return [gtsam.PseudorangeFactorArm(pose_key, clock_key, value, np.asarray(p_wa, float), np.zeros(3), 0.0,
+                                       gtsam.noiseModel.Isotropic.Sigma(1, sigma)) for value, p_wa, sigma in rows]

@@ -9,7 +9,7 @@ import pytest
 
 from toa5g.env import QuadrotorPhysics, builtin_motion
 from toa5g.estimators import EskfConfig, GraphConfig, ImuSample, InitialState, make_estimator
-from toa5g.estimators._graph import clock_process_factor, tdoa_factor
+from toa5g.estimators._graph import clock_process_factor, tdoa_factors
 from toa5g.estimators._registry import UnsupportedMeasurement
 from toa5g.radio import SPEED_OF_LIGHT, BsLayout, RangeMeasurement, RangeModel, simulate_ranges
 from toa5g.radio._clock import ClockModel, MeasurementMaker, clock_truth_at
@@ -56,69 +56,81 @@ def _ate(p, kin, after_s: float = 5.0) -> float:
     return float(np.sqrt(np.mean(np.sum((p - kin.p_WB)[keep] ** 2, axis=1))))
 
 
-def _fd_whitened_jacobian(factor, values, steps):
-    """Central differences of ``factor``'s whitened error through each key's retraction (``steps``: per key)."""
+def _augmented(jac: np.ndarray, r: np.ndarray, cov: np.ndarray) -> np.ndarray:
+    """[JᵀΣ⁻¹J, −JᵀΣ⁻¹r; ·, rᵀΣ⁻¹r]: the Gaussian of error r + J·δ, as GTSAM's ``augmentedInformation``."""
+    m = np.linalg.solve(np.linalg.cholesky(cov), np.column_stack([jac, -r]))
+    return m.T @ m
+
+
+def _values(pairs):
     import gtsam
 
-    zero = values.zeroVectors()
-    cols = []
-    for key, h in zip(factor.keys(), steps, strict=True):
-        n = zero.at(key).size
-        for j in range(n):
-            out = []
-            for sign in (1.0, -1.0):
-                delta = gtsam.VectorValues(zero)
-                step = gtsam.VectorValues()
-                step.insert(key, sign * h * np.eye(n)[j])
-                delta.update(step)
-                out.append(factor.whitenedError(values.retract(delta)))
-            cols.append((out[0] - out[1]) / (2.0 * h))
-    return np.column_stack(cols)
+    values = gtsam.Values()
+    for key, value in pairs:
+        values.insert(key, float(value))
+    return values
 
 
-def test_clock_process_factor_jacobians_and_whitening():
+def test_clock_process_factor_is_the_exact_gaussian_anywhere():
     import gtsam
     from gtsam.symbol_shorthand import C, D
 
-    model = ClockModel()
-    F, Q = model.transition(0.2)
-    values = gtsam.Values()
-    for key, value in ((C(0), 1e-3), (D(0), 8e-8), (C(1), 1e-3 + 1.7e-8), (D(1), 7.5e-8)):
-        values.insert(key, value)
-    factor = clock_process_factor((C(0), D(0), C(1), D(1)), F, Q)
-    analytic, _ = factor.linearize(values).jacobian()
-    numeric = _fd_whitened_jacobian(factor, values, (1e-9, 1e-12, 1e-9, 1e-12))
-    assert np.allclose(analytic, numeric, rtol=1e-6, atol=1e-6 * np.abs(analytic).max())
-    # the process noise drawn from Q whitens to a unit 2-D Gaussian: mean squared norm 2
+    F, Q = ClockModel().transition(0.2)
+    keys = (C(0), D(0), C(1), D(1))
+    x_i = np.array([1e-3, 8e-8])
+    factor = clock_process_factor(keys, F, Q, x_i, F @ x_i)
+    jac = np.hstack([-F, np.eye(2)])
     rng = np.random.default_rng(3)
-    x0 = np.array([1e-3, 8e-8])
-    sq = []
-    for w in rng.multivariate_normal(np.zeros(2), Q, 2000):
-        x1 = F @ x0 + w
-        v = gtsam.Values()
-        for key, value in zip((C(0), D(0), C(1), D(1)), (*x0, *x1), strict=True):
-            v.insert(key, float(value))
-        sq.append(float(np.sum(factor.whitenedError(v) ** 2)))
+    sigma = np.sqrt(np.r_[np.diag(Q), np.diag(Q)])
+    for scale in (0.0, 1.0, 1e3):  # at the linearization point, near it, and 1e3 σ (0.3 µs, 10 m) away
+        x = np.r_[x_i, F @ x_i] + scale * sigma * rng.normal(size=4)
+        values = _values(zip(keys, x, strict=True))
+        # the CustomFactor's error it replaces, with the full Q (that factor's Gaussian.Covariance(Q) came out
+        # diagonal: GTSAM drops off-diagonals under 1e-9 absolute, here all of Q). Rounded at 1e-19 s on the 1 ms
+        # offsets (3e-9 σ), so the error compares to 1e-6
+        r = x[2:] - F @ x[:2]
+        expected = _augmented(jac, r, Q)
+        assert factor.error(values) == pytest.approx(0.5 * expected[-1, -1], rel=1e-6, abs=1e-9)
+        linear = factor.linearize(values)
+        idx = np.r_[[keys.index(k) for k in linear.keys()], 4]
+        assert np.allclose(linear.augmentedInformation(), expected[np.ix_(idx, idx)], rtol=1e-9,
+                           atol=1e-12 * np.abs(expected).max()), scale
+    # the process noise drawn from Q whitens to a unit 2-D Gaussian: mean squared norm 2
+    sq = [2.0 * factor.error(_values(zip(keys, (*x_i, *(F @ x_i + w)), strict=True)))
+          for w in rng.multivariate_normal(np.zeros(2), Q, 2000)]
     assert np.mean(sq) == pytest.approx(2.0, rel=0.1)
+    assert isinstance(factor, gtsam.LinearContainerFactor)  # C++: no Python callback at solve time
 
 
-def test_tdoa_factor_jacobian_and_error():
+def test_tdoa_factors_eliminate_to_the_correlated_differences():
     import gtsam
-    from gtsam.symbol_shorthand import X
+    from gtsam.symbol_shorthand import E, X
 
     rng = np.random.default_rng(5)
+    layout = BsLayout.paper(5)
+    anchors, ref = layout.p_WA[1:], layout.p_WA[0]
+    sig, sig_ref = np.array([0.1, 0.2, 0.3, 0.15]), 0.25
+    cov = np.diag(sig ** 2) + sig_ref ** 2 * np.ones((4, 4))
     pose = gtsam.Pose3(gtsam.Rot3.RzRyRx(*rng.normal(0, 0.5, 3)), rng.normal(0, 2, 3))
-    values = gtsam.Values()
-    values.insert(X(0), pose)
-    anchors, ref = BsLayout.paper(5).p_WA[1:], BsLayout.paper(5).p_WA[0]
-    d = np.linalg.norm(pose.translation() - anchors, axis=1) - np.linalg.norm(pose.translation() - ref)
-    cov = np.diag(np.full(4, 0.2 ** 2)) + 0.15 ** 2 * np.ones((4, 4))
-    factor = tdoa_factor(X(0), d + np.array([0.1, -0.2, 0.05, 0.3]), anchors, ref, cov)
-    assert np.allclose(factor.unwhitenedError(values), [-0.1, 0.2, -0.05, -0.3])
-    analytic, _ = factor.linearize(values).jacobian()
-    assert np.allclose(analytic[:, :3], 0.0)  # a rotation about the antenna does not move it
-    numeric = _fd_whitened_jacobian(factor, values, (1e-6,))
-    assert np.allclose(analytic, numeric, rtol=1e-6, atol=1e-6 * np.abs(analytic).max())
+    t = np.asarray(pose.translation())
+    d, d_ref = np.linalg.norm(t - anchors, axis=1), float(np.linalg.norm(t - ref))
+    z = d - d_ref + np.array([0.1, -0.2, 0.05, 0.3])
+    zs = [RangeMeasurement(0.1, k + 1, a, float(v), float(s), kind="tdoa", ref_id=0, p_WA_ref=ref,
+                           sigma_ref=sig_ref) for k, (a, v, s) in enumerate(zip(anchors, z, sig, strict=True))]
+    graph = gtsam.NonlinearFactorGraph()
+    for factor in tdoa_factors(X(0), E(0), zs):
+        graph.add(factor)
+    u = (t - anchors) / d[:, None] - (t - ref) / d_ref
+    jac = np.hstack([np.zeros((4, 3)), u @ pose.rotation().matrix()])  # Pose3's [δθ, δt]: δp = R δt
+    expected = _augmented(jac, d - d_ref - z, cov)  # the difference model with its full covariance
+    for clock in (0.0, -d_ref / SPEED_OF_LIGHT, 3e-6):  # the clock's value does not matter: it enters linearly
+        values = gtsam.Values()
+        values.insert(X(0), pose)
+        values.insert(E(0), clock)
+        _, rest = graph.linearize(values).eliminatePartialSequential(gtsam.Ordering([E(0)]))
+        assert rest.size() == 1 and list(rest.at(0).keys()) == [X(0)]
+        info = rest.at(0).augmentedInformation()
+        assert np.allclose(info, expected, rtol=1e-9, atol=1e-9 * np.abs(expected).max()), clock
 
 
 @pytest.mark.parametrize("options", [{}, {"lag_s": 2.0}])
@@ -139,19 +151,25 @@ def test_pseudoranges_recover_a_clock_1_ms_off_and_track_like_toa(options):
     assert np.array_equal(graph.estimate().p_WB, graph.estimate().p_WB)  # estimate() stays side-effect free
 
 
-def test_tdoa_epochs_track_like_toa():
+@pytest.mark.parametrize("options", [{}, {"lag_s": 2.0}])
+def test_tdoa_epochs_track_like_toa(options):
+    import gtsam
+
     msgs, initial, kin, _ = _stream("toa")
-    toa = make_estimator("graph", initial, imu=_IMU)
+    toa = make_estimator("graph", initial, imu=_IMU, **options)
     ate_toa = _ate(_online(toa, msgs), kin)
     msgs, initial, kin, _ = _stream("tdoa")
     rows = [m for m in msgs if isinstance(m, RangeMeasurement)]
     assert len(rows) == 400 and all(m.kind == "tdoa" and m.ref_id is not None for m in rows)  # 4 per epoch
-    graph = make_estimator("graph", initial, imu=_IMU)
+    graph = make_estimator("graph", initial, imu=_IMU, **options)
     ate = _ate(_online(graph, msgs), kin)
-    # measured: ATE toa 0.148 m, tdoa 0.166 m (online); smoothed 0.081 and 0.119 m
+    # measured (no lag / 2 s lag): ATE toa 0.148 / 0.147 m, tdoa 0.166 / 0.164 m (online); smoothed toa 0.081 /
+    # 0.086 m, tdoa 0.119 / 0.134 m; within 1e-9 m of the former CustomFactor on the correlated vector
     assert ate < 1.5 * ate_toa, (ate, ate_toa)
     assert len(graph.update_s) == len(toa.update_s) == 100  # one solve per epoch, as with ToA
     assert len(graph.clock_estimates()[0]) == 0  # no clock states
+    letters = [chr(gtsam.Symbol(k).chr()) for k in graph._solver.calculateEstimate().keys()]
+    assert letters.count("e") == letters.count("x") == (11 if options else 100)  # E(k) leaves with its node
 
 
 def test_toa_is_unchanged_and_rtt_is_the_same_factor():
@@ -186,7 +204,8 @@ def test_unsupported_kinds_and_settings_raise_clearly():
         make_estimator("graph", initial).process(replace(tdoa, p_WA_ref=None))
     unusable = make_estimator("graph", initial)
     unusable.process(replace(tdoa, sigma_ref=float("nan")))
-    assert unusable.n_rejected == 1
+    unusable.process(replace(tdoa, t=0.2, sigma_ref=0.0))  # the reference's row needs a weight, as in the ESKF
+    assert unusable.n_rejected == 2
     with pytest.raises(OptionError, match="ClockModel"):
         GraphConfig(clock="tcxo")
     make_estimator("graph", initial, clock=ClockModel(oscillator="ocxo"))  # a registered option
