@@ -15,8 +15,17 @@ import numpy as np
 
 from toa5g.radio import SPEED_OF_LIGHT, ClockModel
 
-from ._eskf import EskfConfig, P, prior_covariance, process_noise_diagonal, range_rows
-from ._kernels import eskf_propagate_covariance, eskf_range_update
+from ._eskf import (
+    CLOCKED_COLUMNS,
+    POSITION_COLUMNS,
+    EskfConfig,
+    P,
+    clock_fix,
+    prior_covariance,
+    process_noise_diagonal,
+    range_rows,
+)
+from ._kernels import eskf_propagate_covariance, eskf_range_update, stacked_update
 from ._so3 import quat_to_rot
 
 
@@ -112,11 +121,13 @@ def position_bound(t: np.ndarray, p_WB: np.ndarray, q_WB: np.ndarray, w_WB_B: np
                     P_cc = F @ clock_blocks[1] @ F.T + Q * SPEED_OF_LIGHT ** 2
                     joint = np.block([[cov, P_xc], [P_xc.T, P_cc]])
                     pred[-1], phis[-1] = joint.copy(), _block_diag(phis[-1], F)
-                    joint = _pseudorange_update(joint, p_range[j], p_WA[j:k], sigma_m[j:k])
+                    H = np.column_stack([range_rows(p_range[j], p_WA[j:k])[1], np.ones(k - j)])
+                    stacked_update(joint, np.zeros(17), H, CLOCKED_COLUMNS, np.diag(sigma_m[j:k] ** 2),
+                                   np.zeros(k - j), -1.0)
                     cov[:], clock_blocks[:] = joint[:15, :15], [joint[:15, 15:], joint[15:, 15:]]
                 else:
-                    clock_blocks[:] = _start_clock(cov, p_range[j], p_WA[j:k], sigma_m[j:k],
-                                                   config.clock_drift0_sigma_ppb * 1e-9 * SPEED_OF_LIGHT)
+                    clock_blocks[:] = clock_fix(cov, p_range[j], p_WA[j:k], np.zeros(k - j), sigma_m[j:k],
+                                                config.clock_drift0_sigma_ppb * 1e-9 * SPEED_OF_LIGHT)[1:]
                     pred[-1] = np.block([[cov, clock_blocks[0]], [clock_blocks[0].T, clock_blocks[1]]])
                     phis[-1] = np.eye(17)
                 post[-1] = np.block([[cov, clock_blocks[0]], [clock_blocks[0].T, clock_blocks[1]]])
@@ -127,7 +138,8 @@ def position_bound(t: np.ndarray, p_WB: np.ndarray, q_WB: np.ndarray, w_WB_B: np
                 k = j
                 while k < len(t_range) and t_range[k] == t_range[j]:
                     k += 1
-                _difference_update(cov, p_range[j], p_WA[j:k], sigma_m[j:k], p_ref[j], float(sigma_ref_m[j]))
+                stacked_update(cov, np.zeros(15), range_rows(p_range[j], p_WA[j:k], p_ref[j])[1], POSITION_COLUMNS,
+                               np.diag(sigma_m[j:k] ** 2) + float(sigma_ref_m[j]) ** 2, np.zeros(k - j), -1.0)
                 post[-1] = cov.copy()
                 j = k
                 continue
@@ -150,39 +162,7 @@ def position_bound(t: np.ndarray, p_WB: np.ndarray, q_WB: np.ndarray, w_WB_B: np
     return PositionBound(t, sig_f, np.array(epochs_t), sig_s)
 
 
-def _difference_update(cov: np.ndarray, p: np.ndarray, p_WA: np.ndarray, sigma: np.ndarray, p_ref: np.ndarray,
-                       sigma_ref: float) -> None:
-    """P ← P − PHᵀ(HPHᵀ + R)⁻¹HP in place for the range differences to ``p_ref`` at the true position ``p``."""
-    H = np.zeros((len(p_WA), 15))
-    H[:, P] = range_rows(p, p_WA, p_ref)[1]
-    PHt = cov @ H.T
-    S = H @ PHt + np.diag(np.asarray(sigma, float) ** 2) + sigma_ref ** 2
-    cov -= PHt @ np.linalg.solve(S, PHt.T)
-    cov[:] = 0.5 * (cov + cov.T)
-
-
 def _block_diag(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     out = np.zeros((len(a) + len(b),) * 2)
     out[:len(a), :len(a)], out[len(a):, len(a):] = a, b
     return out
-
-
-def _start_clock(cov: np.ndarray, p: np.ndarray, p_WA: np.ndarray, sigma: np.ndarray,
-                 drift_sigma_mps: float) -> list[np.ndarray]:
-    """[P_xc, P_cc] of a clock offset started from one epoch's pseudoranges at ``p`` (``Eskf._start_clock``)."""
-    diff = p - p_WA
-    w = 1.0 / np.asarray(sigma, float) ** 2
-    u_bar = ((w / w.sum())[:, None] * diff / np.linalg.norm(diff, axis=1)[:, None]).sum(axis=0)
-    P_xc = np.zeros((15, 2))
-    P_xc[:, 0] = -cov[:, P] @ u_bar
-    return [P_xc, np.diag([1.0 / w.sum() + float(u_bar @ cov[P, P] @ u_bar), drift_sigma_mps ** 2])]
-
-
-def _pseudorange_update(joint: np.ndarray, p: np.ndarray, p_WA: np.ndarray, sigma: np.ndarray) -> np.ndarray:
-    """The joint (17, 17) covariance after one epoch's pseudoranges at the true position ``p``."""
-    H = np.zeros((len(p_WA), 17))
-    H[:, P] = range_rows(p, p_WA)[1]
-    H[:, 15] = 1.0
-    PHt = joint @ H.T
-    out = joint - PHt @ np.linalg.solve(H @ PHt + np.diag(np.asarray(sigma, float) ** 2), PHt.T)
-    return 0.5 * (out + out.T)

@@ -70,8 +70,8 @@ cell likelihood assumes every fused range's error lies in its cell, and where ra
 that slip under the test are about."""
 
 TH, BG, V, BA, P = slice(0, 3), slice(3, 6), slice(6, 9), slice(9, 12), slice(12, 15)
-_POSITION_COLUMNS = np.arange(12.0, 15.0)  # δp in the error state (float64 indices, as the kernel reads them)
-_CLOCKED_COLUMNS = np.arange(12.0, 16.0)  # δp and the clock offset in [error state, c·b, c·ḃ]
+POSITION_COLUMNS = np.arange(12.0, 15.0)  # δp in the error state (float64 indices, as the kernel reads them)
+CLOCKED_COLUMNS = np.arange(12.0, 16.0)  # δp and the clock offset in [error state, c·b, c·ḃ]
 _NOMINAL = ((0, 4), (4, 7), (7, 10), (10, 13), (13, 16))  # q, b_g, v, b_a, p in ``Eskf._x``
 
 
@@ -98,6 +98,23 @@ def range_rows(p: np.ndarray, p_WA: np.ndarray, p_ref: np.ndarray | None = None)
     diff_ref = np.asarray(p, float) - np.asarray(p_ref, float)
     d_ref = float(np.linalg.norm(diff_ref))
     return d - d_ref, J - diff_ref / d_ref
+
+
+def clock_fix(cov: np.ndarray, p: np.ndarray, p_WA: np.ndarray, z: np.ndarray, sigma: np.ndarray,
+              drift_sigma_mps: float) -> tuple[float, np.ndarray, np.ndarray]:
+    """A UE clock started from one epoch's pseudoranges ``z`` at the position ``p`` of error covariance ``cov``:
+    (c·b [m] = the precision-weighted mean of z_k − ‖p − p_WA,k‖, P_xc (15, 2), P_cc (2, 2)), with the covariance
+    that estimate has (its ranges' noise and the position's error along the mean line of sight ū: δb = n̄ − ūᵀδp)
+    and the drift's prior spread ``drift_sigma_mps`` (c·ḃ, uncorrelated)."""
+    diff = np.asarray(p, float) - p_WA
+    d = np.linalg.norm(diff, axis=1)
+    w = 1.0 / np.asarray(sigma, float) ** 2
+    noise, w = 1.0 / w.sum(), w / w.sum()
+    u_bar = (w[:, None] * diff / d[:, None]).sum(axis=0)
+    P_xc = np.zeros((15, 2))
+    P_xc[:, 0] = -cov[:, P] @ u_bar
+    return (float(w @ (np.asarray(z, float) - d)), P_xc,
+            np.diag([noise + float(u_bar @ cov[P, P] @ u_bar), drift_sigma_mps ** 2]))
 
 
 def stacked_update_reference(P: np.ndarray, cols: np.ndarray, H: np.ndarray, R: np.ndarray,
@@ -496,22 +513,12 @@ class Eskf:
         self._post_due = self.config.smoother
 
     def _start_clock(self, rows: list[RangeMeasurement]) -> None:
-        """The UE clock from the first pseudorange epoch: c·b = the precision-weighted mean of ρ_k − ‖p̂ − p_WA,k‖,
-        with the covariance that estimate has (its ranges' noise and the position's error along the mean line of
-        sight ū: δb = n̄ − ūᵀδp), the drift from its prior. Those ranges are spent on it (not fused again)."""
-        a = np.array([z.p_WA for z in rows], float)
-        diff = self._p - a
-        d = np.linalg.norm(diff, axis=1)
-        w = np.array([1.0 / z.sigma ** 2 for z in rows])
-        w = w / w.sum()
-        u_bar = (w[:, None] * diff / d[:, None]).sum(axis=0)
-        offset = float(w @ (np.array([z.range for z in rows]) - d))
+        """The UE clock from the first pseudorange epoch (``clock_fix``); those ranges are spent on it (not fused
+        again), the drift starts from its prior."""
+        offset, self._P_xc, self._P_cc = clock_fix(self._P, self._p, np.array([z.p_WA for z in rows], float),
+                                                   np.array([z.range for z in rows]), np.array([z.sigma for z in rows]),
+                                                   self.config.clock_drift0_sigma_ppb * 1e-9 * SPEED_OF_LIGHT)
         self._cx = np.array([offset, 0.0])
-        self._P_xc = np.zeros((15, 2))
-        self._P_xc[:, 0] = -self._P[:, P] @ u_bar
-        noise = 1.0 / sum(1.0 / z.sigma ** 2 for z in rows)
-        self._P_cc = np.diag([noise + float(u_bar @ self._P[P, P] @ u_bar),
-                              (self.config.clock_drift0_sigma_ppb * 1e-9 * SPEED_OF_LIGHT) ** 2])
         self._clock_t = self._t
 
     def _update_pseudoranges(self, rows: list[RangeMeasurement]) -> int:
@@ -524,7 +531,7 @@ class Eskf:
         joint = self._joint
         joint[:15, :15], joint[:15, 15:], joint[15:, :15], joint[15:, 15:] = self._P, self._P_xc, self._P_xc.T, \
             self._P_cc
-        update = self._stacked_update(joint, _CLOCKED_COLUMNS, np.column_stack([J, np.ones(len(rows))]),
+        update = self._stacked_update(joint, CLOCKED_COLUMNS, np.column_stack([J, np.ones(len(rows))]),
                                       np.diag([z.sigma ** 2 for z in rows]),
                                       np.array([z.range for z in rows]) - (d + self._cx[0]), rows[0].t)
         if update is None:
@@ -544,7 +551,7 @@ class Eskf:
             h, J = range_rows(self._p, np.array([r.p_WA for r in rows], float), p_ref)
         if not all_finite(J):
             return 0  # the UE on an antenna: no direction
-        update = self._stacked_update(self._P, _POSITION_COLUMNS, J,
+        update = self._stacked_update(self._P, POSITION_COLUMNS, J,
                                       np.diag([r.sigma ** 2 for r in rows]) + sigma_ref ** 2, z - h, rows[0].t)
         if update is None:
             return 0
