@@ -231,3 +231,11 @@ def test_the_compiled_stacked_update_matches_its_numpy_reference():
                                      np.ones(1), -1.0))
     with pytest.raises(ValueError, match="not an index"):
         stacked_update(P, np.zeros(n), H, np.array([99.0] * len(cols)), R, r, -1.0)
+
+
+@pytest.mark.parametrize("kind", ["pseudorange", "tdoa", "rtt"])
+def test_the_signal_chain_makes_every_measurement_kind(kind):
+    s = run_replay(ReplayConfig(sequence="builtin:figure8", radio="signal", detector="refined", measurement=kind,
+                                duration_s=6.0)).summary
+    assert s["measurement"] == kind and s["n_ranges"] > 0
+    assert s["ate_m"] < 0.3 and s["range_error"]["rms_m"] < 0.5  # measured 0.06 m and 0.02-0.06 m (20 s)
