@@ -445,7 +445,7 @@ def run_replay(config: ReplayConfig = ReplayConfig(), estimator: Estimator | Non
         if record_path is not None:
             n = int(np.argmax(bad))
             log = _run_log(name, estimator_name, deployment, truth, est_t[:n], est_p[:n], est_q[:n], est_cov[:n],
-                           ranges, gated, motion, imu, config, maker)
+                           ranges, gated, true_ranges_m(ranges, motion, maker), imu, config)
             log.events.append((float(est_t[n]), "ERROR", f"estimator {estimator_name!r} diverged (non-finite pose)"))
             write_recording(record_path, log)
         raise FloatingPointError(f"estimator {estimator_name!r} produced a non-finite pose at t={est_t[bad][0]:.3f} s "
@@ -477,6 +477,7 @@ def run_replay(config: ReplayConfig = ReplayConfig(), estimator: Estimator | Non
     radio = deployment.radio
     recorded_true = recorded_true_ranges(config.sequence, reference.t0_ns, ranges) if config.recorded_ranges else None
     true_m = true_ranges_m(ranges, motion, maker) if recorded_true is None else recorded_true
+    clock = clock_series(estimator, maker)  # the UE clock against the truth (pseudoranges), for scores and plots
     summary: dict[str, Any] = {
         "sequence": name,
         "imu": config.imu,
@@ -499,7 +500,7 @@ def run_replay(config: ReplayConfig = ReplayConfig(), estimator: Estimator | Non
         "rpe_r_deg": rel.rotation_rmse_deg,
         "rpe_delta": {"value": rel.delta, "unit": rel.delta_unit, "pairs": rel.n_pairs},
         "measurement": config.measurement,
-        **clock_scores(estimator, maker),
+        **clock_scores(maker, clock),
         "ate_smoothed_m": ate_smoothed,
         "smoothed": scored_smoothed,  # ATE, E_x/E_y/E_z, RPE of the smoothed track (None without one)
         "bound_filter_m": None if bound is None else bound.filter_rms_m(),
@@ -521,10 +522,10 @@ def run_replay(config: ReplayConfig = ReplayConfig(), estimator: Estimator | Non
         "version": __version__,
     }
     if record_path is not None:
-        log = _run_log(name, estimator_name, deployment, truth, est_t, est_p, est_q, est_cov, ranges, gated, motion,
+        log = _run_log(name, estimator_name, deployment, truth, est_t, est_p, est_q, est_cov, ranges, gated, true_m,
                        imu, config)
         log.smoothed = None if smoothed is None else smoothed[:2]
-        log.clock = clock_series(estimator, maker)
+        log.clock = None if clock is None else (clock[0], clock[1], clock[3])
         log.summary = {k: v for k, v in summary.items() if k != "config"}
         log.events.append((float(est_t[-1]), "INFO", f"replay finished: ATE {summary['ate_m']:.3f} m"
                            + ("" if ate_smoothed is None else f", smoothed {ate_smoothed:.3f} m")
@@ -576,9 +577,9 @@ def deployment_summary(deployment: Deployment) -> dict[str, Any]:
 
 def _run_log(name: str, estimator_name: str, deployment: Deployment, truth: Kinematics, t: np.ndarray,
              p: np.ndarray, q: np.ndarray, cov: list, ranges: list[RangeMeasurement], gated: list[bool],
-             motion: Motion, imu: ImuData, config: ReplayConfig, maker: MeasurementMaker | None = None) -> RunLog:
+             true_m: np.ndarray, imu: ImuData, config: ReplayConfig) -> RunLog:
     """The replay's arrays for its recording (estimates on the truth's ticks; ranges with their noise-free
-    value)."""
+    values ``true_m``)."""
     n = len(t)
     cov_p = np.full((n, 3, 3), np.nan)
     for i, c in enumerate(cov[:n]):
@@ -588,7 +589,7 @@ def _run_log(name: str, estimator_name: str, deployment: Deployment, truth: Kine
     return RunLog(name=name, estimator=estimator_name, bs_p=deployment.p_WA, t=t, truth_p=truth.p_WB[:n],
                   truth_q=truth.q_WB[:n], est_p=p, est_q=q, est_cov_p=cov_p, range_t=np.array([z.t for z in ranges]),
                   range_bs=np.array([z.bs_id for z in ranges], int), range_m=np.array([z.range for z in ranges]),
-                  range_sigma=np.array([z.sigma for z in ranges]), range_true_m=true_ranges_m(ranges, motion, maker),
+                  range_sigma=np.array([z.sigma for z in ranges]), range_true_m=true_m,
                   range_gated=np.array(gated, bool), range_los=np.array([z.los is not False for z in ranges], bool),
                   imu_t=imu.t, gyro=imu.w_WB_B, accel=imu.aproper_WB_B, config=config.to_dict(),
                   deployment=deployment,
@@ -748,33 +749,29 @@ def measurements_of(maker: MeasurementMaker, ranges: list[RangeMeasurement], mot
     return out
 
 
-def clock_series(estimator: Any, maker: MeasurementMaker) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
-    """(t, the estimator's UE clock offset, the true one) [s] of a pseudorange run, for its recording; else None."""
+def clock_series(estimator: Any, maker: MeasurementMaker) -> tuple[np.ndarray, ...] | None:
+    """(t, the estimator's UE clock offset [s], its drift [s/s] or None, the true offset, the true drift) at the
+    estimator's clock epochs of a pseudorange run; None for the other kinds or an estimator without a clock."""
     if maker.kind != "pseudorange" or not callable(getattr(estimator, "clock_estimates", None)) or not maker.log:
         return None
-    t, offset, _ = estimator.clock_estimates()
+    t, offset, drift = estimator.clock_estimates()
     log = np.array(maker.log)
-    return t, offset, np.interp(t, log[:, 0], log[:, 1])
+    return t, offset, drift, np.interp(t, log[:, 0], log[:, 1]), np.interp(t, log[:, 0], log[:, 2])
 
 
-def clock_scores(estimator: Any, maker: MeasurementMaker) -> dict[str, Any]:
+def clock_scores(maker: MeasurementMaker, series: tuple[np.ndarray, ...] | None) -> dict[str, Any]:
     """``clock``: the clocks drawn (``MeasurementMaker.summary``; None for ``toa``), and where the estimator
-    reports its UE clock (``clock_estimates()``): ``clock_offset_rmse_ns`` (after its first 5 s: the first fix
-    and the drift take a few epochs), and ``clock_drift_rmse_ppb`` where it estimates the drift."""
+    reports its UE clock (``series``, from ``clock_series``): ``clock_offset_rmse_ns`` (after its first 5 s: the
+    first fix and the drift take a few epochs), and ``clock_drift_rmse_ppb`` where it estimates the drift."""
     out: dict[str, Any] = {"clock": maker.summary() if maker.kind != "toa" else None, "clock_offset_rmse_ns": None,
                            "clock_drift_rmse_ppb": None}
-    series = clock_series(estimator, maker)
     if series is None or not len(series[0]):
         return out
-    t, offset, _ = series
-    drift = estimator.clock_estimates()[2]
-    log = np.array(maker.log)
+    t, offset, drift, true_offset, true_drift = series
     keep = t >= t[0] + 5.0 if t[-1] - t[0] > 10.0 else np.ones(len(t), bool)
-    err = offset[keep] - series[2][keep]
-    out["clock_offset_rmse_ns"] = float(np.sqrt(np.mean(err ** 2)) * 1e9)
+    out["clock_offset_rmse_ns"] = float(np.sqrt(np.mean((offset[keep] - true_offset[keep]) ** 2)) * 1e9)
     if drift is not None:
-        err = np.asarray(drift)[keep] - np.interp(t[keep], log[:, 0], log[:, 2])
-        out["clock_drift_rmse_ppb"] = float(np.sqrt(np.mean(err ** 2)) * 1e9)
+        out["clock_drift_rmse_ppb"] = float(np.sqrt(np.mean((np.asarray(drift)[keep] - true_drift[keep]) ** 2)) * 1e9)
     return out
 
 
