@@ -28,14 +28,16 @@ Defaults (``ClockModel``) and where they come from:
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, replace
+from types import MappingProxyType
 
 import numpy as np
 
 from ._errors import unknown_name
 from ._measurement import MEASUREMENT_KINDS, RangeMeasurement
 from ._scenario import SPEED_OF_LIGHT
+from ._schema import Spec, check_fields, nonnegative
 
 OSCILLATORS = {"tcxo": (2e-21, 2e-20), "tcxo-low": (2e-19, 2e-20), "ocxo": (2e-25, 6e-25)}
 """Oscillator classes by name: (h0 [s], h₋₂ [1/s]) of the power-law clock model."""
@@ -67,22 +69,7 @@ class ClockModel:
     tdoa_reference: str | None = None
 
     def __post_init__(self) -> None:
-        if self.oscillator not in OSCILLATORS:
-            raise unknown_name("oscillator", self.oscillator, OSCILLATORS)
-        for key in ("ue_offset0_sigma_ns", "ue_drift0_sigma_ppb", "bs_sync_t1_ns", "bs_sync_wander_ns",
-                    "rtt_delay_sigma_ns"):
-            value = getattr(self, key)
-            if not (isinstance(value, int | float) and math.isfinite(value) and 0 <= value <= 1e9):
-                raise ValueError(f"clock.{key} must be a number in [0, 1e9], got {value!r}")
-        if self.ue_offset0_ns is not None and not (isinstance(self.ue_offset0_ns, int | float)
-                                                   and abs(self.ue_offset0_ns) <= 1e12):
-            raise ValueError(f"clock.ue_offset0_ns must be a number of ns within ±1e12 (or None), "
-                             f"got {self.ue_offset0_ns!r}")
-        if not (isinstance(self.rtt_every, int) and not isinstance(self.rtt_every, bool) and 1 <= self.rtt_every
-                <= 1000):
-            raise ValueError(f"clock.rtt_every must be an integer in [1, 1000], got {self.rtt_every!r}")
-        if self.tdoa_reference is not None and not isinstance(self.tdoa_reference, str):
-            raise ValueError(f"clock.tdoa_reference must be a BS id (a string) or None, got {self.tdoa_reference!r}")
+        check_fields(self, CLOCK_OPTIONS)
 
     @property
     def spectral_densities(self) -> tuple[float, float]:
@@ -96,6 +83,15 @@ class ClockModel:
         F = np.array([[1.0, dt], [0.0, 1.0]])
         Q = np.array([[s_f * dt + s_g * dt ** 3 / 3.0, s_g * dt ** 2 / 2.0], [s_g * dt ** 2 / 2.0, s_g * dt]])
         return F, Q
+
+
+CLOCK_OPTIONS: Mapping[str, Spec] = MappingProxyType({
+    "oscillator": Spec(str, choices=tuple(OSCILLATORS)),
+    "ue_offset0_ns": Spec(float, -1e12, 1e12, optional=True, unit="ns"),
+    **{name: nonnegative("ns", 1e9) for name in ("ue_offset0_sigma_ns", "bs_sync_t1_ns", "rtt_delay_sigma_ns")},
+    "ue_drift0_sigma_ppb": nonnegative("ppb", 1e9), "bs_sync_wander_ns": nonnegative("ns/√s", 1e9),
+    "rtt_every": Spec(int, 1, 1000), "tdoa_reference": Spec(str, optional=True)})
+"""``ClockModel``'s fields: types and ranges (the deployment file's ``[clock]`` table is checked by them too)."""
 
 
 def check_measurement(kind: str) -> str:

@@ -17,17 +17,18 @@ import json
 import math
 import os
 from collections.abc import Mapping
-from dataclasses import asdict, dataclass, field, fields, replace
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from ._clock import OSCILLATORS, ClockModel
+from ._clock import CLOCK_OPTIONS, ClockModel
 from ._errors import unknown_name
 from ._files import CONFIG_FORMATS, parse_config_text, write_text_atomic
 from ._layout import PAPER_BS_POSITIONS, BsLayout
 from ._scenario import SCENARIOS, get_scenario
+from ._schema import check_options
 
 DEPLOYMENT_SUFFIXES = tuple(CONFIG_FORMATS)
 MAX_BS = 64
@@ -531,22 +532,17 @@ def _check(data: Mapping[str, Any], source: str) -> _Checked:
         raise _fail(source, "nlos.decorrelation_m", "a distance > 0 [m]", 0)
     nlos = NlosModel(**values)
 
-    clock_d = _table(source, "clock", data.get("clock", {}))
-    _unknown_keys(source, "clock.", clock_d, tuple(f.name for f in fields(ClockModel)))
-    if "oscillator" in clock_d:
-        _name(source, "clock.oscillator", clock_d["oscillator"], "oscillator", OSCILLATORS)
-    for key, value in clock_d.items():
-        if key in ("oscillator", "tdoa_reference") or (key == "ue_offset0_ns" and value is None):
-            continue
-        _number(source, f"clock.{key}", value)
+    clock_d = dict(_table(source, "clock", data.get("clock", {})))
+    _unknown_keys(source, "clock.", clock_d, tuple(CLOCK_OPTIONS))
     reference = clock_d.get("tdoa_reference")
-    if reference is not None and str(reference) not in ids:
-        raise _fail(source, "clock.tdoa_reference", f"one of the BS ids ({', '.join(sorted(ids))})", reference)
+    if reference is not None:  # a BS id, which a file may write as a number
+        if str(reference) not in ids:
+            raise _fail(source, "clock.tdoa_reference", f"one of the BS ids ({', '.join(sorted(ids))})", reference)
+        clock_d["tdoa_reference"] = str(reference)
     try:
-        clock = ClockModel(**{k: (str(v) if k == "tdoa_reference" else int(v) if k == "rtt_every" and
-                                  float(v).is_integer() else v) for k, v in clock_d.items()})
-    except ValueError as exc:
-        raise DeploymentError(f"{source}: {exc}") from None
+        clock = ClockModel(**check_options(f"{source}: clock", clock_d, CLOCK_OPTIONS))
+    except ValueError as exc:  # the options' own errors name the key, what was expected and what came
+        raise DeploymentError(str(exc)) from None
     return _Checked(name, room, tuple(stations), tuple(obstacles), scenario, radio, nlos, clock)
 
 

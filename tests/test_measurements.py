@@ -96,7 +96,8 @@ def test_a_deployment_carries_its_clocks_and_checks_them(tmp_path):
     for clock, message in (({"oscilator": "tcxo"}, "Did you mean 'oscillator'"),
                            ({"oscillator": "rubidium"}, "valid: ocxo, tcxo, tcxo-low"),
                            ({"tdoa_reference": "BS9"}, "one of the BS ids"),
-                           ({"bs_sync_t1_ns": -5}, r"clock.bs_sync_t1_ns must be a number in \[0, 1e9\]")):
+                           ({"bs_sync_t1_ns": -5}, r"clock.bs_sync_t1_ns: expected a finite number >= 0 and "
+                                                   r"<= 1e\+09 ns, got -5")):
         with pytest.raises(DeploymentError, match=message):
             Deployment.from_dict({**data, "clock": clock})
 
