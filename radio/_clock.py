@@ -176,15 +176,31 @@ class MeasurementMaker:
         self.log: list[tuple[float, float, float]] = []  # per epoch measured: (t, UE offset [s], drift [s/s])
         self._clocks: dict[float, tuple[float, np.ndarray]] = {}  # per epoch: (UE offset, the gNBs' sync errors) [s]
 
-    def __call__(self, zs: list[RangeMeasurement], true_m: Sequence[float] | None = None) -> list[RangeMeasurement]:
+    def _advance(self, t: float) -> tuple[float, np.ndarray]:
+        """The clocks at epoch ``t`` (advanced to it once; a second call for ``t`` returns what the first drew)."""
+        if t not in self._clocks:
+            b, drift, sync = self.clock.at(t)
+            self.log.append((t, b, drift))
+            self._clocks[t] = (b, sync)
+        return self._clocks[t]
+
+    def offsets_m(self, t: float) -> np.ndarray | None:
+        """(K,) what the clocks add to each BS's one-way ToA at epoch ``t``, c·(b_u − δ_i) [m], for a radio to put
+        in before its sample grid (the UE samples on its own clock); None for ``toa`` (nothing drawn)."""
+        if self.kind == "toa":
+            return None
+        b, sync = self._advance(t)
+        return SPEED_OF_LIGHT * (b - sync)
+
+    def __call__(self, zs: list[RangeMeasurement], true_m: Sequence[float] | None = None, *,
+                 clocked: bool = False) -> list[RangeMeasurement]:
         """The epoch's measurements from its ToA ranges ``zs`` (one time); ``true_m``: the true distance per BS
-        row (``rtt`` needs it for its uplink)."""
+        row (``rtt`` needs it for its uplink). ``clocked``: the radio has put ``offsets_m`` of this epoch into the
+        ranges already (before its grid); else the clock terms are added to them here."""
         if self.kind == "toa" or not zs:
             return zs
         epoch, self._epoch = self._epoch, self._epoch + 1
-        b, drift, sync = self.clock.at(zs[0].t)
-        self.log.append((zs[0].t, b, drift))
-        self._clocks[zs[0].t] = (b, sync)
+        b, sync = self._advance(zs[0].t)
         c = SPEED_OF_LIGHT
         if self.kind == "rtt":
             if epoch % self.model.rtt_every:
@@ -192,11 +208,12 @@ class MeasurementMaker:
             if true_m is None:
                 raise ValueError("rtt measurements need the epoch's true distances (true_m)")
             up = self._rng.normal(0.0, 1.0, len(zs))  # the uplink ToA's error, as the downlink's σ declares
-            return [replace(z, range=0.5 * (z.range + true_m[z.bs_id] + z.sigma * u) + 0.5 * c *
+            down = [z.range - c * (b - sync[z.bs_id]) if clocked else z.range for z in zs]  # the clocks cancel
+            return [replace(z, range=0.5 * (dl + true_m[z.bs_id] + z.sigma * u) + 0.5 * c *
                             self.clock.rtt_delay_s[z.bs_id], sigma=z.sigma / math.sqrt(2.0), quantization_m=0.0,
-                            kind="rtt") for z, u in zip(zs, up, strict=True)]
-        pr = [replace(z, range=z.range + c * (b - sync[z.bs_id]), quantization_m=0.0, kind="pseudorange")
-              for z in zs]
+                            kind="rtt") for z, dl, u in zip(zs, down, up, strict=True)]
+        pr = [replace(z, range=z.range if clocked else z.range + c * (b - sync[z.bs_id]), quantization_m=0.0,
+                      kind="pseudorange") for z in zs]
         if self.kind == "pseudorange":
             return pr
         ref = next((z for z in pr if z.bs_id == self.reference), None)

@@ -5,6 +5,10 @@
 sample index, so the range is the true range rounded to the scenario's sample grid c/fs, plus a
 small thermal term. The error is a deterministic sawtooth in range, strongly correlated in time.
 The grid's phase relative to each BS is unknown in practice; it is drawn once per BS and run.
+
+An unsynchronized UE samples on its own clock, so its grid sits at the clock's offset: the clock term of a
+pseudorange (``offset_m``, c·(b_u − δ_i)) goes into the range before the rounding, and a drifting clock moves the grid
+under a vehicle at rest (with a known clock, as in the paper, the grid stands still and so does the error).
 """
 
 from __future__ import annotations
@@ -118,6 +122,7 @@ def simulate_ranges(
     rng: np.random.Generator,
     loss_db: np.ndarray | None = None,
     nlos: NlosModel | None = None,
+    offset_m: np.ndarray | None = None,
 ) -> list[RangeMeasurement]:
     """Ranges from every BS at every epoch.
 
@@ -131,6 +136,8 @@ def simulate_ranges(
         loss_db: (N, K) penetration loss of each link [dB] (0: line of sight), e.g. ``Deployment.loss_db``;
             None: every link in line of sight (and no NLOS draws, so the ranges are those of a clear site).
         nlos: the ``NlosModel`` of obstructed links (default: the TR 38.901 §7.6.9 one).
+        offset_m: (N, K) what the clocks add to each link before the receiver's sample grid [m] (a pseudorange's
+            c·(b_u − δ_i), ``MeasurementMaker.offsets_m``); None: nothing (the UE clock known).
 
     Returns:
         N·K measurements, ordered by time, then BS; with ``loss_db`` each says whether it was in line of sight.
@@ -141,6 +148,11 @@ def simulate_ranges(
     if p_WU.shape != (len(t), 3):
         raise ValueError(f"p_WU must have shape ({len(t)}, 3), got {p_WU.shape}")
     d = np.linalg.norm(p_WU[:, None, :] - layout.p_WA[None, :, :], axis=2)  # (N, K)
+    if offset_m is not None:
+        offset_m = np.asarray(offset_m, float)
+        if offset_m.shape != d.shape:
+            raise ValueError(f"offset_m must have shape {d.shape} (epochs, BS), got {offset_m.shape}")
+        d = d + offset_m
     steps = np.array([s.sample_spacing_m for s in scenarios])
     q_sigma = np.array([s.quantization_sigma_m for s in scenarios])
     phase = np.zeros(len(layout))
@@ -170,8 +182,9 @@ def simulate_ranges(
 class RangeSampler:
     """Ranges epoch by epoch for a closed loop: the grid phase of each BS is drawn once, at construction.
 
-    ``measure(t, p_WU, loss_db)`` returns one RangeMeasurement per BS for the true antenna position at ``t``; with
-    ``nlos`` (a deployment with obstacles), ``loss_db`` (K,) says which links are obstructed at this epoch.
+    ``measure(t, p_WU, loss_db, offset_m)`` returns one RangeMeasurement per BS for the true antenna position at
+    ``t``; with ``nlos`` (a deployment with obstacles), ``loss_db`` (K,) says which links are obstructed at this
+    epoch; ``offset_m`` (K,) is what the clocks add before the sample grid (as in ``simulate_ranges``).
     """
 
     def __init__(self, layout: BsLayout, scenario: ScenarioSpec, model: RangeModel,
@@ -186,9 +199,12 @@ class RangeSampler:
         self._cell = [float(c) for c in (self._steps if model.kind == "quantized" else np.zeros(len(layout)))]
         self._excess = None if nlos is None else NlosExcess(nlos, len(layout), model.thermal_sigma_m, rng)
 
-    def measure(self, t: float, p_WU: np.ndarray, loss_db: np.ndarray | None = None) -> list[RangeMeasurement]:
+    def measure(self, t: float, p_WU: np.ndarray, loss_db: np.ndarray | None = None,
+                offset_m: np.ndarray | None = None) -> list[RangeMeasurement]:
         p_WU = np.asarray(p_WU, float)
         d = np.linalg.norm(p_WU[None, :] - self.layout.p_WA, axis=1)
+        if offset_m is not None:
+            d = d + offset_m
         z = _ranges(d, self.model, self._steps, self._phase, self._q_sigma, self._rng)
         los = [None] * len(d)
         if self._excess is not None:
