@@ -367,12 +367,13 @@ class ToA5GHoverEnv(gym.Env):
             if self._step % self._steps_per_range == 0:  # a ToA epoch at the block start
                 p_now = dyn.state()[0]
                 t_now = self._now
-                if self._line_of_sight is None:
-                    zs = self._ranges.measure(t_now, p_now)
-                else:
-                    zs = self._ranges.measure(t_now, p_now, self._line_of_sight.loss_db(p_now))
+                loss = None if self._line_of_sight is None else self._line_of_sight.loss_db(p_now)
+                if self.radio == "signal":
+                    zs = self._ranges.measure(t_now, p_now, loss)
+                else:  # a statistical radio samples on the UE's clock: its terms go in before the grid
+                    zs = self._ranges.measure(t_now, p_now, loss, self._maker.offsets_m(t_now))
                 distances = np.linalg.norm(p_now - self.layout.p_WA, axis=1).tolist()
-                zs = self._maker(zs, distances)  # toa: as the radio made them
+                zs = self._maker(zs, distances, clocked=self.radio != "signal")  # toa: as the radio made them
                 truths = [distances[z.bs_id] - (distances[z.ref_id] if z.kind == "tdoa" else 0.0)
                           + self._maker.clock_term_m(z) for z in zs]  # each row's noise-free value
                 true_m += truths

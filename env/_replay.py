@@ -425,11 +425,11 @@ def run_replay(config: ReplayConfig = ReplayConfig(), estimator: Estimator | Non
         initial = recorded
     # the ranges from the estimator's start (an exported flight's first epoch is at its t = 0, before the first IMU
     # sample) to the IMU stream's end
-    ranges, range_sigma, los_s = simulate_replay_ranges(config, motion, initial.t, imu.t[-1], reference.t0_ns,
-                                                        radio_rng)
     maker = MeasurementMaker(config.measurement, config.deployment.clock, [b.id for b in config.deployment.bs],
                              config.deployment.p_WA, initial.p_WB, clock_rng)
-    ranges = measurements_of(maker, ranges, motion)
+    ranges, range_sigma, los_s = simulate_replay_ranges(config, motion, initial.t, imu.t[-1], reference.t0_ns,
+                                                        radio_rng, maker)
+    ranges = measurements_of(maker, ranges, motion, clocked=config.deployment.radio.model != "signal")
     deployment = config.deployment
     layout = deployment.layout
 
@@ -597,9 +597,13 @@ def _run_log(name: str, estimator_name: str, deployment: Deployment, truth: Kine
 
 
 def simulate_replay_ranges(config: ReplayConfig, motion: Motion, t_start: float, t_end: float, t0_ns: int,
-                           rng: np.random.Generator) -> tuple[list[RangeMeasurement], float, float]:
+                           rng: np.random.Generator, maker: MeasurementMaker | None = None
+                           ) -> tuple[list[RangeMeasurement], float, float]:
     """The run's ranges (time, then BS order), the sigma estimators are told, and the line-of-sight test's wall
-    time [s] (ray casting in the deployment's MuJoCo scene; 0 for a site without obstacles)."""
+    time [s] (ray casting in the deployment's MuJoCo scene; 0 for a site without obstacles).
+
+    With a ``maker`` of an unsynchronized kind, the statistical radios put its clock terms into the ranges before
+    their sample grid (``MeasurementMaker.offsets_m``); the signal chain's ranges get them from the maker later."""
     if config.recorded_ranges:  # the ranges recorded with the sequence (its mav0/toa0/), in the run's window
         recorded, _ = load_toa(config.sequence, t0_ns)
         ranges = [z for z in recorded if t_start <= z.t <= t_end]
@@ -617,7 +621,10 @@ def simulate_replay_ranges(config: ReplayConfig, motion: Motion, t_start: float,
         los_s = time.perf_counter() - start
     if radio.model != "signal":
         model = RangeModel(kind=radio.model, rate_hz=radio.rate_hz)
-        ranges = simulate_ranges(t_toa, p_toa, layout, deployment.scenarios, model, rng, loss, deployment.nlos)
+        offset = (None if maker is None or maker.kind == "toa" or not len(t_toa)
+                  else np.array([maker.offsets_m(t) for t in t_toa.tolist()]))
+        ranges = simulate_ranges(t_toa, p_toa, layout, deployment.scenarios, model, rng, loss, deployment.nlos,
+                                 offset)
         return ranges, model.sigma_m(scenario), los_s
     snr = Snr(mode="link_budget") if radio.snr_db is None else Snr(snr_db=radio.snr_db)
     signal = SignalRadio(scenario=scenario, detector=radio.detector, snr=snr)
@@ -735,8 +742,10 @@ def true_ranges_m(ranges: list[RangeMeasurement], motion: Motion, maker: Measure
     return out
 
 
-def measurements_of(maker: MeasurementMaker, ranges: list[RangeMeasurement], motion: Motion) -> list[RangeMeasurement]:
-    """The run's ToA ranges (time, then BS order) as ``maker.kind`` measurements, epoch by epoch."""
+def measurements_of(maker: MeasurementMaker, ranges: list[RangeMeasurement], motion: Motion, *,
+                    clocked: bool = False) -> list[RangeMeasurement]:
+    """The run's ToA ranges (time, then BS order) as ``maker.kind`` measurements, epoch by epoch (``clocked``: the
+    radio put the maker's clock terms in already)."""
     if maker.kind == "toa" or not ranges:
         return ranges
     cut = [0] + [i for i in range(1, len(ranges)) if ranges[i].t != ranges[i - 1].t] + [len(ranges)]
@@ -745,7 +754,7 @@ def measurements_of(maker: MeasurementMaker, ranges: list[RangeMeasurement], mot
             if maker.kind == "rtt" else None)
     out: list[RangeMeasurement] = []
     for k, (a, b) in enumerate(itertools.pairwise(cut)):
-        out += maker(ranges[a:b], None if true is None else true[k])
+        out += maker(ranges[a:b], None if true is None else true[k], clocked=clocked)
     return out
 
 
@@ -788,12 +797,13 @@ def bound_rows(ranges: list[RangeMeasurement]) -> tuple[np.ndarray, ...]:
 
 
 def range_error_stats(ranges: list[RangeMeasurement], true_m: np.ndarray) -> dict[str, Any]:
-    """Range error (measured - true distance ``true_m``) per BS: mean, std, RMS [m] and the count beyond 3 sigma."""
+    """Range error (measured - true distance ``true_m``) per BS: mean, std, RMS [m] and the count beyond 3 sigma (a
+    difference's σ holds its reference's too)."""
     if not ranges:
         return {}
     bs = np.array([z.bs_id for z in ranges])
     err = np.array([z.range for z in ranges]) - true_m
-    sigma = np.array([z.sigma for z in ranges])
+    sigma = np.array([math.hypot(z.sigma, z.sigma_ref) if z.kind == "tdoa" else z.sigma for z in ranges])
     ids = np.unique(bs)
     return {
         "rms_m": float(np.sqrt(np.mean(err ** 2))),
