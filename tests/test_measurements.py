@@ -17,13 +17,17 @@ from toa5g.estimators._eskf import range_rows
 from toa5g.radio import (
     MEASUREMENT_KINDS,
     SPEED_OF_LIGHT,
+    BsLayout,
     ClockModel,
     ClockTruth,
     Deployment,
     DeploymentError,
     MeasurementMaker,
     RangeMeasurement,
+    RangeModel,
+    RangeSampler,
     get_deployment,
+    get_scenario,
 )
 from toa5g.sweep import RunSpec, SweepGrid
 
@@ -240,3 +244,30 @@ def test_the_signal_chain_makes_every_measurement_kind(kind):
                                 duration_s=6.0)).summary
     assert s["measurement"] == kind and s["n_ranges"] > 0
     assert s["ate_m"] < 0.3 and s["range_error"]["rms_m"] < 0.5  # measured 0.06 m and 0.02-0.06 m (20 s)
+
+
+def test_a_ue_clock_moves_the_quantized_radios_sample_grid():
+    """The UE samples on its own clock: the clock term goes in before the grid, so a drifting clock moves the cell
+    error of a vehicle at rest (with the clock known the error stands still), and each pseudorange stays within
+    half a cell of d + c·(b_u − δ_i); the replay and the envs make them the same way."""
+    site = get_deployment("paper")
+    p = np.array([1.0, 2.0, 1.0])
+    layout = BsLayout(p_WA=site.p_WA)
+    step = get_scenario("mmmagic").sample_spacing_m
+    errors = {}
+    for kind in ("toa", "pseudorange"):
+        sampler = RangeSampler(layout, "mmmagic", RangeModel(), np.random.default_rng(4))
+        maker = MeasurementMaker(kind, site.clock, [b.id for b in site.bs], site.p_WA, p, np.random.default_rng(5))
+        rows = []
+        for t in np.arange(50) / 5.0:
+            zs = maker(sampler.measure(float(t), p, None, maker.offsets_m(float(t))), clocked=True)
+            rows.append([z.range - np.linalg.norm(p - z.p_WA) - (maker.clock_term_m(z) if kind != "toa" else 0.0)
+                         for z in zs])
+        errors[kind] = np.array(rows)
+    assert np.all(np.abs(errors["pseudorange"]) < step / 2 + 0.05)  # inside the cell (thermal σ 5 mm)
+    assert np.all(np.std(errors["toa"], axis=0) < 0.02)  # a standing grid: the same cell error every epoch
+    assert np.all(np.std(errors["pseudorange"], axis=0) > 0.15 * step)  # uniform over the cell: 0.29 of it
+    # a known clock draws nothing and changes nothing: toa ranges are the radio's as they always were
+    plain = RangeSampler(layout, "mmmagic", RangeModel(), np.random.default_rng(4))
+    assert [z.range for z in plain.measure(0.0, p)] == pytest.approx(errors["toa"][0] + np.linalg.norm(p - site.p_WA,
+                                                                                                         axis=1))
