@@ -71,7 +71,7 @@ from toa5g.radio._schema import check_option, positive
 from ._control import EstimateFollower, GeometricController, GeometricGains, _cross
 from ._dynamics import DynamicsConfig, QuadrotorDynamics
 from ._export import EpisodeStreams
-from ._imu import ADIS16448, ImuData, ImuNoiseModel, ImuProfile, VibrationModel, sensor_options
+from ._imu import ADIS16448, ImuData, ImuNoiseModel, ImuProfile, VibrationModel, clock_options, sensor_options
 from ._recording import EpisodeRecorder
 from ._replay import MAX_DURATION_S, RADIOS
 from ._scene import SceneLineOfSight, visible_obstacles
@@ -257,7 +257,8 @@ class ToA5GHoverEnv(gym.Env):
             raise TypeError(f"vibration must be True, False or a VibrationModel, got {vibration!r}")
         self._imu_model = ImuNoiseModel(profile=imu or ADIS16448, vibration=vib)
         if isinstance(estimator, str):  # with what the simulated IMU declares (its floor; no ZUPT without vibration)
-            options = sensor_options(estimator, estimator_options, self._imu_model.declared())
+            options = sensor_options(estimator, clock_options(estimator, estimator_options, self.deployment.clock),
+                                     self._imu_model.declared())
             make_estimator(estimator, InitialState(t=0.0, p_WB=np.zeros(3), q_WB=[1, 0, 0, 0]), **options)  # check
             self._factory = lambda initial: make_estimator(estimator, initial, **options)
         elif estimator_options:

@@ -15,6 +15,7 @@ from scipy.ndimage import uniform_filter1d
 from scipy.signal import lfilter
 
 from toa5g.estimators import ImuSample
+from toa5g.radio import ClockModel
 
 
 @dataclass(frozen=True)
@@ -279,4 +280,23 @@ def sensor_options(estimator: str, options: dict | None, imu: ImuData, profile: 
                            ("sensor_gyro_noise_density", profile.gyroscope_noise_density)):
             if key in specs and value > 0:
                 out.setdefault(key, value)
+    return out
+
+
+def clock_options(estimator: str, options: dict | None, clock: ClockModel) -> dict:
+    """``options`` for the registered ``estimator`` plus what the deployment's ``[clock]`` declares, where it takes
+    them and the caller did not set them: the UE oscillator class and its drift's spread (a datasheet's), and the
+    gNBs' synchronization spread (``ClockModel.bs_sync_sigma_ns``, and its wander) for the bias states of
+    ``sync_sigma_ns``. A whole ``config``/``imu`` object is left alone."""
+    from toa5g.estimators import EskfConfig, estimator_options
+
+    out = dict(options or {})
+    specs = estimator_options(estimator)
+    if specs is None or "config" in out or "imu" in out:
+        return out
+    default = EskfConfig()
+    for key, value in (("clock_oscillator", clock.oscillator), ("clock_drift0_sigma_ppb", clock.ue_drift0_sigma_ppb),
+                       ("sync_sigma_ns", clock.bs_sync_sigma_ns), ("sync_wander_ns", clock.bs_sync_wander_ns)):
+        if key in specs and value != getattr(default, key) and not (key == "clock_drift0_sigma_ppb" and value <= 0):
+            out.setdefault(key, value)  # (a drift known exactly, 0 ppb, is no prior the filters can take)
     return out

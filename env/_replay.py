@@ -72,7 +72,7 @@ from ._datasets import (
     save_tum,
 )
 from ._export import export_run, load_initial_state, load_toa, recorded_true_ranges, toa_folder
-from ._imu import ImuData, ImuNoiseModel, ImuProfile, VibrationModel, noise_at_rest, sensor_options
+from ._imu import ImuData, ImuNoiseModel, ImuProfile, VibrationModel, clock_options, noise_at_rest, sensor_options
 from ._physics import QuadrotorPhysics
 from ._plausibility import check_sequence, raise_on_errors
 from ._recording import RunLog, write_recording
@@ -436,8 +436,8 @@ def run_replay(config: ReplayConfig = ReplayConfig(), estimator: Estimator | Non
     estimator_name = config.estimator if estimator is None else type(estimator).__name__
     at_rest = noise_at_rest(imu, imu.profile) if config.imu == "real" and imu.profile is not None else None
     if estimator is None:
-        estimator = make_estimator(config.estimator, initial,
-                                   **sensor_options(config.estimator, estimator_options, imu, at_rest))
+        options = clock_options(config.estimator, estimator_options, config.deployment.clock)
+        estimator = make_estimator(config.estimator, initial, **sensor_options(config.estimator, options, imu, at_rest))
     run = run_estimator(estimator, imu, truth, ranges, progress)
     est_t, est_p, est_q, est_cov, gated = run.t, run.p_WB, run.q_WB, run.cov, run.gated
     bad = ~np.all(np.isfinite(est_p), axis=1) | ~np.all(np.isfinite(est_q), axis=1)
@@ -469,10 +469,15 @@ def run_replay(config: ReplayConfig = ReplayConfig(), estimator: Estimator | Non
         imu_model = getattr(estimator, "config", None)
         imu_model = getattr(imu_model, "imu", imu_model)  # a graph keeps its IMU model in config.imu
         t_b, p_b, sigma_b, p_ref, sigma_ref = bound_rows(ranges)
+        clock_truth = config.deployment.clock  # the bound knows the true clock models: the limit, not a filter's
+        bound_config = dataclasses.replace(
+            imu_model if isinstance(imu_model, EskfConfig) else EskfConfig(), clock_oscillator=clock_truth.oscillator,
+            clock_drift0_sigma_ppb=max(clock_truth.ue_drift0_sigma_ppb, 1e-6), sync_sigma_ns=clock_truth.bs_sync_sigma_ns,
+            sync_wander_ns=clock_truth.bs_sync_wander_ns)
         bound = position_bound(truth.t, truth.p_WB, truth.q_WB, truth.w_WB_B, ideal_f, t_b, p_b, sigma_b,
-                               imu_model if isinstance(imu_model, EskfConfig) else None, p_ref, sigma_ref,
-                               ClockModel(oscillator=getattr(imu_model, "clock_oscillator", "tcxo"))
-                               if config.measurement == "pseudorange" else None)
+                               bound_config, p_ref, sigma_ref,
+                               ClockModel(oscillator=clock_truth.oscillator) if config.measurement == "pseudorange"
+                               else None)
 
     radio = deployment.radio
     recorded_true = recorded_true_ranges(config.sequence, reference.t0_ns, ranges) if config.recorded_ranges else None

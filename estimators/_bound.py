@@ -16,11 +16,10 @@ import numpy as np
 from toa5g.radio import SPEED_OF_LIGHT, ClockModel
 
 from ._eskf import (
-    CLOCKED_COLUMNS,
     POSITION_COLUMNS,
+    ClockStates,
     EskfConfig,
     P,
-    clock_fix,
     prior_covariance,
     process_noise_diagonal,
     range_rows,
@@ -88,8 +87,15 @@ def position_bound(t: np.ndarray, p_WB: np.ndarray, q_WB: np.ndarray, w_WB_B: np
     phis: list[np.ndarray] = []
     phi_acc = np.eye(15)
     j = 0  # next range
-    clock_blocks: list[np.ndarray] = []  # [P_xc (15, 2), P_cc (2, 2)] once the clock has started
-    t_clock = 0.0
+    # the clock block (``ClockStates``: the UE clock of pseudoranges, the gNBs' sync biases) once it has started, and
+    # each row's gNB (and reference) as an index into the distinct antennas
+    block: ClockStates | None = None
+    sync = (config.sync_sigma_ns * 1e-9 * SPEED_OF_LIGHT, config.sync_wander_ns * 1e-9 * SPEED_OF_LIGHT)
+    antennas = np.asarray(p_WA, float).reshape(-1, 3)
+    if p_ref is not None:
+        antennas = np.vstack([antennas, np.asarray(p_ref, float).reshape(-1, 3)])
+    antenna_of = np.unique(antennas, axis=0, return_inverse=True)[1].reshape(-1)
+    bs_of, ref_of = antenna_of[:len(t_range)], antenna_of[len(t_range):]
     t_now = t[0]
 
     def propagate(i: int, t_to: float) -> None:
@@ -111,36 +117,37 @@ def position_bound(t: np.ndarray, p_WB: np.ndarray, q_WB: np.ndarray, w_WB_B: np
                 phis.append(phi_acc)
                 post.append(None)
                 phi_acc = np.eye(15)
-            if clock is not None:  # the epoch's pseudoranges: start the clock, or update position and clock
+            if clock is not None or p_ref is not None:  # the epoch's pseudoranges or differences in one update
                 k = j
                 while k < len(t_range) and t_range[k] == t_range[j]:
                     k += 1
-                F, Q = clock.transition(t_range[j] - t_clock)
-                if clock_blocks:
-                    P_xc = phis[-1] @ clock_blocks[0] @ F.T
-                    P_cc = F @ clock_blocks[1] @ F.T + Q * SPEED_OF_LIGHT ** 2
-                    joint = np.block([[cov, P_xc], [P_xc.T, P_cc]])
-                    pred[-1], phis[-1] = joint.copy(), _block_diag(phis[-1], F)
-                    H = np.column_stack([range_rows(p_range[j], p_WA[j:k])[1], np.ones(k - j)])
-                    stacked_update(joint, np.zeros(17), H, CLOCKED_COLUMNS, np.diag(sigma_m[j:k] ** 2),
-                                   np.zeros(k - j), -1.0)
-                    cov[:], clock_blocks[:] = joint[:15, :15], [joint[:15, 15:], joint[15:, 15:]]
-                else:
-                    clock_blocks[:] = clock_fix(cov, p_range[j], p_WA[j:k], np.zeros(k - j), sigma_m[j:k],
-                                                config.clock_drift0_sigma_ppb * 1e-9 * SPEED_OF_LIGHT)[1:]
-                    pred[-1] = np.block([[cov, clock_blocks[0]], [clock_blocks[0].T, clock_blocks[1]]])
-                    phis[-1] = np.eye(17)
-                post[-1] = np.block([[cov, clock_blocks[0]], [clock_blocks[0].T, clock_blocks[1]]])
-                t_clock = t_range[j]
-                j = k
-                continue
-            if p_ref is not None:  # the epoch's differences in one update
-                k = j
-                while k < len(t_range) and t_range[k] == t_range[j]:
-                    k += 1
-                stacked_update(cov, np.zeros(15), range_rows(p_range[j], p_WA[j:k], p_ref[j])[1], POSITION_COLUMNS,
-                               np.diag(sigma_m[j:k] ** 2) + float(sigma_ref_m[j]) ** 2, np.zeros(k - j), -1.0)
-                post[-1] = cov.copy()
+                J = range_rows(p_range[j], p_WA[j:k], None if p_ref is None else p_ref[j])[1]
+                R_j = np.diag(sigma_m[j:k] ** 2) + (0.0 if p_ref is None else float(sigma_ref_m[j]) ** 2)
+                ids, refs = bs_of[j:k].tolist(), None if p_ref is None else ref_of[j:k].tolist()
+                if block is None and (clock is not None or sync[0] > 0):  # the first epoch starts the block
+                    block = ClockStates(clock, *sync)
+                    block.t = t_range[j]
+                    block.add_biases(np.unique(antenna_of).tolist())  # every gNB's bias from the start: square RTS steps
+                    if clock is not None:  # the UE clock from these pseudoranges (spent on it)
+                        block.start(cov, p_range[j], p_WA[j:k], np.zeros(k - j), sigma_m[j:k], ids,
+                                    config.clock_drift0_sigma_ppb * 1e-9 * SPEED_OF_LIGHT)
+                        pred[-1] = post[-1] = block.joint(cov).copy()
+                        phis[-1] = np.eye(len(pred[-1]))
+                        j = k
+                        continue
+                if block is None:  # differences between synchronized gNBs
+                    stacked_update(cov, np.zeros(15), J, POSITION_COLUMNS, R_j, np.zeros(k - j), -1.0)
+                    post[-1] = cov.copy()
+                    j = k
+                    continue
+                F = block.predict(phis[-1], t_range[j])
+                cols, H, _ = block.rows(ids, refs, J)
+                joint = block.joint(cov)
+                pred[-1] = joint.copy()
+                phis[-1] = _block_diag(phis[-1], F)
+                stacked_update(joint, np.zeros(len(joint)), H, cols, R_j, np.zeros(k - j), -1.0)
+                cov[:] = block.take(joint)
+                post[-1] = block.joint(cov).copy()
                 j = k
                 continue
             diff = p_range[j] - p_WA[j]

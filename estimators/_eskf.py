@@ -50,7 +50,7 @@ from ._kernels import (
 from ._kernels import ep_smooth as ep_smooth_kernel
 from ._messages import GroundTruth, ImuSample, InitialState, Message, StateEstimate
 from ._quantized import MIN_CELL_MASS, QuantizedSites, cell_blur_m, cell_posterior, implied_site, range_marginals
-from ._registry import check_kind, check_time, checked_imu, usable_range
+from ._registry import UnsupportedMeasurement, check_kind, check_time, checked_imu, usable_range
 from ._so3 import quat_log_between_single, quat_mul_exp_single, quat_to_rot_single, skew
 from ._stationary import SENSOR_NOISE_DENSITIES, RestDetector
 
@@ -71,7 +71,7 @@ that slip under the test are about."""
 
 TH, BG, V, BA, P = slice(0, 3), slice(3, 6), slice(6, 9), slice(9, 12), slice(12, 15)
 POSITION_COLUMNS = np.arange(12.0, 15.0)  # δp in the error state (float64 indices, as the kernel reads them)
-CLOCKED_COLUMNS = np.arange(12.0, 16.0)  # δp and the clock offset in [error state, c·b, c·ḃ]
+MAX_STATES = 64  # the compiled stacked update's limit: the 15 error states, the UE clock and the gNBs' biases
 _NOMINAL = ((0, 4), (4, 7), (7, 10), (10, 13), (13, 16))  # q, b_g, v, b_a, p in ``Eskf._x``
 
 
@@ -115,6 +115,110 @@ def clock_fix(cov: np.ndarray, p: np.ndarray, p_WA: np.ndarray, z: np.ndarray, s
     P_xc[:, 0] = -cov[:, P] @ u_bar
     return (float(w @ (np.asarray(z, float) - d)), P_xc,
             np.diag([noise + float(u_bar @ cov[P, P] @ u_bar), drift_sigma_mps ** 2]))
+
+
+class ClockStates:
+    """The states an unsynchronized network adds after the ESKF's 15 error states, shared by the ESKF and the
+    posterior bound.
+
+    First the UE clock [c·b, c·ḃ] [m, m/s] of pseudoranges (with a ``clock`` model; none for TDoA, where it
+    cancels), then, with ``sync_sigma_m`` > 0, one synchronization bias β_i = −c·δ_i [m] per gNB as its ranges come
+    in (prior N(0, ``sync_sigma_m``²), a random walk of ``sync_wander`` [m/√s]): a pseudorange is
+    ‖p − p_WA,i‖ + c·b + β_i, a difference ‖p − p_WA,i‖ − ‖p − p_ref‖ + β_i − β_ref. Holds the block's estimate
+    ``x``, covariance ``P_cc`` and cross-covariance ``P_xc`` (15, n) with the error state, at time ``t``.
+    """
+
+    def __init__(self, clock: ClockModel | None, sync_sigma_m: float = 0.0, sync_wander: float = 0.0) -> None:
+        self.clock = clock
+        self.ue = 0 if clock is None else 2
+        self.x = np.zeros(self.ue)
+        self.P_cc = np.zeros((self.ue, self.ue))
+        self.P_xc = np.zeros((15, self.ue))
+        self.sync_sigma_m, self.sync_wander = sync_sigma_m, sync_wander
+        self.bias: dict[int, int] = {}  # bs_id -> its β's index in the block
+        self.t = 0.0
+        self._joint = np.zeros((0, 0))
+
+    def add_biases(self, ids: list[int]) -> None:
+        """Bias states for the gNBs of ``ids`` not met before (none without ``sync_sigma_m``)."""
+        new = [i for i in dict.fromkeys(ids) if i not in self.bias] if self.sync_sigma_m > 0 else []
+        if not new:
+            return
+        n, m = len(self.x), len(new)
+        if 15 + n + m > MAX_STATES:
+            raise OptionError(f"sync_sigma_ns: one bias state per gNB needs {15 + n + m} states, at most "
+                              f"{MAX_STATES} are supported; use fewer gNBs or sync_sigma_ns=0")
+        self.bias.update({i: n + k for k, i in enumerate(new)})
+        P_cc = np.zeros((n + m, n + m))
+        P_cc[:n, :n] = self.P_cc
+        P_cc[n:, n:] = np.eye(m) * self.sync_sigma_m ** 2
+        self.x, self.P_cc = np.concatenate([self.x, np.zeros(m)]), P_cc
+        self.P_xc = np.hstack([self.P_xc, np.zeros((15, m))])
+
+    def predict(self, phi: np.ndarray, t: float) -> np.ndarray:
+        """Advance the block to ``t`` with the error state's Φ since ``self.t``; returns the block's F."""
+        dt, n = t - self.t, len(self.x)
+        F, Q = np.eye(n), np.zeros((n, n))
+        if self.ue:
+            F[:2, :2], Q[:2, :2] = (m * s for m, s in zip(self.clock.transition(dt), (1.0, SPEED_OF_LIGHT ** 2),
+                                                           strict=True))
+        if n > self.ue and self.sync_wander > 0:
+            Q[self.ue:, self.ue:] = np.eye(n - self.ue) * (self.sync_wander ** 2 * dt)
+        self.x = F @ self.x
+        self.P_xc = phi @ self.P_xc @ F.T
+        self.P_cc = F @ self.P_cc @ F.T + Q
+        self.t = t
+        return F
+
+    def start(self, cov: np.ndarray, p: np.ndarray, p_WA: np.ndarray, z: np.ndarray, sigma: np.ndarray,
+              ids: list[int], drift_sigma_mps: float) -> None:
+        """Start the UE clock from one epoch's pseudoranges ``z`` from the gNBs ``ids`` at ``p_WA`` at the predicted
+        position ``p`` (``clock_fix``), their biases first: the fix then also carries their spread (its offset is
+        c·b + Σ w_k β_k)."""
+        self.add_biases(ids)
+        offset, P_xc, P_cc = clock_fix(cov, p, p_WA, z, sigma, drift_sigma_mps)
+        self.x[0] = offset
+        self.P_xc[:, :2], self.P_cc[:2, :2] = P_xc, P_cc
+        if self.bias:
+            w = sigma ** -2.0 / np.sum(sigma ** -2.0)
+            idx = [self.bias[i] for i in ids]
+            self.P_cc[0, 0] += self.sync_sigma_m ** 2 * float(w @ w)
+            self.P_cc[0, idx] = self.P_cc[idx, 0] = -w * self.sync_sigma_m ** 2
+
+    def joint(self, P: np.ndarray) -> np.ndarray:
+        """The joint covariance [error state, block] with the error state's ``P`` (a scratch buffer: copy to keep)."""
+        n = 15 + len(self.x)
+        if self._joint.shape[0] != n:
+            self._joint = np.zeros((n, n))
+        joint = self._joint
+        joint[:15, :15], joint[:15, 15:], joint[15:, :15], joint[15:, 15:] = P, self.P_xc, self.P_xc.T, self.P_cc
+        return joint
+
+    def take(self, joint: np.ndarray) -> np.ndarray:
+        """Keep the block's part of an updated ``joint``; returns its error-state part."""
+        self.P_xc, self.P_cc = joint[:15, 15:].copy(), joint[15:, 15:].copy()
+        return joint[:15, :15].copy()
+
+    def rows(self, ids: list[int], ref_ids: list[int] | None, J: np.ndarray) -> tuple[np.ndarray, np.ndarray,
+                                                                                    np.ndarray]:
+        """(cols, H, h) of one stacked update of rows from the gNBs ``ids`` (pseudoranges; differences to
+        ``ref_ids``) whose position Jacobian is ``J`` (m, 3): the joint covariance's columns it touches (float64
+        indices), H in them, and what the block adds to each row's prediction."""
+        self.add_biases(ids + (ref_ids or []))
+        met = [i for i in dict.fromkeys(ids + (ref_ids or [])) if i in self.bias]
+        block = ([0] if self.ue else []) + [self.bias[i] for i in met]
+        H = np.zeros((len(ids), 3 + len(block)))
+        H[:, :3] = J
+        if self.ue:
+            H[:, 3] = 1.0
+        at = {i: 3 + len(block) - len(met) + k for k, i in enumerate(met)}
+        for r, i in enumerate(ids):
+            if i in at:
+                H[r, at[i]] += 1.0
+            if ref_ids is not None and ref_ids[r] in at:
+                H[r, at[ref_ids[r]]] -= 1.0
+        return (np.concatenate([POSITION_COLUMNS, 15.0 + np.array(block, float)]), H,
+                H[:, 3:] @ self.x[block])
 
 
 def stacked_update_reference(P: np.ndarray, cols: np.ndarray, H: np.ndarray, R: np.ndarray,
@@ -253,6 +357,11 @@ class EskfConfig:
         clock_oscillator, clock_drift0_sigma_ppb: the UE clock model of ``pseudorange`` ranges (the oscillator
             class of ``toa5g.radio.OSCILLATORS`` and the prior spread of its drift [ppb]); the clock's offset is
             initialized from the first epoch's pseudoranges.
+        sync_sigma_ns, sync_wander_ns: the gNBs' synchronization errors of ``pseudorange`` and ``tdoa`` ranges: the
+            prior σ of each gNB's constant error [ns] and its random walk [ns/√s]. With ``sync_sigma_ns`` > 0 each
+            gNB gets a bias state (``ClockStates``), observable only as the vehicle moves through the geometry; 0:
+            the gNBs are taken as synchronized. The replay and the envs pass the deployment's ``[clock]`` (T1/2
+            and its wander) where the option is not set.
     """
 
     gyro_noise_density: float = 4.0e-3
@@ -286,6 +395,8 @@ class EskfConfig:
     zupt_max_speed_mps: float = 0.3
     clock_oscillator: str = "tcxo"
     clock_drift0_sigma_ppb: float = 100.0
+    sync_sigma_ns: float = 0.0
+    sync_wander_ns: float = 0.0
 
     def __post_init__(self) -> None:
         check_fields(self, ESKF_OPTIONS)
@@ -318,6 +429,7 @@ ESKF_OPTIONS: Mapping[str, Spec] = MappingProxyType({
     "zupt_max_speed_mps": positive("m/s", 100.0),
     "sensor_accel_noise_density": positive("m/s²/√Hz", 10.0), "sensor_gyro_noise_density": positive("rad/s/√Hz", 1.0),
     "clock_oscillator": Spec(str, choices=tuple(OSCILLATORS)), "clock_drift0_sigma_ppb": positive("ppb", 1e6),
+    "sync_sigma_ns": nonnegative("ns", 1e6), "sync_wander_ns": nonnegative("ns/√s", 1e6),
 })
 """Every ``EskfConfig`` field's type and range: bounds far outside any IMU, and caps on the work (passes, windows)."""
 
@@ -402,13 +514,9 @@ class Eskf:
         self._epoch_zupt: list[bool] = []  # per smoother epoch: whether it began with a zero-velocity update
         self._differences: list[RangeMeasurement] = []  # this epoch's pseudorange/tdoa rows, fused together
         self._clock: list[tuple[float, float, float]] = []  # per pseudorange epoch: (t, UE offset [s], drift [s/s])
-        # the UE clock of pseudoranges, [c·b, c·ḃ] [m, m/s], with its covariance and its cross-covariance with the
-        # error state; None until the first pseudorange epoch initializes it
-        self._cx: np.ndarray | None = None
-        self._P_cc = np.zeros((2, 2))
-        self._P_xc = np.zeros((15, 2))
-        self._clock_model = ClockModel(oscillator=config.clock_oscillator)
-        self._joint = np.zeros((17, 17))  # scratch: [error state, clock] covariance of a pseudorange update
+        # the UE clock of pseudoranges and the gNBs' sync biases (``ClockStates``); None until the first epoch that
+        # needs them (pseudoranges; differences with ``sync_sigma_ns``)
+        self._cs: ClockStates | None = None
 
     # -- protocol -----------------------------------------------------------------------------
     def process(self, message: Message) -> None:
@@ -468,13 +576,9 @@ class Eskf:
         self._epoch_fused = 0
         if self.config.smoother:  # the predicted state, before any update of the epoch
             self._epochs.append([self._t, self._nominal(), self._P.copy(), None, None, self._phi_acc])
-        if self._cx is not None:  # the clock and its cross-covariance to now: Φ since the last epoch, F, Q
-            F, Q = self._clock_model.transition(self._t - self._clock_t)
-            self._cx = F @ self._cx
-            self._P_xc = self._phi_acc @ self._P_xc @ F.T
-            self._P_cc = F @ self._P_cc @ F.T + Q * SPEED_OF_LIGHT ** 2
-            self._clock_t = self._t
-        if self.config.smoother or self._cx is not None:
+        if self._cs is not None:  # the clock block and its cross-covariance to now: Φ since the last epoch
+            self._cs.predict(self._phi_acc, self._t)
+        if self.config.smoother or self._cs is not None:
             self._phi_acc = np.eye(15)
         zupt = zupt_applies(self._rest, self._v, self.config) and self._update_zero_velocity()
         if self.config.smoother:
@@ -498,13 +602,16 @@ class Eskf:
             self._begin_epoch()
         fused = 0
         pseudo = [z for z in rows if z.kind == "pseudorange"]
-        if pseudo and self._cx is None:
+        if pseudo and self._cs is None:
             self._start_clock(pseudo)
         elif pseudo:
             fused += self._update_pseudoranges(pseudo)
         if pseudo:
-            self._clock.append((self._t, self._cx[0] / SPEED_OF_LIGHT, self._cx[1] / SPEED_OF_LIGHT))
+            self._clock.append((self._t, self._cs.x[0] / SPEED_OF_LIGHT, self._cs.x[1] / SPEED_OF_LIGHT))
         tdoa = [z for z in rows if z.kind == "tdoa"]
+        if tdoa and self._cs is None and self.config.sync_sigma_ns > 0:
+            self._cs = ClockStates(None, *self._sync_spread())
+            self._cs.t = self._t
         for ref_id in dict.fromkeys(z.ref_id for z in tdoa):
             group = [z for z in tdoa if z.ref_id == ref_id]
             fused += self._update_differences(group, np.asarray(group[0].p_WA_ref, float),
@@ -512,47 +619,61 @@ class Eskf:
         self._epoch_fused = fused
         self._post_due = self.config.smoother
 
+    def _sync_spread(self) -> tuple[float, float]:
+        """(prior σ [m], random walk [m/√s]) of each gNB's sync bias, from ``sync_sigma_ns`` and ``sync_wander_ns``."""
+        return self.config.sync_sigma_ns * 1e-9 * SPEED_OF_LIGHT, self.config.sync_wander_ns * 1e-9 * SPEED_OF_LIGHT
+
     def _start_clock(self, rows: list[RangeMeasurement]) -> None:
-        """The UE clock from the first pseudorange epoch (``clock_fix``); those ranges are spent on it (not fused
-        again), the drift starts from its prior."""
-        offset, self._P_xc, self._P_cc = clock_fix(self._P, self._p, np.array([z.p_WA for z in rows], float),
-                                                   np.array([z.range for z in rows]), np.array([z.sigma for z in rows]),
-                                                   self.config.clock_drift0_sigma_ppb * 1e-9 * SPEED_OF_LIGHT)
-        self._cx = np.array([offset, 0.0])
-        self._clock_t = self._t
+        """The UE clock from the first pseudorange epoch (``ClockStates.start``); those ranges are spent on it (not
+        fused again), the drift starts from its prior."""
+        if self._cs is not None:
+            raise UnsupportedMeasurement(f"eskf: pseudoranges at t={rows[0].t:.6f} s after range differences: one run "
+                                         "takes one unsynchronized kind")
+        self._cs = ClockStates(ClockModel(oscillator=self.config.clock_oscillator), *self._sync_spread())
+        self._cs.start(self._P, self._p, np.array([z.p_WA for z in rows], float), np.array([z.range for z in rows]),
+                       np.array([z.sigma for z in rows]), [z.bs_id for z in rows],
+                       self.config.clock_drift0_sigma_ppb * 1e-9 * SPEED_OF_LIGHT)
+        self._cs.t = self._t
 
     def _update_pseudoranges(self, rows: list[RangeMeasurement]) -> int:
-        """One stacked update of the error state and the clock with the epoch's pseudoranges: h = ‖p − p_WA,k‖ + c·b,
-        H = [0, …, u_kᵀ | 1, 0], R = diag(σ_k²), on the joint covariance. Returns the rows fused."""
+        """One stacked update of the error state and the clock block with the epoch's pseudoranges:
+        h = ‖p − p_WA,k‖ + c·b (+ β_k), H = [0, …, u_kᵀ | 1, 0 (, e_k)], R = diag(σ_k²), on the joint covariance.
+        Returns the rows fused."""
         with np.errstate(divide="ignore", invalid="ignore"):
             d, J = range_rows(self._p, np.array([z.p_WA for z in rows], float))
         if not all_finite(J):
             return 0  # the UE on an antenna: no direction
-        joint = self._joint
-        joint[:15, :15], joint[:15, 15:], joint[15:, :15], joint[15:, 15:] = self._P, self._P_xc, self._P_xc.T, \
-            self._P_cc
-        update = self._stacked_update(joint, CLOCKED_COLUMNS, np.column_stack([J, np.ones(len(rows))]),
-                                      np.diag([z.sigma ** 2 for z in rows]),
-                                      np.array([z.range for z in rows]) - (d + self._cx[0]), rows[0].t)
+        return self._update_joint(rows, J, np.diag([z.sigma ** 2 for z in rows]), np.array([z.range for z in rows]), d)
+
+    def _update_joint(self, rows: list[RangeMeasurement], J: np.ndarray, R: np.ndarray, z: np.ndarray,
+                      h: np.ndarray) -> int:
+        """One stacked update of the error state and the clock block (``ClockStates.rows``): measured ``z``, ``h``
+        predicted by the position alone. Returns the rows fused."""
+        cs = self._cs
+        cols, H, h_block = cs.rows([z.bs_id for z in rows], [z.ref_id for z in rows] if rows[0].kind == "tdoa" else None,
+                                   J)
+        update = self._stacked_update(cs.joint(self._P), cols, H, R, z - (h + h_block), rows[0].t)
         if update is None:
             return 0
         dx, joint = update
-        self._P, self._P_xc, self._P_cc = joint[:15, :15].copy(), joint[:15, 15:].copy(), joint[15:, 15:].copy()
-        self._cx = self._cx + dx[15:]
+        self._P = cs.take(joint)
+        cs.x = cs.x + dx[15:]
         self._inject(dx[:15])
         return len(rows)
 
     def _update_differences(self, rows: list[RangeMeasurement], p_ref: np.ndarray, z: np.ndarray,
                             sigma_ref: float) -> int:
         """One stacked update with the range differences ``z`` (m,) of ``rows`` to the reference antenna
-        ``p_ref``: h = ‖p − p_WA,k‖ − ‖p − p_ref‖, H = [0, …, (u_k − u_ref)ᵀ], R = diag(σ_k²) + σ_ref²·11ᵀ.
-        Returns the rows fused (0 when refused or degenerate)."""
+        ``p_ref``: h = ‖p − p_WA,k‖ − ‖p − p_ref‖ (+ β_k − β_ref), H = [0, …, (u_k − u_ref)ᵀ (| e_k − e_ref)],
+        R = diag(σ_k²) + σ_ref²·11ᵀ. Returns the rows fused (0 when refused or degenerate)."""
         with np.errstate(divide="ignore", invalid="ignore"):
             h, J = range_rows(self._p, np.array([r.p_WA for r in rows], float), p_ref)
         if not all_finite(J):
             return 0  # the UE on an antenna: no direction
-        update = self._stacked_update(self._P, POSITION_COLUMNS, J,
-                                      np.diag([r.sigma ** 2 for r in rows]) + sigma_ref ** 2, z - h, rows[0].t)
+        R = np.diag([r.sigma ** 2 for r in rows]) + sigma_ref ** 2
+        if self._cs is not None:
+            return self._update_joint(rows, J, R, z, h)
+        update = self._stacked_update(self._P, POSITION_COLUMNS, J, R, z - h, rows[0].t)
         if update is None:
             return 0
         dx, self._P = update
@@ -719,7 +840,7 @@ class Eskf:
                 self._flush_covariance()
             cov = phi = None
         else:
-            cov, phi = self._P, self._phi_acc if self.config.smoother or self._cx is not None else None
+            cov, phi = self._P, self._phi_acc if self.config.smoother or self._cs is not None else None
         # Φ and P ← ΦPΦᵀ + Q_d (unless blocked), then the nominal state, exact for constant ω and a over the
         # interval in the body frame: compiled (``estimators/_kernels.c``; ``transition`` is its NumPy reference).
         eskf_propagate(self._x, self._R, cov, phi, w_m, a_m, dt, self._qc, _G_Z)
@@ -727,7 +848,7 @@ class Eskf:
 
     def _propagate_covariance(self, R: np.ndarray, w: np.ndarray, a: np.ndarray, dt: float) -> None:
         """P ← ΦPΦᵀ + Q_d (and Φ_acc ← ΦΦ_acc for the smoother) for one covariance block (compiled)."""
-        eskf_propagate_covariance(self._P, self._phi_acc if self.config.smoother or self._cx is not None else None, R,
+        eskf_propagate_covariance(self._P, self._phi_acc if self.config.smoother or self._cs is not None else None, R,
                                   w, a, dt, self._qc)
 
     def _flush_covariance(self) -> None:
@@ -784,12 +905,12 @@ class Eskf:
         if float(self._v @ np.linalg.solve(S, self._v)) > _CHI2_3DOF_99:
             return False
         K = np.linalg.solve(S, self._P[V, :]).T  # P Hᵀ S⁻¹ with H = [0 0 I 0 0]
-        if self._cx is not None:  # the clock moves with the velocity it is correlated with
-            P_cv = self._P_xc[V, :].T
+        if (cs := self._cs) is not None:  # the clock block moves with the velocity it is correlated with
+            P_cv = cs.P_xc[V, :].T
             K_c = np.linalg.solve(S, P_cv.T).T
-            self._cx = self._cx + K_c @ -self._v
-            self._P_cc = self._P_cc - K_c @ P_cv.T
-            self._P_xc = self._P_xc - K @ P_cv.T
+            cs.x = cs.x + K_c @ -self._v
+            cs.P_cc = cs.P_cc - K_c @ P_cv.T
+            cs.P_xc = cs.P_xc - K @ P_cv.T
         A = self._P - K @ self._P[V, :]  # (I − KH)P
         self._P = A - A[:, V] @ K.T + var * (K @ K.T)
         self._P = 0.5 * (self._P + self._P.T)

@@ -85,7 +85,9 @@ class GraphConfig:
             ATE 0.50 → 2.29 m, online 1.88 → 2.79 m; 3GPP online 0.74 → 1.26 m), though it wins on mmMAGIC
             (online 0.33 → 0.21 m, smoothed equal).
         clock: the UE clock's process model (``ClockModel.transition``) and drift spread (``ue_drift0_sigma_ppb``,
-            the first clock node's drift prior) for ``pseudorange`` ranges; None: ``ClockModel()``.
+            the first clock node's drift prior) for ``pseudorange`` ranges; None: the one of ``imu``'s
+            ``clock_oscillator`` and ``clock_drift0_sigma_ppb``. The gNBs' synchronization errors are not modelled
+            (``imu.sync_sigma_ns`` is the ESKF's): with T1 > 0, a robust kernel keeps the graph within metres.
     """
 
     policy: str = "epochs"
@@ -186,7 +188,8 @@ class FactorGraph:
         self.n_rejected = 0
         self._rest = rest_detector(imu) if config.policy == "epochs" else None
         self.n_zupt = 0  # nodes given a zero-velocity prior
-        self._clock_model = config.clock or ClockModel()
+        self._clock_model = config.clock or ClockModel(oscillator=config.imu.clock_oscillator,
+                                                       ue_drift0_sigma_ppb=config.imu.clock_drift0_sigma_ppb)
         self._open: list[tuple[int, RangeMeasurement]] = []  # pseudorange/TDoA rows of the newest node's epoch
         self._clock_nodes: list[int] = []  # nodes with a free clock C(i) and drift D(i) (pseudoranges)
         self._clock_est: list[tuple[float, float, float]] = []  # (t, offset, drift) of each after its first solve

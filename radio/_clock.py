@@ -77,6 +77,14 @@ class ClockModel:
         h0, h_2 = OSCILLATORS[self.oscillator]
         return h0 / 2.0, 2.0 * math.pi ** 2 * h_2
 
+    @property
+    def bs_sync_sigma_ns(self) -> float:
+        """The standard deviation of each gNB's synchronization error as drawn [ns]: N(0, (T1/2)²) truncated to ±T1
+        has σ·√(1 − 2αφ(α)/(2Φ(α) − 1)) at α = 2, 0.880·T1/2 (what an estimator's bias prior should be)."""
+        alpha = 2.0
+        pdf = math.exp(-0.5 * alpha ** 2) / math.sqrt(2.0 * math.pi)
+        return 0.5 * self.bs_sync_t1_ns * math.sqrt(1.0 - 2.0 * alpha * pdf / math.erf(alpha / math.sqrt(2.0)))
+
     def transition(self, dt: float) -> tuple[np.ndarray, np.ndarray]:
         """(F, Q) of the clock state [offset [s], drift [s/s]] over ``dt`` [s]."""
         s_f, s_g = self.spectral_densities

@@ -11,9 +11,9 @@ import numpy as np
 import pytest
 
 import toa5g  # noqa: F401  (registers the envs)
-from toa5g.env import ReplayConfig, run_replay
+from toa5g.env import ReplayConfig, clock_options, run_replay
 from toa5g.estimators import InitialState, UnsupportedMeasurement, make_estimator
-from toa5g.estimators._eskf import range_rows
+from toa5g.estimators._eskf import ClockStates, range_rows
 from toa5g.radio import (
     MEASUREMENT_KINDS,
     SPEED_OF_LIGHT,
@@ -271,3 +271,64 @@ def test_a_ue_clock_moves_the_quantized_radios_sample_grid():
     plain = RangeSampler(layout, "mmmagic", RangeModel(), np.random.default_rng(4))
     assert [z.range for z in plain.measure(0.0, p)] == pytest.approx(errors["toa"][0] + np.linalg.norm(p - site.p_WA,
                                                                                                          axis=1))
+
+
+def test_clock_state_rows_match_finite_differences():
+    """The stacked update's rows over [δp, c·b, c·ḃ, β…] (``ClockStates.rows``) are the derivatives of
+    h = ‖p − p_WA,i‖ + c·b + β_i (pseudoranges) and ‖p − p_WA,i‖ − ‖p − p_ref‖ + β_i − β_ref (differences)."""
+    rng = np.random.default_rng(7)
+    p, p_WA = rng.normal(size=3), rng.normal(size=(4, 3)) * 10
+    for clock, ref in ((ClockModel(), None), (None, 3)):
+        block = ClockStates(clock, sync_sigma_m=7.0)
+        block.add_biases([3, 1, 0, 2])
+        block.x = rng.normal(size=len(block.x))
+        ids = [0, 1, 2]
+
+        def h(q: np.ndarray, x: np.ndarray) -> np.ndarray:
+            d = np.linalg.norm(q - p_WA[ids], axis=1) + x[[block.bias[i] for i in ids]]
+            if ref is None:
+                return d + x[0]
+            return d - np.linalg.norm(q - p_WA[ref]) - x[block.bias[ref]]
+
+        J = range_rows(p, p_WA[ids], None if ref is None else p_WA[ref])[1]
+        cols, H, h_block = block.rows(ids, None if ref is None else [ref] * 3, J)
+        full = np.zeros((3, 15 + len(block.x)))
+        full[:, cols.astype(int)] = H
+        e = 1e-6
+        numeric = np.column_stack(
+            [(h(p + e * u, block.x) - h(p - e * u, block.x)) / (2 * e) for u in np.eye(3)]
+            + [(h(p, block.x + e * u) - h(p, block.x - e * u)) / (2 * e) for u in np.eye(len(block.x))])
+        assert np.allclose(full[:, 12:], numeric, atol=1e-7)
+        assert np.allclose(h(p, block.x) - (range_rows(p, p_WA[ids], None if ref is None else p_WA[ref])[0]),
+                           h_block)
+
+
+@pytest.fixture(scope="module")
+def unsynchronized():
+    """40 s figure-8 replays (sim IMU, gaussian radio) with the gNBs 50 ns apart (TR 38.855's T1): the ESKF's
+    default (bias states from the deployment's [clock]) and without them."""
+    site = dataclasses.replace(get_deployment("paper"), clock=ClockModel(bs_sync_t1_ns=50.0))
+    return {(kind, states): run_replay(ReplayConfig(sequence="builtin:figure8", measurement=kind, duration_s=40.0,
+                                                    radio="gaussian", deployment=site),
+                                       estimator_options=None if states else {"sync_sigma_ns": 0.0}).summary
+            for kind in ("pseudorange", "tdoa") for states in (True, False)}
+
+
+def test_gnb_sync_errors_are_estimated_by_default(unsynchronized):
+    for kind in ("pseudorange", "tdoa"):
+        s, blind = unsynchronized[(kind, True)], unsynchronized[(kind, False)]
+        assert max(map(abs, s["clock"]["bs_sync_ns"])) > 10  # metres of bias per gNB
+        # measured 0.32 / 0.37 m against bounds of 0.52 / 0.51 m; without the states 735 m and 7.8 km
+        assert s["ate_m"] < s["bound_filter_m"] and s["ate_smoothed_m"] < s["bound_smooth_m"], kind
+        assert blind["ate_m"] > 50 * s["ate_m"], kind
+        assert 0.5 < s["nees_position_mean"] < 6.0, kind  # honest (measured 1.1-1.2 of 3: on the safe side)
+
+
+def test_the_deployments_clock_sets_the_estimators_clock_options():
+    clock = ClockModel(oscillator="ocxo", bs_sync_t1_ns=50.0, bs_sync_wander_ns=0.1)
+    assert clock_options("eskf", None, clock) == {"clock_oscillator": "ocxo", "sync_sigma_ns": clock.bs_sync_sigma_ns,
+                                                  "sync_wander_ns": 0.1}
+    assert clock.bs_sync_sigma_ns == pytest.approx(0.880 * 25.0, abs=0.01)  # the truncated Gaussian's σ
+    assert clock_options("graph", {"sync_sigma_ns": 1.0}, clock)["sync_sigma_ns"] == 1.0  # the caller's word stands
+    assert clock_options("eskf", None, ClockModel()) == {}  # the defaults are the filters' own
+    assert clock_options("multilat", None, clock) == {} and clock_options("truth", None, clock) == {}
