@@ -41,6 +41,7 @@ from ._registry import UnsupportedMeasurement, check_kind, check_time, checked_i
 from ._so3 import quat_mul_exp_single, quat_to_rot_single, rot_to_quat
 
 _CLOCK_SIGMA_S = 1e-12  # the per-node clock of the unary range factor is pinned to 0 (0.3 mm)
+_SUM_SIGMA_S = 1e-11  # row clock = epoch clock + gNB bias, to 3 mm (x c); 0.3 mm makes iSAM2's elimination singular
 _UNKNOWN_VAR = 1e6
 _KNOWN_CLOCK = ("toa", "rtt")  # kinds without a clock term: the unary range factor with the pinned clock
 _FIRST_FIX_FLOOR_M = 3.0  # least 1-sigma (x c) of the clock prior a first fix sets [m]
@@ -86,8 +87,8 @@ class GraphConfig:
             (online 0.33 → 0.21 m, smoothed equal).
         clock: the UE clock's process model (``ClockModel.transition``) and drift spread (``ue_drift0_sigma_ppb``,
             the first clock node's drift prior) for ``pseudorange`` ranges; None: the one of ``imu``'s
-            ``clock_oscillator`` and ``clock_drift0_sigma_ppb``. The gNBs' synchronization errors are not modelled
-            (``imu.sync_sigma_ns`` is the ESKF's): with T1 > 0, a robust kernel keeps the graph within metres.
+            ``clock_oscillator`` and ``clock_drift0_sigma_ppb``. With ``imu.sync_sigma_ns`` > 0 each gNB gets a
+            sync-bias variable S(bs) [s] (its prior that σ), added to every pseudorange or TDoA row's clock.
     """
 
     policy: str = "epochs"
@@ -194,6 +195,11 @@ class FactorGraph:
         self._clock_nodes: list[int] = []  # nodes with a free clock C(i) and drift D(i) (pseudoranges)
         self._clock_est: list[tuple[float, float, float]] = []  # (t, offset, drift) of each after its first solve
         self._n_tdoa = 0  # TDoA epochs added: the index of the next one's free clock E(k)
+        # the gNBs' sync biases S(bs) [s] (``imu.sync_sigma_ns`` > 0): each row's clock is an auxiliary A(n) = its
+        # epoch's clock + S(bs), joined to both by an exact linear factor (``clock_sum_factor``)
+        self._sync_sigma_s = config.imu.sync_sigma_ns * 1e-9
+        self._sync_est: dict[int, float] = {}  # bs_id -> its bias as last solved [s]
+        self._n_aux = 0
         self.update_s: list[float] = []
         self._add_first_node(initial, bias)
 
@@ -418,8 +424,8 @@ class FactorGraph:
         if pseudo and self._clock_nodes[-1:] != [i]:  # (a node already solved mid-epoch keeps its clock)
             self._add_clock_node(i, pseudo)
         for z in pseudo:  # no NLOS screen nor cells: both compare with a range that assumes a known clock
-            self._add(g.PseudorangeFactorArm(X(i), C(i), z.range, np.asarray(z.p_WA, float), np.zeros(3), 0.0,
-                                             self._noise(z.sigma)))
+            self._add(g.PseudorangeFactorArm(X(i), self._row_clock(C(i), z.bs_id, self._node_t[i]), z.range,
+                                             np.asarray(z.p_WA, float), np.zeros(3), 0.0, self._noise(z.sigma)))
         by_ref: dict[int, list[RangeMeasurement]] = {}
         for _, z in rows:
             if z.kind == "tdoa":
@@ -434,11 +440,35 @@ class FactorGraph:
 
         key = E(self._n_tdoa)
         self._n_tdoa += 1
-        for factor in tdoa_factors(X(i), key, zs):
-            self._add(factor)
         p = np.asarray(self._node_est[i][0].translation(), float)
         self._values.insert(key, -float(np.linalg.norm(p - np.asarray(zs[0].p_WA_ref, float))) / SPEED_OF_LIGHT)
-        self._stamps[key] = self._node_t[i]
+        self._stamps[key] = t = self._node_t[i]
+        rows = [self._row_clock(key, bs, t) for bs in [zs[0].ref_id] + [z.bs_id for z in zs]]
+        for factor in tdoa_factors(X(i), rows, zs):
+            self._add(factor)
+
+    def _row_clock(self, clock: int, bs_id: int, t: float) -> int:
+        """The clock key of a row from gNB ``bs_id`` at time ``t`` whose epoch's clock is ``clock``: that key with
+        synchronized gNBs; else an auxiliary A(n) = clock + S(bs_id) (``clock_sum_factor``), S(bs_id) starting
+        with its prior N(0, ``imu.sync_sigma_ns``²) the first time the gNB is met."""
+        if self._sync_sigma_s <= 0:
+            return clock
+        g = self._gtsam
+        from gtsam.symbol_shorthand import A, S
+
+        bias = S(bs_id)
+        if bs_id not in self._sync_est:
+            self._add(g.PriorFactorDouble(bias, 0.0, g.noiseModel.Isotropic.Sigma(1, self._sync_sigma_s)))
+            self._values.insert(bias, 0.0)
+            self._sync_est[bs_id] = 0.0
+        key = A(self._n_aux)
+        self._n_aux += 1
+        at = (self._values.atDouble(clock) if self._values.exists(clock)
+              else self._solver.calculateEstimateDouble(clock), self._sync_est[bs_id])
+        self._values.insert(key, at[0] + at[1])
+        self._stamps[key] = t
+        self._add(clock_sum_factor(key, clock, bias, at))
+        return key
 
     def _add_clock_node(self, i: int, pseudo: list[RangeMeasurement]) -> None:
         """Free clock C(i) [s] and drift D(i) [s/s] at node ``i``: joined to the previous clock node by the clock
@@ -584,6 +614,12 @@ class FactorGraph:
         self._stamps = {key: t for key, t in self._stamps.items() if lag is not None and t >= t_newest - lag}
         for key in list(self._landmark_keys()):
             self._stamps[key] = t_newest
+        if self._sync_est:  # the gNBs' biases stay in the window, and start each new row from their solution
+            from gtsam.symbol_shorthand import S
+
+            for bs_id in self._sync_est:
+                self._stamps[S(bs_id)] = t_newest
+                self._sync_est[bs_id] = self._solver.calculateEstimateDouble(S(bs_id))
         for i in self._clock_nodes[-1:]:  # the newest clock stays in the window: the next one is joined to it
             self._stamps[C(i)] = self._stamps[D(i)] = t_newest
         newest = len(self._node_t) - 1
@@ -733,10 +769,11 @@ def clock_process_factor(keys: tuple[int, int, int, int], F: np.ndarray, Q: np.n
     return gtsam.LinearContainerFactor(gtsam.HessianFactor(pieces), point)
 
 
-def tdoa_factors(pose_key: int, clock_key: int, zs: list[RangeMeasurement]) -> list:
+def tdoa_factors(pose_key: int, clock_key: int | list[int], zs: list[RangeMeasurement]) -> list:
     """One TDoA epoch (the rows ``zs``, one reference) on pose ``pose_key`` as the pseudoranges it differences,
     with a free clock ``clock_key`` [s] of its own (no prior): ``PseudorangeFactorArm`` rows, the reference's
-    measured 0 with σ_ref and row j's measured z_j with σ_j.
+    measured 0 with σ_ref and row j's measured z_j with σ_j. A list of keys gives each row its own (the
+    reference's first): the epoch's clock plus the row's gNB bias (``FactorGraph._row_clock``).
 
     The clock enters every row linearly with the same coefficient c, so eliminating it leaves exactly the
     differences z_j = ρ_j − ρ_ref with their covariance diag(σ_j²) + σ_ref²·11ᵀ, at any linearization point; the
@@ -746,5 +783,21 @@ def tdoa_factors(pose_key: int, clock_key: int, zs: list[RangeMeasurement]) -> l
     import gtsam
 
     rows = [(0.0, zs[0].p_WA_ref, zs[0].sigma_ref)] + [(z.range, z.p_WA, z.sigma) for z in zs]
-    return [gtsam.PseudorangeFactorArm(pose_key, clock_key, value, np.asarray(p_wa, float), np.zeros(3), 0.0,
-                                       gtsam.noiseModel.Isotropic.Sigma(1, sigma)) for value, p_wa, sigma in rows]
+    keys = clock_key if isinstance(clock_key, list) else [clock_key] * len(rows)
+    return [gtsam.PseudorangeFactorArm(pose_key, key, value, np.asarray(p_wa, float), np.zeros(3), 0.0,
+                                       gtsam.noiseModel.Isotropic.Sigma(1, sigma))
+            for key, (value, p_wa, sigma) in zip(keys, rows, strict=True)]
+
+
+def clock_sum_factor(row_key: int, clock_key: int, bias_key: int, at: tuple[float, float]):
+    """The linear factor row = clock + bias [s] (to ``_SUM_SIGMA_S``), linearized at clock, bias = ``at`` and
+    row = their sum: linear, so a ``LinearContainerFactor`` holds it exactly wherever GTSAM relinearizes it."""
+    import gtsam
+
+    one = np.ones((1, 1))
+    point = gtsam.Values()
+    for key, value in ((row_key, at[0] + at[1]), (clock_key, at[0]), (bias_key, at[1])):
+        point.insert(key, float(value))
+    return gtsam.LinearContainerFactor(
+        gtsam.JacobianFactor(row_key, one, clock_key, -one, bias_key, -one, np.zeros(1),
+                             gtsam.noiseModel.Isotropic.Sigma(1, _SUM_SIGMA_S)), point)

@@ -17,9 +17,10 @@ from toa5g.radio._clock import ClockModel, MeasurementMaker, clock_truth_at
 _IMU = EskfConfig(accel_noise_density=2e-3, gyro_noise_density=1.7e-4)
 
 
-def _stream(kind: str, seconds: float = 20.0, seed: int = 0):
+def _stream(kind: str, seconds: float = 20.0, seed: int = 0, clock: ClockModel = ClockModel(ue_offset0_ns=1e6)):
     """A Lissajous flight with a noisy IMU and 5 Hz Gaussian mmMAGIC ranges of the paper's 5 BS, turned into
-    ``kind`` epoch by epoch with a UE clock starting 1 ms off: (messages, initial state, kinematics, maker)."""
+    ``kind`` epoch by epoch with ``clock`` (a UE clock starting 1 ms off): (messages, initial state, kinematics,
+    maker)."""
     motion = builtin_motion("lissajous", seconds)
     t = np.arange(0.0, seconds, 0.005)
     kin = motion.evaluate(t)
@@ -31,7 +32,7 @@ def _stream(kind: str, seconds: float = 20.0, seed: int = 0):
     p_toa = motion.evaluate(t_toa).p_WB
     layout = BsLayout.paper(5)
     ranges = simulate_ranges(t_toa, p_toa, layout, "mmmagic", RangeModel(kind="gaussian"), rng)
-    maker = MeasurementMaker(kind, ClockModel(ue_offset0_ns=1e6), layout.names, layout.p_WA, kin.p_WB[0],
+    maker = MeasurementMaker(kind, clock, layout.names, layout.p_WA, kin.p_WB[0],
                              np.random.default_rng(seed + 100))
     k = len(layout)
     zs = [z for e in range(len(t_toa)) for z in maker(ranges[e * k:(e + 1) * k],
@@ -170,6 +171,26 @@ def test_tdoa_epochs_track_like_toa(options):
     assert len(graph.clock_estimates()[0]) == 0  # no clock states
     letters = [chr(gtsam.Symbol(k).chr()) for k in graph._solver.calculateEstimate().keys()]
     assert letters.count("e") == letters.count("x") == (11 if options else 100)  # E(k) leaves with its node
+
+
+@pytest.mark.parametrize("options", [{}, {"lag_s": 2.0}])
+def test_gnb_sync_biases_are_graph_variables(options):
+    """gNBs 50 ns apart (TR 38.855's T1): with ``sync_sigma_ns`` each gNB's bias is a variable S(bs) in every row's
+    clock, in and out of the fixed-lag window, and the graph tracks; without, the biases pull it metres off."""
+    import gtsam
+
+    clock = ClockModel(ue_offset0_ns=1e6, bs_sync_t1_ns=50.0)
+    for kind in ("pseudorange", "tdoa"):
+        msgs, initial, kin, maker = _stream(kind, clock=clock)
+        assert np.abs(maker.clock.sync0_s).max() * SPEED_OF_LIGHT > 5.0  # metres of bias
+        blind = _ate(_online(make_estimator("graph", initial, imu=_IMU, **options), msgs), kin)
+        graph = make_estimator("graph", initial, imu=replace(_IMU, sync_sigma_ns=clock.bs_sync_sigma_ns), **options)
+        ate = _ate(_online(graph, msgs), kin)
+        # measured (no lag / 2 s lag): pseudorange 0.38 / 0.36 m, tdoa 0.40 / 0.39 m (toa with synchronized gNBs:
+        # 0.15 m); without the bias variables 14.9 / 4.8 m and 10.7 / 4.8 m
+        assert ate < 0.6 and blind > 8 * ate, (kind, ate, blind)
+        letters = [chr(gtsam.Symbol(k).chr()) for k in graph._solver.calculateEstimate().keys()]
+        assert letters.count("s") == 5, kind  # one per gNB, kept in the window
 
 
 def test_toa_is_unchanged_and_rtt_is_the_same_factor():

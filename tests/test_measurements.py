@@ -308,20 +308,22 @@ def unsynchronized():
     """40 s figure-8 replays (sim IMU, gaussian radio) with the gNBs 50 ns apart (TR 38.855's T1): the ESKF's
     default (bias states from the deployment's [clock]) and without them."""
     site = dataclasses.replace(get_deployment("paper"), clock=ClockModel(bs_sync_t1_ns=50.0))
-    return {(kind, states): run_replay(ReplayConfig(sequence="builtin:figure8", measurement=kind, duration_s=40.0,
-                                                    radio="gaussian", deployment=site),
-                                       estimator_options=None if states else {"sync_sigma_ns": 0.0}).summary
-            for kind in ("pseudorange", "tdoa") for states in (True, False)}
+    return {(kind, estimator, states): run_replay(
+        ReplayConfig(sequence="builtin:figure8", measurement=kind, duration_s=40.0, radio="gaussian", deployment=site,
+                     estimator=estimator), estimator_options=None if states else {"sync_sigma_ns": 0.0}).summary
+        for kind in ("pseudorange", "tdoa") for estimator in ("eskf", "graph") for states in (True, False)}
 
 
-def test_gnb_sync_errors_are_estimated_by_default(unsynchronized):
+@pytest.mark.parametrize("estimator", ["eskf", "graph"])
+def test_gnb_sync_errors_are_estimated_by_default(unsynchronized, estimator):
     for kind in ("pseudorange", "tdoa"):
-        s, blind = unsynchronized[(kind, True)], unsynchronized[(kind, False)]
+        s, blind = unsynchronized[(kind, estimator, True)], unsynchronized[(kind, estimator, False)]
         assert max(map(abs, s["clock"]["bs_sync_ns"])) > 10  # metres of bias per gNB
-        # measured 0.32 / 0.37 m against bounds of 0.52 / 0.51 m; without the states 735 m and 7.8 km
+        # measured (pseudorange / tdoa): ESKF 0.32 / 0.37 m, graph 0.38 / 0.38 m, against bounds of 0.52 / 0.51 m;
+        # without the bias states 735 m / 7.8 km and 744 m / 7.7 km
         assert s["ate_m"] < s["bound_filter_m"] and s["ate_smoothed_m"] < s["bound_smooth_m"], kind
         assert blind["ate_m"] > 50 * s["ate_m"], kind
-        assert 0.5 < s["nees_position_mean"] < 6.0, kind  # honest (measured 1.1-1.2 of 3: on the safe side)
+        assert 0.5 < s["nees_position_mean"] < 6.0, kind  # honest (measured 1.1-1.3 of 3: on the safe side)
 
 
 def test_the_deployments_clock_sets_the_estimators_clock_options():
