@@ -307,7 +307,12 @@ class EskfConfig:
             edges; the quiet period gives the Gaussian numbers back there (refusing the cells only to the refused
             links did not: 5.09 / 3.77 m), at the price of the lab file's gain (lissajous / circle online 0.29 /
             0.23 m with the cells, 0.53 / 0.41 m without). The EKF and the ``graph`` use the cells only with True
-            (see ``GraphConfig.imu``).
+            (see ``GraphConfig.imu``). Pseudoranges from a radio that samples on the UE's clock keep their cells
+            (``MeasurementMaker``): they are fused row by row on the joint state with the clock block, by the same
+            rule (V1_01 / V2_02, real IMU, mmMAGIC, seed 0, online ATE with / without the cells: 5 BS 0.208 /
+            0.264 and 0.231 / 0.264 m (see docs/guides/timing.md), 4 BS 0.286 / 0.359 and 0.280 / 0.337 m; 3 BS,
+            where the clock leaves no fix, 14.6 / 19.6 and 10.8 / 9.9 m). TDoA rows, differences of two cells,
+            are Gaussians.
         quantization_noise_floor_m: lower bound on that remaining noise (the receiver's thermal/multipath
             jitter inside the cell) [m].
         ep_passes: expectation-propagation passes of ``smoothed_trajectory()`` over the ranges that declare
@@ -639,11 +644,44 @@ class Eskf:
         """One stacked update of the error state and the clock block with the epoch's pseudoranges:
         h = ‖p − p_WA,k‖ + c·b (+ β_k), H = [0, …, u_kᵀ | 1, 0 (, e_k)], R = diag(σ_k²), on the joint covariance.
         Returns the rows fused."""
+        if self._cells and all(z.quantization_m > 0 for z in rows) and rows[0].t - self._refused_t > CELL_QUIET_S:
+            return sum(self._update_pseudorange_cell(z) for z in rows)
         with np.errstate(divide="ignore", invalid="ignore"):
             d, J = range_rows(self._p, np.array([z.p_WA for z in rows], float))
         if not all_finite(J):
             return 0  # the UE on an antenna: no direction
         return self._update_joint(rows, J, np.diag([z.sigma ** 2 for z in rows]), np.array([z.range for z in rows]), d)
+
+    def _update_pseudorange_cell(self, z: RangeMeasurement) -> int:
+        """One pseudorange by its cell (the radio sampled on the UE's clock, so d + c·b (+ β) lies in it): the
+        prior N(μ, s) of h = ‖p − p_WA‖ + c·b (+ β) on the joint state, the cell posterior's moments (mean, var)
+        (``cell_posterior``), fused as the scalar Gaussian update that gives them (noise s·var/(s − var)).
+        Sequential and relinearized, as the ToA ranges' cells. Returns 1 when fused."""
+        cs = self._cs
+        with np.errstate(divide="ignore", invalid="ignore"):
+            d, J = range_rows(self._p, np.asarray(z.p_WA, float)[None, :])
+        if not all_finite(J):
+            return 0
+        cols, H, h_block = cs.rows([z.bs_id], None, J)
+        joint = cs.joint(self._P)
+        idx = cols.astype(int)
+        mu, s = float(d[0] + h_block[0]), float(H[0] @ joint[np.ix_(idx, idx)] @ H[0])
+        self.nis.append((z.range - mu) ** 2 / (s + z.sigma ** 2))
+        moments = cell_posterior(mu, s, z.range, z.quantization_m, cell_blur_m(z, self.config.quantization_noise_floor_m))
+        if moments is None or moments[1] >= s:  # the cell is implausible under the prior: the plain Gaussian row
+            y, noise = z.range, z.sigma ** 2
+        else:
+            mean, var = moments
+            noise = s * var / (s - var)
+            y = mu + (mean - mu) * (s + noise) / s
+            self.n_cell_updates += 1
+        dx = np.zeros(len(joint))
+        stacked_update(joint, dx, H, cols, np.array([[noise]]), np.array([y - mu]), -1.0)
+        self.n_updates += 1
+        self._P = cs.take(joint)
+        cs.x = cs.x + dx[15:]
+        self._inject(dx[:15])
+        return 1
 
     def _update_joint(self, rows: list[RangeMeasurement], J: np.ndarray, R: np.ndarray, z: np.ndarray,
                       h: np.ndarray) -> int:

@@ -220,8 +220,9 @@ class MeasurementMaker:
             return [replace(z, range=0.5 * (dl + true_m[z.bs_id] + z.sigma * u) + 0.5 * c *
                             self.clock.rtt_delay_s[z.bs_id], sigma=z.sigma / math.sqrt(2.0), quantization_m=0.0,
                             kind="rtt") for z, dl, u in zip(zs, down, up, strict=True)]
-        pr = [replace(z, range=z.range if clocked else z.range + c * (b - sync[z.bs_id]), quantization_m=0.0,
-                      kind="pseudorange") for z in zs]
+        # a radio that sampled on the UE's clock (``clocked``) keeps its cell: d + c·(b − δ_i) lies in it
+        pr = [replace(z, range=z.range, kind="pseudorange") if clocked else
+              replace(z, range=z.range + c * (b - sync[z.bs_id]), quantization_m=0.0, kind="pseudorange") for z in zs]
         if self.kind == "pseudorange":
             return pr
         ref = next((z for z in pr if z.bs_id == self.reference), None)

@@ -265,6 +265,7 @@ def test_a_ue_clock_moves_the_quantized_radios_sample_grid():
                          for z in zs])
         errors[kind] = np.array(rows)
     assert np.all(np.abs(errors["pseudorange"]) < step / 2 + 0.05)  # inside the cell (thermal σ 5 mm)
+    assert zs[0].kind == "pseudorange" and zs[0].quantization_m == pytest.approx(step)  # so the row keeps its cell
     assert np.all(np.std(errors["toa"], axis=0) < 0.02)  # a standing grid: the same cell error every epoch
     assert np.all(np.std(errors["pseudorange"], axis=0) > 0.15 * step)  # uniform over the cell: 0.29 of it
     # a known clock draws nothing and changes nothing: toa ranges are the radio's as they always were
@@ -334,3 +335,16 @@ def test_the_deployments_clock_sets_the_estimators_clock_options():
     assert clock_options("graph", {"sync_sigma_ns": 1.0}, clock)["sync_sigma_ns"] == 1.0  # the caller's word stands
     assert clock_options("eskf", None, ClockModel()) == {}  # the defaults are the filters' own
     assert clock_options("multilat", None, clock) == {} and clock_options("truth", None, clock) == {}
+
+
+def test_the_eskf_fuses_pseudoranges_by_their_cells():
+    """A clocked quantized radio's pseudoranges keep their cells, and the default ESKF fuses them by the cells (on
+    the joint state with the clock): better than as Gaussians, and below the Gaussian bound."""
+    runs = {q: run_replay(ReplayConfig(sequence="builtin:figure8", measurement="pseudorange", duration_s=40.0),
+                          estimator_options=None if q is None else {"quantization_aware": q}).summary
+            for q in (None, False)}
+    cells, gaussian = runs[None], runs[False]
+    # measured: 0.209 / 0.063 m with the cells, 0.317 / 0.149 m as Gaussians; bound 0.332 / 0.154 m
+    assert cells["ate_m"] < 0.8 * gaussian["ate_m"] and cells["ate_smoothed_m"] < 0.6 * gaussian["ate_smoothed_m"]
+    assert cells["ate_m"] < 0.8 * cells["bound_filter_m"]
+    assert 0.5 < cells["nees_position_mean"] < 6.0  # measured 1.8 of 3
