@@ -387,6 +387,8 @@ def run_estimator(estimator: Estimator, imu: ImuData, truth: Kinematics,
             est_q.append(s.q_WB)
             est_cov.append(s.cov)
     bar.close()
+    if refused := getattr(estimator, "refused", None):  # rows refused at a deferred update (pseudoranges, TDoA)
+        gated = [g or (z.t, z.bs_id) in refused for g, z in zip(gated, ranges, strict=True)]
     return EstimatorRun(np.array(est_t), np.array(est_p), np.array(est_q), est_cov, predict_s, update_s, gated)
 
 

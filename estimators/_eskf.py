@@ -29,7 +29,7 @@ from __future__ import annotations
 import bisect
 import math
 from collections.abc import Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from types import MappingProxyType
 from typing import Any, ClassVar
 
@@ -492,6 +492,7 @@ class Eskf:
         self._qc = process_noise_diagonal(config)
         self._imu: tuple[np.ndarray, np.ndarray] | None = None
         self.n_rejected = 0
+        self.refused: set[tuple[float, int]] = set()  # (t, bs_id) of each pseudorange/TDoA row refused (deferred)
         self._nlos = NlosScreen(self.config.nlos_gate_sigma) if self.config.nlos_gate_sigma is not None else None
         self.n_updates = 0
         self.nis: list[float] = []  # normalized innovation squared of each range (≈ 1 when consistent)
@@ -595,10 +596,11 @@ class Eskf:
         Pseudoranges update the error state and the UE clock [c·b, c·ḃ] together (``_update_pseudoranges``; the
         clock follows the two-state oscillator model of ``clock_oscillator`` between epochs, its cross-covariance
         with the error state carried by the epochs' Φ); the first epoch starts the clock (``_start_clock``). TDoA
-        rows are fused per reference BS with their shared-reference covariance diag(σ_i²) + σ_ref²·11ᵀ. Neither
-        goes through the NLOS test or the cells (both are built for a known clock); the χ² gate, when set, refuses
-        a whole group whose NIS per row exceeds it. The smoother's RTS pass runs on the error state alone (the
-        clock's cross-covariance is not smoothed).
+        rows are fused per reference BS with their shared-reference covariance diag(σ_i²) + σ_ref²·11ᵀ. Both go
+        through the NLOS test first, each row against the epoch's shortest (``_nlos_refusals``); quantized
+        pseudoranges are then fused by their cells (``_update_pseudorange_cell``), TDoA rows as Gaussians. The χ²
+        gate, when set, refuses a whole stacked group whose NIS per row exceeds it. The smoother's RTS pass runs
+        on the error state alone (the clock's cross-covariance is not smoothed).
         """
         rows, self._differences = self._differences, []
         self._propagate_to(rows[0].t)
@@ -619,8 +621,11 @@ class Eskf:
             self._cs.t = self._t
         for ref_id in dict.fromkeys(z.ref_id for z in tdoa):
             group = [z for z in tdoa if z.ref_id == ref_id]
-            fused += self._update_differences(group, np.asarray(group[0].p_WA_ref, float),
-                                              np.array([z.range for z in group]), group[0].sigma_ref)
+            if self._nlos is not None:
+                group = self._screened_differences(group)
+            if group:
+                fused += self._update_differences(group, np.asarray(group[0].p_WA_ref, float),
+                                                  np.array([z.range for z in group]), group[0].sigma_ref)
         self._epoch_fused = fused
         self._post_due = self.config.smoother
 
@@ -640,10 +645,61 @@ class Eskf:
                        self.config.clock_drift0_sigma_ppb * 1e-9 * SPEED_OF_LIGHT)
         self._cs.t = self._t
 
+    def _nlos_refusals(self, ids: list[int], p_WA: np.ndarray, z: np.ndarray, sigma: np.ndarray,
+                       t: float) -> tuple[list[bool], int]:
+        """(refused per row, the shortest row) of one epoch's one-way rows from the gNBs ``ids`` at ``p_WA``
+        measuring ``z`` (pseudoranges; a TDoA group as its reference's row at 0 and the others at their
+        differences): the one-sided NLOS test (``NlosScreen``) of each row against the row that came shortest in
+        its innovation σ. An NLOS delay only lengthens a row, and the difference cancels the clock, whose estimate
+        all of the rows' own innovations share (and an NLOS epoch would pull)."""
+        with np.errstate(divide="ignore", invalid="ignore"):
+            d, J = range_rows(self._p, p_WA)
+        if not all_finite(J):
+            return [False] * len(ids), 0
+        if self._cs is None:
+            idx, H, h, P = np.arange(12, 15), J, d, self._P
+        else:
+            cols, H, h_block = self._cs.rows(ids, None, J)
+            idx, h, P = cols.astype(int), d + h_block, self._cs.joint(self._P)
+        S = H @ P[np.ix_(idx, idx)] @ H.T + np.diag(sigma ** 2)
+        r = z - h
+        ref = int(np.argmin(r / np.sqrt(np.diag(S))))
+        var = np.maximum(np.diag(S) + S[ref, ref] - 2.0 * S[:, ref], 1e-12)
+        refused = [self._nlos.refuses(i, 0.0 if k == ref else float((r[k] - r[ref]) / math.sqrt(var[k])))
+                   for k, i in enumerate(ids)]
+        if any(refused):
+            self.n_rejected += sum(refused)
+            self._refused_t = t
+        return refused, ref
+
+    def _screened_differences(self, group: list[RangeMeasurement]) -> list[RangeMeasurement]:
+        """A TDoA group less the rows the NLOS test refuses (``_nlos_refusals``); when it refuses the reference,
+        the others are differenced again against the shortest row (which the test keeps)."""
+        first = group[0]
+        own = replace(first, bs_id=first.ref_id, p_WA=first.p_WA_ref, range=0.0, sigma=first.sigma_ref)
+        rows = [own] + group
+        refused, short = self._nlos_refusals([z.bs_id for z in rows], np.array([z.p_WA for z in rows], float),
+                                             np.array([z.range for z in rows]), np.array([z.sigma for z in rows]),
+                                             first.t)
+        self.refused.update((z.t, z.bs_id) for z, no in zip(group, refused[1:], strict=True) if no)
+        if not refused[0]:
+            return [z for z, no in zip(group, refused[1:], strict=True) if not no]
+        new = rows[short]
+        return [replace(z, range=z.range - new.range, ref_id=new.bs_id, p_WA_ref=new.p_WA, sigma_ref=new.sigma)
+                for k, (z, no) in enumerate(zip(rows, refused, strict=True)) if k not in (0, short) and not no]
+
     def _update_pseudoranges(self, rows: list[RangeMeasurement]) -> int:
         """One stacked update of the error state and the clock block with the epoch's pseudoranges:
-        h = ‖p − p_WA,k‖ + c·b (+ β_k), H = [0, …, u_kᵀ | 1, 0 (, e_k)], R = diag(σ_k²), on the joint covariance.
-        Returns the rows fused."""
+        h = ‖p − p_WA,k‖ + c·b (+ β_k), H = [0, …, u_kᵀ | 1, 0 (, e_k)], R = diag(σ_k²), on the joint covariance,
+        after the NLOS test (``_nlos_refusals``). Returns the rows fused."""
+        if self._nlos is not None and len(rows) > 1:
+            refused, _ = self._nlos_refusals([z.bs_id for z in rows], np.array([z.p_WA for z in rows], float),
+                                             np.array([z.range for z in rows]), np.array([z.sigma for z in rows]),
+                                             rows[0].t)
+            self.refused.update((z.t, z.bs_id) for z, no in zip(rows, refused, strict=True) if no)
+            rows = [z for z, no in zip(rows, refused, strict=True) if not no]
+            if not rows:
+                return 0
         if self._cells and all(z.quantization_m > 0 for z in rows) and rows[0].t - self._refused_t > CELL_QUIET_S:
             return sum(self._update_pseudorange_cell(z) for z in rows)
         with np.errstate(divide="ignore", invalid="ignore"):

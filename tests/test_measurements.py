@@ -321,9 +321,9 @@ def test_gnb_sync_errors_are_estimated_by_default(unsynchronized, estimator):
         s, blind = unsynchronized[(kind, estimator, True)], unsynchronized[(kind, estimator, False)]
         assert max(map(abs, s["clock"]["bs_sync_ns"])) > 10  # metres of bias per gNB
         # measured (pseudorange / tdoa): ESKF 0.32 / 0.37 m, graph 0.38 / 0.38 m, against bounds of 0.52 / 0.51 m;
-        # without the bias states 735 m / 7.8 km and 744 m / 7.7 km
+        # without the bias states 73 m / 8.1 m (the ESKF's NLOS test refuses the worst rows) and 744 m / 7.7 km
         assert s["ate_m"] < s["bound_filter_m"] and s["ate_smoothed_m"] < s["bound_smooth_m"], kind
-        assert blind["ate_m"] > 50 * s["ate_m"], kind
+        assert blind["ate_m"] > 10 * s["ate_m"], kind
         assert 0.5 < s["nees_position_mean"] < 6.0, kind  # honest (measured 1.1-1.3 of 3: on the safe side)
 
 
@@ -348,3 +348,19 @@ def test_the_eskf_fuses_pseudoranges_by_their_cells():
     assert cells["ate_m"] < 0.8 * gaussian["ate_m"] and cells["ate_smoothed_m"] < 0.6 * gaussian["ate_smoothed_m"]
     assert cells["ate_m"] < 0.8 * cells["bound_filter_m"]
     assert 0.5 < cells["nees_position_mean"] < 6.0  # measured 1.8 of 3
+
+
+@pytest.mark.parametrize("kind", ["pseudorange", "tdoa"])
+def test_the_eskfs_nlos_test_refuses_blocked_pseudoranges_and_differences(kind):
+    """On a site with blocked links (the factory aisle, 60 % of the links NLOS) each row is tested against the
+    epoch's shortest one (the clock cancels), a TDoA group re-referenced when its reference is blocked; the
+    refusals are counted per row."""
+    runs = {gate: run_replay(ReplayConfig(sequence="builtin:factory-aisle", deployment="factory", duration_s=60.0,
+                                          measurement=kind), estimator_options=opts).summary
+            for gate, opts in (("on", None), ("off", {"nlos_gate_sigma": None}))}
+    on, off = runs["on"], runs["off"]
+    # measured: pseudorange 8.1 m (58 m without the test), refusing 90 % of the NLOS rows and 11 % of the LOS
+    # ones; tdoa 10.0 m (805 m), 83 % and 0 % (toa: 3.7 m)
+    assert on["ate_m"] < 0.3 * off["ate_m"], (on["ate_m"], off["ate_m"])
+    assert on["rejected_nlos_fraction"] > 0.7 and on["rejected_los_fraction"] < 0.2
+    assert off["rejected_nlos_fraction"] == 0.0
