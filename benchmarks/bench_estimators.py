@@ -33,9 +33,11 @@ def flight(duration_s: float, seed: int = 0, kind: str = "toa") -> tuple[list, I
     imu, _ = ImuNoiseModel(vibration=VibrationModel()).apply(QuadrotorPhysics().ideal_imu(kin), rng)
     t_toa = np.arange(motion.t_start, motion.t_end, 0.2)
     layout = BsLayout.paper(5)
-    ranges = simulate_ranges(t_toa, motion.evaluate(t_toa).p_WB, layout, "mmmagic", RangeModel(), rng)
     maker = MeasurementMaker(kind, ClockModel(), layout.names, layout.p_WA, kin.p_WB[0], np.random.default_rng(seed))
-    ranges = [z for k in range(len(t_toa)) for z in maker(ranges[5 * k:5 * k + 5])]
+    offset = None if kind == "toa" else np.array([maker.offsets_m(float(t)) for t in t_toa])  # the UE's sample clock
+    ranges = simulate_ranges(t_toa, motion.evaluate(t_toa).p_WB, layout, "mmmagic", RangeModel(), rng,
+                             offset_m=offset)
+    ranges = [z for k in range(len(t_toa)) for z in maker(ranges[5 * k:5 * k + 5], clocked=True)]
     msgs = sorted([(s.t, 0, s) for s in imu.samples()] + [(z.t, 2, z) for z in ranges], key=lambda m: m[:2])
     return [m for _, _, m in msgs], InitialState(t=t[0], p_WB=kin.p_WB[0], q_WB=kin.q_WB[0], v_WB=kin.v_WB[0])
 
@@ -89,16 +91,19 @@ def main() -> None:
               f"{PAPER_GRAPH_MS:9.2f}")
     print(f"# {n_epochs} range epochs in {short_s:g} s")
 
-    print("\n# measurement kinds (the same flight; toa with the Gaussian update, as the others): medians, and "
-          "the ratio to toa")
-    print(f"{'kind':12s} {'eskf update µs':>15s} {'÷ toa':>6s} {'graph solve ms':>15s} {'÷ toa':>6s}")
+    print("\n# measurement kinds (the same flight; the ESKF by default, with cells where a kind has them, and with "
+          "the Gaussian update): medians, and the ratio to toa in the same mode")
+    print(f"{'kind':12s} {'eskf update µs':>15s} {'÷ toa':>6s} {'Gaussian µs':>12s} {'÷ toa':>6s} "
+          f"{'graph solve ms':>15s} {'÷ toa':>6s}")
     base = None
     for kind in ("toa", "pseudorange", "tdoa"):
         msgs_k, initial_k = flight(short_s, kind=kind)
-        upd = np.median(timed_run("eskf", msgs_k, initial_k, quantization_aware=False)["epoch"]) * 1e6
+        upd = np.median(timed_run("eskf", msgs_k, initial_k)["epoch"]) * 1e6
+        plain = np.median(timed_run("eskf", msgs_k, initial_k, quantization_aware=False)["epoch"]) * 1e6
         solve = np.median(timed_run("graph", msgs_k, initial_k)["solve"]) * 1e3
-        base = base or (upd, solve)
-        print(f"{kind:12s} {upd:15.1f} {upd / base[0]:6.2f} {solve:15.3f} {solve / base[1]:6.2f}")
+        base = base or (upd, plain, solve)
+        print(f"{kind:12s} {upd:15.1f} {upd / base[0]:6.2f} {plain:12.1f} {plain / base[1]:6.2f} {solve:15.3f} "
+              f"{solve / base[2]:6.2f}")
 
     msgs, initial = flight(long_s)
     print(f"\n# growth over a {long_s / 60:g}-minute flight: median solve of the first and the last minute")

@@ -71,6 +71,7 @@ that slip under the test are about."""
 
 TH, BG, V, BA, P = slice(0, 3), slice(3, 6), slice(6, 9), slice(9, 12), slice(12, 15)
 POSITION_COLUMNS = np.arange(12.0, 15.0)  # δp in the error state (float64 indices, as the kernel reads them)
+_CLOCKED_COLUMNS = np.arange(12.0, 16.0)  # δp and the UE clock offset in [error state, c·b, c·ḃ]
 MAX_STATES = 64  # the compiled stacked update's limit: the 15 error states, the UE clock and the gNBs' biases
 _NOMINAL = ((0, 4), (4, 7), (7, 10), (10, 13), (13, 16))  # q, b_g, v, b_a, p in ``Eskf._x``
 
@@ -138,6 +139,7 @@ class ClockStates:
         self.bias: dict[int, int] = {}  # bs_id -> its β's index in the block
         self.t = 0.0
         self._joint = np.zeros((0, 0))
+        self._transition: tuple = ((None, None), None, None)  # ((dt, n), F, Q) of the last ``predict``
 
     def add_biases(self, ids: list[int]) -> None:
         """Bias states for the gNBs of ``ids`` not met before (none without ``sync_sigma_m``)."""
@@ -158,12 +160,15 @@ class ClockStates:
     def predict(self, phi: np.ndarray, t: float) -> np.ndarray:
         """Advance the block to ``t`` with the error state's Φ since ``self.t``; returns the block's F."""
         dt, n = t - self.t, len(self.x)
-        F, Q = np.eye(n), np.zeros((n, n))
-        if self.ue:
-            F[:2, :2], Q[:2, :2] = (m * s for m, s in zip(self.clock.transition(dt), (1.0, SPEED_OF_LIGHT ** 2),
-                                                           strict=True))
-        if n > self.ue and self.sync_wander > 0:
-            Q[self.ue:, self.ue:] = np.eye(n - self.ue) * (self.sync_wander ** 2 * dt)
+        if self._transition[0] != (dt, n):  # (epochs come at a steady rate: the last one's F and Q)
+            F, Q = np.eye(n), np.zeros((n, n))
+            if self.ue:
+                F[:2, :2], Q_ue = self.clock.transition(dt)
+                Q[:2, :2] = Q_ue * SPEED_OF_LIGHT ** 2
+            if n > self.ue and self.sync_wander > 0:
+                Q[self.ue:, self.ue:] = np.eye(n - self.ue) * (self.sync_wander ** 2 * dt)
+            self._transition = ((dt, n), F, Q)
+        _, F, Q = self._transition
         self.x = F @ self.x
         self.P_xc = phi @ self.P_xc @ F.T
         self.P_cc = F @ self.P_cc @ F.T + Q
@@ -204,6 +209,10 @@ class ClockStates:
         """(cols, H, h) of one stacked update of rows from the gNBs ``ids`` (pseudoranges; differences to
         ``ref_ids``) whose position Jacobian is ``J`` (m, 3): the joint covariance's columns it touches (float64
         indices), H in them, and what the block adds to each row's prediction."""
+        if self.sync_sigma_m <= 0 and self.ue:  # the UE clock alone (the default): [δp, c·b]
+            H = np.empty((len(ids), 4))
+            H[:, :3], H[:, 3] = J, 1.0
+            return _CLOCKED_COLUMNS, H, np.full(len(ids), self.x[0])
         self.add_biases(ids + (ref_ids or []))
         met = [i for i in dict.fromkeys(ids + (ref_ids or [])) if i in self.bias]
         block = ([0] if self.ue else []) + [self.bias[i] for i in met]
@@ -457,6 +466,11 @@ class NlosScreen:
         self.gate_sigma = gate_sigma
         self._links: dict[int, int] = {}  # bs_id -> epochs in a row within 1 σ since it was refused
 
+    @property
+    def pending(self) -> bool:
+        """Whether a refused link is waiting to be cleared (its refusals carry over from epoch to epoch)."""
+        return bool(self._links)
+
     def refuses(self, link: int, normalized: float) -> bool:
         """Whether to refuse link ``link``'s range whose innovation is ``normalized`` σ (measured − predicted)."""
         if normalized > self.gate_sigma:
@@ -645,17 +659,23 @@ class Eskf:
                        self.config.clock_drift0_sigma_ppb * 1e-9 * SPEED_OF_LIGHT)
         self._cs.t = self._t
 
-    def _nlos_refusals(self, ids: list[int], p_WA: np.ndarray, z: np.ndarray, sigma: np.ndarray,
-                       t: float) -> tuple[list[bool], int]:
+    def _nlos_refusals(self, ids: list[int], p_WA: np.ndarray, z: np.ndarray, sigma: np.ndarray, t: float,
+                       geometry: tuple[np.ndarray, np.ndarray] | None = None) -> tuple[list[bool], int]:
         """(refused per row, the shortest row) of one epoch's one-way rows from the gNBs ``ids`` at ``p_WA``
         measuring ``z`` (pseudoranges; a TDoA group as its reference's row at 0 and the others at their
         differences): the one-sided NLOS test (``NlosScreen``) of each row against the row that came shortest in
         its innovation σ. An NLOS delay only lengthens a row, and the difference cancels the clock, whose estimate
-        all of the rows' own innovations share (and an NLOS epoch would pull)."""
-        with np.errstate(divide="ignore", invalid="ignore"):
-            d, J = range_rows(self._p, p_WA)
+        all of the rows' own innovations share (and an NLOS epoch would pull). ``geometry``: ``range_rows`` of the
+        rows at the current position, when the caller has them."""
+        if geometry is None:
+            with np.errstate(divide="ignore", invalid="ignore"):
+                geometry = range_rows(self._p, p_WA)
+        d, J = geometry
         if not all_finite(J):
             return [False] * len(ids), 0
+        quiet = not self._nlos.pending and (self._cs is None or not self._cs.bias)  # (the clock is common to all)
+        if quiet and np.ptp(z - d) <= self._nlos.gate_sigma * math.sqrt(2.0) * float(sigma.min()):
+            return [False] * len(ids), 0  # no row can fail: a difference's σ is at least √2·σ_min
         if self._cs is None:
             idx, H, h, P = np.arange(12, 15), J, d, self._P
         else:
@@ -676,14 +696,16 @@ class Eskf:
         """A TDoA group less the rows the NLOS test refuses (``_nlos_refusals``); when it refuses the reference,
         the others are differenced again against the shortest row (which the test keeps)."""
         first = group[0]
-        own = replace(first, bs_id=first.ref_id, p_WA=first.p_WA_ref, range=0.0, sigma=first.sigma_ref)
-        rows = [own] + group
-        refused, short = self._nlos_refusals([z.bs_id for z in rows], np.array([z.p_WA for z in rows], float),
-                                             np.array([z.range for z in rows]), np.array([z.sigma for z in rows]),
-                                             first.t)
+        refused, short = self._nlos_refusals(
+            [first.ref_id] + [z.bs_id for z in group], np.array([first.p_WA_ref] + [z.p_WA for z in group], float),
+            np.array([0.0] + [z.range for z in group]), np.array([first.sigma_ref] + [z.sigma for z in group]),
+            first.t)
+        if not any(refused):
+            return group
         self.refused.update((z.t, z.bs_id) for z, no in zip(group, refused[1:], strict=True) if no)
         if not refused[0]:
             return [z for z, no in zip(group, refused[1:], strict=True) if not no]
+        rows = [replace(first, bs_id=first.ref_id, p_WA=first.p_WA_ref, range=0.0, sigma=first.sigma_ref)] + group
         new = rows[short]
         return [replace(z, range=z.range - new.range, ref_id=new.bs_id, p_WA_ref=new.p_WA, sigma_ref=new.sigma)
                 for k, (z, no) in enumerate(zip(rows, refused, strict=True)) if k not in (0, short) and not no]
@@ -692,21 +714,24 @@ class Eskf:
         """One stacked update of the error state and the clock block with the epoch's pseudoranges:
         h = ‖p − p_WA,k‖ + c·b (+ β_k), H = [0, …, u_kᵀ | 1, 0 (, e_k)], R = diag(σ_k²), on the joint covariance,
         after the NLOS test (``_nlos_refusals``). Returns the rows fused."""
+        p_WA, z, sigma = (np.array([z.p_WA for z in rows], float), np.array([z.range for z in rows]),
+                          np.array([z.sigma for z in rows]))
+        with np.errstate(divide="ignore", invalid="ignore"):
+            d, J = range_rows(self._p, p_WA)
         if self._nlos is not None and len(rows) > 1:
-            refused, _ = self._nlos_refusals([z.bs_id for z in rows], np.array([z.p_WA for z in rows], float),
-                                             np.array([z.range for z in rows]), np.array([z.sigma for z in rows]),
-                                             rows[0].t)
-            self.refused.update((z.t, z.bs_id) for z, no in zip(rows, refused, strict=True) if no)
-            rows = [z for z, no in zip(rows, refused, strict=True) if not no]
-            if not rows:
-                return 0
+            refused, _ = self._nlos_refusals([z.bs_id for z in rows], p_WA, z, sigma, rows[0].t, (d, J))
+            if any(refused):
+                self.refused.update((z.t, z.bs_id) for z, no in zip(rows, refused, strict=True) if no)
+                keep = ~np.array(refused)
+                rows, d, J, z, sigma = [r for r, k in zip(rows, keep, strict=True) if k], d[keep], J[keep], z[keep], \
+                    sigma[keep]
+                if not rows:
+                    return 0
         if self._cells and all(z.quantization_m > 0 for z in rows) and rows[0].t - self._refused_t > CELL_QUIET_S:
             return sum(self._update_pseudorange_cell(z) for z in rows)
-        with np.errstate(divide="ignore", invalid="ignore"):
-            d, J = range_rows(self._p, np.array([z.p_WA for z in rows], float))
         if not all_finite(J):
             return 0  # the UE on an antenna: no direction
-        return self._update_joint(rows, J, np.diag([z.sigma ** 2 for z in rows]), np.array([z.range for z in rows]), d)
+        return self._update_joint(rows, J, np.diag(sigma ** 2), z, d)
 
     def _update_pseudorange_cell(self, z: RangeMeasurement) -> int:
         """One pseudorange by its cell (the radio sampled on the UE's clock, so d + c·b (+ β) lies in it): the
