@@ -471,6 +471,16 @@ class NlosScreen:
         """Whether a refused link is waiting to be cleared (its refusals carry over from epoch to epoch)."""
         return bool(self._links)
 
+    def against_shortest(self, ids: list[int], r: np.ndarray, S: np.ndarray) -> tuple[list[bool], int]:
+        """(refused per row, the shortest row) of one epoch's one-way rows from the links ``ids`` with innovations
+        ``r`` (m,) of covariance ``S`` (m, m) that share an unknown common term (a clock): each row is tested
+        (``refuses``) by its difference to the row that came shortest in its own σ, r_k − r_ref in the σ of that
+        difference, which the common term leaves out (an NLOS delay only lengthens a row)."""
+        ref = int(np.argmin(r / np.sqrt(np.diag(S))))
+        var = np.maximum(np.diag(S) + S[ref, ref] - 2.0 * S[:, ref], 1e-12)
+        return [self.refuses(i, 0.0 if k == ref else float((r[k] - r[ref]) / math.sqrt(var[k])))
+                for k, i in enumerate(ids)], ref
+
     def refuses(self, link: int, normalized: float) -> bool:
         """Whether to refuse link ``link``'s range whose innovation is ``normalized`` σ (measured − predicted)."""
         if normalized > self.gate_sigma:
@@ -489,6 +499,27 @@ class NlosScreen:
             return False
         self._links[link] = clear
         return True
+
+
+def screen_tdoa_group(group: list[RangeMeasurement], refusals) -> tuple[list[RangeMeasurement],
+                                                                         list[RangeMeasurement]]:
+    """(kept rows, refused rows) of one TDoA group (one reference) by the one-sided NLOS test: ``refusals(ids,
+    p_WA, z, sigma)`` -> (refused, shortest) tests the group as one-way rows, its reference's row measured 0 and
+    the others at their differences (``NlosScreen.against_shortest``). When the reference is refused, the rows kept
+    are differenced again against the shortest row (which the test keeps)."""
+    first = group[0]
+    refused, short = refusals(
+        [first.ref_id] + [z.bs_id for z in group], np.array([first.p_WA_ref] + [z.p_WA for z in group], float),
+        np.array([0.0] + [z.range for z in group]), np.array([first.sigma_ref] + [z.sigma for z in group]))
+    if not any(refused):
+        return group, []
+    out = [z for z, no in zip(group, refused[1:], strict=True) if no]
+    if not refused[0]:
+        return [z for z, no in zip(group, refused[1:], strict=True) if not no], out
+    rows = [replace(first, bs_id=first.ref_id, p_WA=first.p_WA_ref, range=0.0, sigma=first.sigma_ref)] + group
+    new = rows[short]
+    return [replace(z, range=z.range - new.range, ref_id=new.bs_id, p_WA_ref=new.p_WA, sigma_ref=new.sigma)
+            for k, (z, no) in enumerate(zip(rows, refused, strict=True)) if k not in (0, short) and not no], out
 
 
 class Eskf:
@@ -681,34 +712,17 @@ class Eskf:
         else:
             cols, H, h_block = self._cs.rows(ids, None, J)
             idx, h, P = cols.astype(int), d + h_block, self._cs.joint(self._P)
-        S = H @ P[np.ix_(idx, idx)] @ H.T + np.diag(sigma ** 2)
-        r = z - h
-        ref = int(np.argmin(r / np.sqrt(np.diag(S))))
-        var = np.maximum(np.diag(S) + S[ref, ref] - 2.0 * S[:, ref], 1e-12)
-        refused = [self._nlos.refuses(i, 0.0 if k == ref else float((r[k] - r[ref]) / math.sqrt(var[k])))
-                   for k, i in enumerate(ids)]
+        refused, ref = self._nlos.against_shortest(ids, z - h, H @ P[np.ix_(idx, idx)] @ H.T + np.diag(sigma ** 2))
         if any(refused):
             self.n_rejected += sum(refused)
             self._refused_t = t
         return refused, ref
 
     def _screened_differences(self, group: list[RangeMeasurement]) -> list[RangeMeasurement]:
-        """A TDoA group less the rows the NLOS test refuses (``_nlos_refusals``); when it refuses the reference,
-        the others are differenced again against the shortest row (which the test keeps)."""
-        first = group[0]
-        refused, short = self._nlos_refusals(
-            [first.ref_id] + [z.bs_id for z in group], np.array([first.p_WA_ref] + [z.p_WA for z in group], float),
-            np.array([0.0] + [z.range for z in group]), np.array([first.sigma_ref] + [z.sigma for z in group]),
-            first.t)
-        if not any(refused):
-            return group
-        self.refused.update((z.t, z.bs_id) for z, no in zip(group, refused[1:], strict=True) if no)
-        if not refused[0]:
-            return [z for z, no in zip(group, refused[1:], strict=True) if not no]
-        rows = [replace(first, bs_id=first.ref_id, p_WA=first.p_WA_ref, range=0.0, sigma=first.sigma_ref)] + group
-        new = rows[short]
-        return [replace(z, range=z.range - new.range, ref_id=new.bs_id, p_WA_ref=new.p_WA, sigma_ref=new.sigma)
-                for k, (z, no) in enumerate(zip(rows, refused, strict=True)) if k not in (0, short) and not no]
+        """A TDoA group less the rows the NLOS test refuses (``screen_tdoa_group`` with ``_nlos_refusals``)."""
+        kept, refused = screen_tdoa_group(group, lambda *rows: self._nlos_refusals(*rows, group[0].t))
+        self.refused.update((z.t, z.bs_id) for z in refused)
+        return kept
 
     def _update_pseudoranges(self, rows: list[RangeMeasurement]) -> int:
         """One stacked update of the error state and the clock block with the epoch's pseudoranges:

@@ -34,7 +34,7 @@ import numpy as np
 from toa5g.radio import MEASUREMENT_KINDS, SPEED_OF_LIGHT, ClockModel, RangeMeasurement
 from toa5g.radio._schema import OptionError, Spec, check_fields, nonnegative, positive
 
-from ._eskf import G_W, EskfConfig, NlosScreen, rest_detector, zupt_applies
+from ._eskf import G_W, EskfConfig, NlosScreen, range_rows, rest_detector, screen_tdoa_group, zupt_applies
 from ._messages import ImuSample, InitialState, Message, StateEstimate
 from ._quantized import QuantizedSites, cell_blur_m, cell_posterior, implied_site, range_marginals
 from ._registry import UnsupportedMeasurement, check_kind, check_time, checked_imu, usable_range
@@ -187,6 +187,7 @@ class FactorGraph:
         self.n_cell_updates = 0  # ranges fused by their cell likelihood
         self._ep_nodes: tuple[int, list[tuple]] | None = None
         self.n_rejected = 0
+        self.refused: set[tuple[float, int]] = set()  # (t, bs_id) of each pseudorange/TDoA row refused
         self._rest = rest_detector(imu) if config.policy == "epochs" else None
         self.n_zupt = 0  # nodes given a zero-velocity prior
         self._clock_model = config.clock or ClockModel(oscillator=config.imu.clock_oscillator,
@@ -421,6 +422,11 @@ class FactorGraph:
         rows, self._open = self._open, []
         i = rows[0][0]
         pseudo = [z for _, z in rows if z.kind == "pseudorange"]
+        if self._nlos is not None and self._newest_cov is not None and len(pseudo) > 1:
+            refused, _ = self._refusals(i, [z.bs_id for z in pseudo], np.array([z.p_WA for z in pseudo], float),
+                                        np.array([z.range for z in pseudo]), np.array([z.sigma for z in pseudo]))
+            self.refused.update((z.t, z.bs_id) for z, no in zip(pseudo, refused, strict=True) if no)
+            pseudo = [z for z, no in zip(pseudo, refused, strict=True) if not no]
         if pseudo and self._clock_nodes[-1:] != [i]:  # (a node already solved mid-epoch keeps its clock)
             self._add_clock_node(i, pseudo)
         for z in pseudo:  # no NLOS screen nor cells: both compare with a range that assumes a known clock
@@ -431,7 +437,28 @@ class FactorGraph:
             if z.kind == "tdoa":
                 by_ref.setdefault(z.ref_id, []).append(z)
         for zs in by_ref.values():  # one reference per epoch in practice; several are taken as independent
-            self._add_tdoa_epoch(i, zs)
+            if self._nlos is not None and self._newest_cov is not None:
+                zs, refused = screen_tdoa_group(zs, lambda *group: self._refusals(i, *group))
+                self.refused.update((z.t, z.bs_id) for z in refused)
+            if zs:
+                self._add_tdoa_epoch(i, zs)
+
+    def _refusals(self, i: int, ids: list[int], p_WA: np.ndarray, z: np.ndarray,
+                  sigma: np.ndarray) -> tuple[list[bool], int]:
+        """The ESKF's NLOS test of one-way rows with a common clock (``NlosScreen.against_shortest``) at node
+        ``i``'s IMU prediction, whose position covariance is the newest solved node's plus what the preintegration
+        added since; the gNBs' biases as last solved."""
+        with np.errstate(divide="ignore", invalid="ignore"):
+            d, J = range_rows(np.asarray(self._node_est[i][0].translation(), float), p_WA)
+        if not np.all(np.isfinite(J)):
+            return [False] * len(ids), 0
+        r = z - d - SPEED_OF_LIGHT * np.array([self._sync_est.get(b, 0.0) for b in ids])
+        if not self._nlos.pending and np.ptp(r) <= self._nlos.gate_sigma * math.sqrt(2.0) * float(sigma.min()):
+            return [False] * len(ids), 0  # no row can fail: a difference's σ is at least √2·σ_min
+        cov = self._newest_cov[12:15, 12:15] + self._growth
+        refused, ref = self._nlos.against_shortest(ids, r, J @ cov @ J.T + np.diag(sigma ** 2))
+        self.n_rejected += sum(refused)
+        return refused, ref
 
     def _add_tdoa_epoch(self, i: int, zs: list[RangeMeasurement]) -> None:
         """The TDoA rows ``zs`` of one reference at node ``i`` (``tdoa_factors``) with their free clock E(k), started
@@ -642,13 +669,22 @@ class FactorGraph:
         """Hand the pending factors and values to iSAM2 (or the fixed-lag smoother, with ``key_times``)
         and clear them."""
         g = self._gtsam
-        if self.config.lag_s is None:
-            self._solver.update(self._graph, self._values)
-        else:
-            stamps = g.FixedLagSmootherKeyTimestampMap()
-            for key, t in key_times.items():
-                stamps.insert((key, t))
-            self._solver.update(self._graph, self._values, stamps)
+        try:
+            if self.config.lag_s is None:
+                self._solver.update(self._graph, self._values)
+            else:
+                stamps = g.FixedLagSmootherKeyTimestampMap()
+                for key, t in key_times.items():
+                    stamps.insert((key, t))
+                self._solver.update(self._graph, self._values, stamps)
+        except RuntimeError as err:
+            if "Indeterminate" not in str(err):
+                raise
+            near = str(err).split("(Symbol: ")[-1].split(")")[0] if "(Symbol: " in str(err) else "?"
+            raise FloatingPointError(
+                f"graph diverged at t={self._node_t[-1]:.6f} s: iSAM2 found the system indeterminate near {near} "
+                "(ranges that disagree with the model by far, e.g. unmodelled NLOS delays or gNB sync errors); "
+                "try robust=huber, the deployment's [clock] for sync errors, or the eskf") from None
         self._graph = g.NonlinearFactorGraph()
         self._values = g.Values()
 

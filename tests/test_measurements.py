@@ -321,7 +321,7 @@ def test_gnb_sync_errors_are_estimated_by_default(unsynchronized, estimator):
         s, blind = unsynchronized[(kind, estimator, True)], unsynchronized[(kind, estimator, False)]
         assert max(map(abs, s["clock"]["bs_sync_ns"])) > 10  # metres of bias per gNB
         # measured (pseudorange / tdoa): ESKF 0.32 / 0.37 m, graph 0.38 / 0.38 m, against bounds of 0.52 / 0.51 m;
-        # without the bias states 73 m / 8.1 m (the ESKF's NLOS test refuses the worst rows) and 744 m / 7.7 km
+        # without the bias states 73 m / 8.1 m and 44 m / 34 m (the NLOS tests refusing the worst rows)
         assert s["ate_m"] < s["bound_filter_m"] and s["ate_smoothed_m"] < s["bound_smooth_m"], kind
         assert blind["ate_m"] > 10 * s["ate_m"], kind
         assert 0.5 < s["nees_position_mean"] < 6.0, kind  # honest (measured 1.1-1.3 of 3: on the safe side)
@@ -350,17 +350,25 @@ def test_the_eskf_fuses_pseudoranges_by_their_cells():
     assert 0.5 < cells["nees_position_mean"] < 6.0  # measured 1.8 of 3
 
 
+@pytest.mark.parametrize("estimator", ["eskf", "graph"])
 @pytest.mark.parametrize("kind", ["pseudorange", "tdoa"])
-def test_the_eskfs_nlos_test_refuses_blocked_pseudoranges_and_differences(kind):
+def test_the_nlos_test_refuses_blocked_pseudoranges_and_differences(kind, estimator):
     """On a site with blocked links (the factory aisle, 60 % of the links NLOS) each row is tested against the
     epoch's shortest one (the clock cancels), a TDoA group re-referenced when its reference is blocked; the
-    refusals are counted per row."""
-    runs = {gate: run_replay(ReplayConfig(sequence="builtin:factory-aisle", deployment="factory", duration_s=60.0,
-                                          measurement=kind), estimator_options=opts).summary
-            for gate, opts in (("on", None), ("off", {"nlos_gate_sigma": None}))}
-    on, off = runs["on"], runs["off"]
-    # measured: pseudorange 8.1 m (58 m without the test), refusing 90 % of the NLOS rows and 11 % of the LOS
-    # ones; tdoa 10.0 m (805 m), 83 % and 0 % (toa: 3.7 m)
+    refusals are counted per row. Without the test the graph stops with a clear error."""
+    def run(options):
+        return run_replay(ReplayConfig(sequence="builtin:factory-aisle", deployment="factory", duration_s=60.0,
+                                       measurement=kind, estimator=estimator), estimator_options=options).summary
+
+    on = run(None)
+    # measured (ESKF / graph): pseudorange 8.1 / 15.9 m, refusing 90 / 76 % of the NLOS rows and 11 / 0 % of the
+    # LOS ones; tdoa 10.0 / 9.7 m, 83 / 83 % and 0 / 0 % (toa: 3.7 m). Without the test: pseudorange 58 m / the
+    # graph diverges, tdoa 805 / 76 m
+    assert on["ate_m"] < 20.0 and on["rejected_nlos_fraction"] > 0.7 and on["rejected_los_fraction"] < 0.2
+    if estimator == "graph" and kind == "pseudorange":
+        with pytest.raises(FloatingPointError, match="graph diverged at t=.*try robust=huber"):
+            run({"nlos_gate_sigma": None})
+        return
+    off = run({"nlos_gate_sigma": None})
     assert on["ate_m"] < 0.3 * off["ate_m"], (on["ate_m"], off["ate_m"])
-    assert on["rejected_nlos_fraction"] > 0.7 and on["rejected_los_fraction"] < 0.2
     assert off["rejected_nlos_fraction"] == 0.0
