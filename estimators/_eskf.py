@@ -374,8 +374,8 @@ class EskfConfig:
         sync_sigma_ns, sync_wander_ns: the gNBs' synchronization errors of ``pseudorange`` and ``tdoa`` ranges: the
             prior σ of each gNB's constant error [ns] and its random walk [ns/√s]. With ``sync_sigma_ns`` > 0 each
             gNB gets a bias state (``ClockStates``), observable only as the vehicle moves through the geometry; 0:
-            the gNBs are taken as synchronized. The replay and the envs pass the deployment's ``[clock]`` (T1/2
-            and its wander) where the option is not set.
+            the gNBs are taken as synchronized. The replay and the envs pass the deployment's ``[clock]``
+            (``ClockModel.bs_sync_sigma_ns`` and its wander) where the option is not set.
     """
 
     gyro_noise_density: float = 4.0e-3

@@ -13,7 +13,9 @@ Node policies:
 ``RangeMeasurement.kind`` (``epochs`` policy, BSs as fixed points): ``toa`` and ``rtt`` are the unary factors
 above; a ``pseudorange`` node frees its clock C(i) [s] and adds a drift D(i) [s/s], joined node to node by the
 two-state clock process (``clock_process_factor``, its exact Gaussian); a ``tdoa`` epoch is the pseudoranges it
-differences, sharing a free clock E(k) [s] of the epoch (``tdoa_factors``): every factor is C++.
+differences, sharing a free clock E(k) [s] of the epoch (``tdoa_factors``): every factor is C++. With
+``imu.sync_sigma_ns`` each gNB's sync bias is a variable S(bs) in each of its rows' clocks; both kinds go through the
+ESKF's NLOS test against the epoch's shortest row first.
 
 ``estimate_bs=True`` makes the BS positions landmark variables with loose priors (the paper's future
 work) in either policy. ``lag_s`` switches iSAM2 to ``IncrementalFixedLagSmoother``: bounded cost,
@@ -197,7 +199,7 @@ class FactorGraph:
         self._clock_est: list[tuple[float, float, float]] = []  # (t, offset, drift) of each after its first solve
         self._n_tdoa = 0  # TDoA epochs added: the index of the next one's free clock E(k)
         # the gNBs' sync biases S(bs) [s] (``imu.sync_sigma_ns`` > 0): each row's clock is an auxiliary A(n) = its
-        # epoch's clock + S(bs), joined to both by an exact linear factor (``clock_sum_factor``)
+        # epoch's clock + S(bs), joined to both by a linear factor (``clock_sum_factor``)
         self._sync_sigma_s = config.imu.sync_sigma_ns * 1e-9
         self._sync_est: dict[int, float] = {}  # bs_id -> its bias as last solved [s]
         self._n_aux = 0
@@ -429,7 +431,7 @@ class FactorGraph:
             pseudo = [z for z, no in zip(pseudo, refused, strict=True) if not no]
         if pseudo and self._clock_nodes[-1:] != [i]:  # (a node already solved mid-epoch keeps its clock)
             self._add_clock_node(i, pseudo)
-        for z in pseudo:  # no NLOS screen nor cells: both compare with a range that assumes a known clock
+        for z in pseudo:  # Gaussian rows: the graph's cells are the unary ToA factors'
             self._add(g.PseudorangeFactorArm(X(i), self._row_clock(C(i), z.bs_id, self._node_t[i]), z.range,
                                              np.asarray(z.p_WA, float), np.zeros(3), 0.0, self._noise(z.sigma)))
         by_ref: dict[int, list[RangeMeasurement]] = {}
