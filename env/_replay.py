@@ -474,8 +474,8 @@ def run_replay(config: ReplayConfig = ReplayConfig(), estimator: Estimator | Non
         clock_truth = config.deployment.clock  # the bound knows the true clock models: the limit, not a filter's
         bound_config = dataclasses.replace(
             imu_model if isinstance(imu_model, EskfConfig) else EskfConfig(), clock_oscillator=clock_truth.oscillator,
-            clock_drift0_sigma_ppb=max(clock_truth.ue_drift0_sigma_ppb, 1e-6), sync_sigma_ns=clock_truth.bs_sync_sigma_ns,
-            sync_wander_ns=clock_truth.bs_sync_wander_ns)
+            clock_drift0_sigma_ppb=max(clock_truth.ue_drift0_sigma_ppb, 1e-6),
+            sync_sigma_ns=clock_truth.bs_sync_sigma_ns, sync_wander_ns=clock_truth.bs_sync_wander_ns)
         bound = position_bound(truth.t, truth.p_WB, truth.q_WB, truth.w_WB_B, ideal_f, t_b, p_b, sigma_b,
                                bound_config, p_ref, sigma_ref,
                                ClockModel(oscillator=clock_truth.oscillator) if config.measurement == "pseudorange"

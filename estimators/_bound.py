@@ -127,7 +127,7 @@ def position_bound(t: np.ndarray, p_WB: np.ndarray, q_WB: np.ndarray, w_WB_B: np
                 if block is None and (clock is not None or sync[0] > 0):  # the first epoch starts the block
                     block = ClockStates(clock, *sync)
                     block.t = t_range[j]
-                    block.add_biases(np.unique(antenna_of).tolist())  # every gNB's bias from the start: square RTS steps
+                    block.add_biases(np.unique(antenna_of).tolist())  # every gNB's bias at once: square RTS steps
                     if clock is not None:  # the UE clock from these pseudoranges (spent on it)
                         block.start(cov, p_range[j], p_WA[j:k], np.zeros(k - j), sigma_m[j:k], ids,
                                     config.clock_drift0_sigma_ppb * 1e-9 * SPEED_OF_LIGHT)

@@ -516,7 +516,7 @@ def screen_tdoa_group(group: list[RangeMeasurement], refusals) -> tuple[list[Ran
     out = [z for z, no in zip(group, refused[1:], strict=True) if no]
     if not refused[0]:
         return [z for z, no in zip(group, refused[1:], strict=True) if not no], out
-    rows = [replace(first, bs_id=first.ref_id, p_WA=first.p_WA_ref, range=0.0, sigma=first.sigma_ref)] + group
+    rows = [replace(first, bs_id=first.ref_id, p_WA=first.p_WA_ref, range=0.0, sigma=first.sigma_ref), *group]
     new = rows[short]
     return [replace(z, range=z.range - new.range, ref_id=new.bs_id, p_WA_ref=new.p_WA, sigma_ref=new.sigma)
             for k, (z, no) in enumerate(zip(rows, refused, strict=True)) if k not in (0, short) and not no], out
@@ -762,7 +762,8 @@ class Eskf:
         idx = cols.astype(int)
         mu, s = float(d[0] + h_block[0]), float(H[0] @ joint[np.ix_(idx, idx)] @ H[0])
         self.nis.append((z.range - mu) ** 2 / (s + z.sigma ** 2))
-        moments = cell_posterior(mu, s, z.range, z.quantization_m, cell_blur_m(z, self.config.quantization_noise_floor_m))
+        blur = cell_blur_m(z, self.config.quantization_noise_floor_m)
+        moments = cell_posterior(mu, s, z.range, z.quantization_m, blur)
         if moments is None or moments[1] >= s:  # the cell is implausible under the prior: the plain Gaussian row
             y, noise = z.range, z.sigma ** 2
         else:
@@ -783,8 +784,8 @@ class Eskf:
         """One stacked update of the error state and the clock block (``ClockStates.rows``): measured ``z``, ``h``
         predicted by the position alone. Returns the rows fused."""
         cs = self._cs
-        cols, H, h_block = cs.rows([z.bs_id for z in rows], [z.ref_id for z in rows] if rows[0].kind == "tdoa" else None,
-                                   J)
+        refs = [z.ref_id for z in rows] if rows[0].kind == "tdoa" else None
+        cols, H, h_block = cs.rows([z.bs_id for z in rows], refs, J)
         update = self._stacked_update(cs.joint(self._P), cols, H, R, z - (h + h_block), rows[0].t)
         if update is None:
             return 0

@@ -229,7 +229,7 @@ class MeasurementMaker:
         if ref is None:  # the reference gave no range this epoch: the first that did stands in
             ref = pr[0]
         return [replace(z, range=z.range - ref.range, kind="tdoa", ref_id=ref.bs_id, p_WA_ref=ref.p_WA,
-                        sigma_ref=ref.sigma) for z in pr if z is not ref]
+                        sigma_ref=ref.sigma, quantization_m=0.0) for z in pr if z is not ref]  # (no cell: a difference)
 
     def clock_term_m(self, z: RangeMeasurement) -> float:
         """What the clocks add to row ``z``'s noise-free value beyond ‖p − p_WA‖ (− ‖p − p_WA,ref‖ for tdoa) [m]:

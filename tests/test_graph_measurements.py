@@ -17,7 +17,10 @@ from toa5g.radio._clock import ClockModel, MeasurementMaker, clock_truth_at
 _IMU = EskfConfig(accel_noise_density=2e-3, gyro_noise_density=1.7e-4)
 
 
-def _stream(kind: str, seconds: float = 20.0, seed: int = 0, clock: ClockModel = ClockModel(ue_offset0_ns=1e6)):
+_CLOCK_1MS = ClockModel(ue_offset0_ns=1e6)
+
+
+def _stream(kind: str, seconds: float = 20.0, seed: int = 0, clock: ClockModel = _CLOCK_1MS):
     """A Lissajous flight with a noisy IMU and 5 Hz Gaussian mmMAGIC ranges of the paper's 5 BS, turned into
     ``kind`` epoch by epoch with ``clock`` (a UE clock starting 1 ms off): (messages, initial state, kinematics,
     maker)."""

@@ -285,7 +285,7 @@ def test_clock_state_rows_match_finite_differences():
         block.x = rng.normal(size=len(block.x))
         ids = [0, 1, 2]
 
-        def h(q: np.ndarray, x: np.ndarray) -> np.ndarray:
+        def h(q: np.ndarray, x: np.ndarray, block=block, ref=ref, ids=ids) -> np.ndarray:
             d = np.linalg.norm(q - p_WA[ids], axis=1) + x[[block.bias[i] for i in ids]]
             if ref is None:
                 return d + x[0]
@@ -366,7 +366,7 @@ def test_the_nlos_test_refuses_blocked_pseudoranges_and_differences(kind, estima
     # graph diverges, tdoa 805 / 76 m
     assert on["ate_m"] < 20.0 and on["rejected_nlos_fraction"] > 0.7 and on["rejected_los_fraction"] < 0.2
     if estimator == "graph" and kind == "pseudorange":
-        with pytest.raises(FloatingPointError, match="graph diverged at t=.*try robust=huber"):
+        with pytest.raises(FloatingPointError, match=r"graph diverged at t=.*try robust=huber"):
             run({"nlos_gate_sigma": None})
         return
     off = run({"nlos_gate_sigma": None})
