@@ -208,17 +208,19 @@ class ClockStates:
                                                                                     np.ndarray]:
         """(cols, H, h) of one stacked update of rows from the gNBs ``ids`` (pseudoranges; differences to
         ``ref_ids``) whose position Jacobian is ``J`` (m, 3): the joint covariance's columns it touches (float64
-        indices), H in them, and what the block adds to each row's prediction."""
-        if self.sync_sigma_m <= 0 and self.ue:  # the UE clock alone (the default): [δp, c·b]
+        indices), H in them, and what the block adds to each row's prediction (a difference leaves the UE clock
+        out: it cancels)."""
+        ue = bool(self.ue) and ref_ids is None
+        if self.sync_sigma_m <= 0 and ue:  # the UE clock alone (the default): [δp, c·b]
             H = np.empty((len(ids), 4))
             H[:, :3], H[:, 3] = J, 1.0
             return _CLOCKED_COLUMNS, H, np.full(len(ids), self.x[0])
         self.add_biases(ids + (ref_ids or []))
         met = [i for i in dict.fromkeys(ids + (ref_ids or [])) if i in self.bias]
-        block = ([0] if self.ue else []) + [self.bias[i] for i in met]
+        block = ([0] if ue else []) + [self.bias[i] for i in met]
         H = np.zeros((len(ids), 3 + len(block)))
         H[:, :3] = J
-        if self.ue:
+        if ue:
             H[:, 3] = 1.0
         at = {i: 3 + len(block) - len(met) + k for k, i in enumerate(met)}
         for r, i in enumerate(ids):
@@ -475,8 +477,11 @@ class NlosScreen:
         """(refused per row, the shortest row) of one epoch's one-way rows from the links ``ids`` with innovations
         ``r`` (m,) of covariance ``S`` (m, m) that share an unknown common term (a clock): each row is tested
         (``refuses``) by its difference to the row that came shortest in its own σ, r_k − r_ref in the σ of that
-        difference, which the common term leaves out (an NLOS delay only lengthens a row)."""
-        ref = int(np.argmin(r / np.sqrt(np.diag(S))))
+        difference, which the common term leaves out (an NLOS delay only lengthens a row). The reference is the
+        shortest among the links not waiting to be cleared, so it is kept (unless every link is waiting)."""
+        normalized = r / np.sqrt(np.diag(S))
+        clear = [k for k, i in enumerate(ids) if i not in self._links] or list(range(len(ids)))
+        ref = min(clear, key=lambda k: normalized[k])  # the shortest of the links not refused before
         var = np.maximum(np.diag(S) + S[ref, ref] - 2.0 * S[:, ref], 1e-12)
         return [self.refuses(i, 0.0 if k == ref else float((r[k] - r[ref]) / math.sqrt(var[k])))
                 for k, i in enumerate(ids)], ref
@@ -506,7 +511,7 @@ def screen_tdoa_group(group: list[RangeMeasurement], refusals) -> tuple[list[Ran
     """(kept rows, refused rows) of one TDoA group (one reference) by the one-sided NLOS test: ``refusals(ids,
     p_WA, z, sigma)`` -> (refused, shortest) tests the group as one-way rows, its reference's row measured 0 and
     the others at their differences (``NlosScreen.against_shortest``). When the reference is refused, the rows kept
-    are differenced again against the shortest row (which the test keeps)."""
+    are differenced again against the shortest row the test keeps (none: no row is kept)."""
     first = group[0]
     refused, short = refusals(
         [first.ref_id] + [z.bs_id for z in group], np.array([first.p_WA_ref] + [z.p_WA for z in group], float),
@@ -516,6 +521,8 @@ def screen_tdoa_group(group: list[RangeMeasurement], refusals) -> tuple[list[Ran
     out = [z for z, no in zip(group, refused[1:], strict=True) if no]
     if not refused[0]:
         return [z for z, no in zip(group, refused[1:], strict=True) if not no], out
+    if refused[short]:  # every link waits to be cleared: no reference to difference against
+        return [], out
     rows = [replace(first, bs_id=first.ref_id, p_WA=first.p_WA_ref, range=0.0, sigma=first.sigma_ref), *group]
     new = rows[short]
     return [replace(z, range=z.range - new.range, ref_id=new.bs_id, p_WA_ref=new.p_WA, sigma_ref=new.sigma)
@@ -654,6 +661,10 @@ class Eskf:
             self._begin_epoch()
         fused = 0
         pseudo = [z for z in rows if z.kind == "pseudorange"]
+        if pseudo and self._cs is not None and not self._cs.ue:
+            raise UnsupportedMeasurement(f"eskf: pseudoranges at t={pseudo[0].t:.6f} s after range differences with "
+                                         "sync_sigma_ns > 0 (a clock block without the UE clock); give one run one "
+                                         "unsynchronized kind")
         if pseudo and self._cs is None:
             self._start_clock(pseudo)
         elif pseudo:
@@ -681,9 +692,6 @@ class Eskf:
     def _start_clock(self, rows: list[RangeMeasurement]) -> None:
         """The UE clock from the first pseudorange epoch (``ClockStates.start``); those ranges are spent on it (not
         fused again), the drift starts from its prior."""
-        if self._cs is not None:
-            raise UnsupportedMeasurement(f"eskf: pseudoranges at t={rows[0].t:.6f} s after range differences: one run "
-                                         "takes one unsynchronized kind")
         self._cs = ClockStates(ClockModel(oscillator=self.config.clock_oscillator), *self._sync_spread())
         self._cs.start(self._P, self._p, np.array([z.p_WA for z in rows], float), np.array([z.range for z in rows]),
                        np.array([z.sigma for z in rows]), [z.bs_id for z in rows],
@@ -761,7 +769,15 @@ class Eskf:
         joint = cs.joint(self._P)
         idx = cols.astype(int)
         mu, s = float(d[0] + h_block[0]), float(H[0] @ joint[np.ix_(idx, idx)] @ H[0])
-        self.nis.append((z.range - mu) ** 2 / (s + z.sigma ** 2))
+        if not (math.isfinite(mu) and math.isfinite(s) and s >= 0):
+            raise FloatingPointError(f"ESKF diverged before the pseudorange at t={z.t:.6f} s (prior variance {s!r}); "
+                                     "check the IMU data and the noise settings")
+        nis = (z.range - mu) ** 2 / (s + z.sigma ** 2)
+        self.nis.append(nis)
+        if self.config.gate_chi2 is not None and nis > self.config.gate_chi2:
+            self.n_rejected += 1
+            self.refused.add((z.t, z.bs_id))
+            return 0
         blur = cell_blur_m(z, self.config.quantization_noise_floor_m)
         moments = cell_posterior(mu, s, z.range, z.quantization_m, blur)
         if moments is None or moments[1] >= s:  # the cell is implausible under the prior: the plain Gaussian row
@@ -772,7 +788,9 @@ class Eskf:
             y = mu + (mean - mu) * (s + noise) / s
             self.n_cell_updates += 1
         dx = np.zeros(len(joint))
-        stacked_update(joint, dx, H, cols, np.array([[noise]]), np.array([y - mu]), -1.0)
+        if not math.isfinite(stacked_update(joint, dx, H, cols, np.array([[noise]]), np.array([y - mu]), -1.0)):
+            raise FloatingPointError(f"ESKF diverged at the pseudorange at t={z.t:.6f} s (innovation variance not "
+                                     "positive); check the IMU data and the noise settings")
         self.n_updates += 1
         self._P = cs.take(joint)
         cs.x = cs.x + dx[15:]

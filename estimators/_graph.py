@@ -90,7 +90,8 @@ class GraphConfig:
         clock: the UE clock's process model (``ClockModel.transition``) and drift spread (``ue_drift0_sigma_ppb``,
             the first clock node's drift prior) for ``pseudorange`` ranges; None: the one of ``imu``'s
             ``clock_oscillator`` and ``clock_drift0_sigma_ppb``. With ``imu.sync_sigma_ns`` > 0 each gNB gets a
-            sync-bias variable S(bs) [s] (its prior that σ), added to every pseudorange or TDoA row's clock.
+            sync-bias variable S(bs) [s] (its prior that σ, constant: ``imu.sync_wander_ns`` is the ESKF's only),
+            added to every pseudorange or TDoA row's clock.
     """
 
     policy: str = "epochs"
@@ -680,7 +681,7 @@ class FactorGraph:
                     stamps.insert((key, t))
                 self._solver.update(self._graph, self._values, stamps)
         except RuntimeError as err:
-            if "Indeterminate" not in str(err):
+            if "Indetermin" not in str(err):  # (GTSAM before 4.3: "Indeterminant")
                 raise
             near = str(err).split("(Symbol: ")[-1].split(")")[0] if "(Symbol: " in str(err) else "?"
             raise FloatingPointError(

@@ -361,8 +361,8 @@ def test_the_nlos_test_refuses_blocked_pseudoranges_and_differences(kind, estima
                                        measurement=kind, estimator=estimator), estimator_options=options).summary
 
     on = run(None)
-    # measured (ESKF / graph): pseudorange 8.1 / 15.9 m, refusing 90 / 76 % of the NLOS rows and 11 / 0 % of the
-    # LOS ones; tdoa 10.0 / 9.7 m, 83 / 83 % and 0 / 0 % (toa: 3.7 m). Without the test: pseudorange 58 m / the
+    # measured (ESKF / graph): pseudorange 8.1 / 9.1 m, refusing 90 / 83 % of the NLOS rows and 11 / 0 % of the
+    # LOS ones; tdoa 10.0 / 10.0 m, 83 / 86 % and 0 / 0 % (toa: 3.7 m). Without the test: pseudorange 58 m / the
     # graph diverges, tdoa 805 / 76 m
     assert on["ate_m"] < 20.0 and on["rejected_nlos_fraction"] > 0.7 and on["rejected_los_fraction"] < 0.2
     if estimator == "graph" and kind == "pseudorange":
@@ -372,3 +372,55 @@ def test_the_nlos_test_refuses_blocked_pseudoranges_and_differences(kind, estima
     off = run({"nlos_gate_sigma": None})
     assert on["ate_m"] < 0.3 * off["ate_m"], (on["ate_m"], off["ate_m"])
     assert off["rejected_nlos_fraction"] == 0.0
+
+
+def _static_eskf_run(kinds: tuple[str, str], sync_ns: float) -> np.ndarray:
+    """A vehicle at rest, 1 s of one unsynchronized kind then 1 s of the other (a UE clock 30 m off): the position
+    error at the end."""
+    from toa5g.estimators import EskfConfig, ImuSample
+    from toa5g.estimators._eskf import Eskf
+
+    p_WA = np.array([[10.0, 0, 3], [0, 10, 3], [-10, 0, 3], [0, -10, 3], [7, 7, 0]])
+    p0 = np.array([0.5, 0.2, 1.0])
+    d = np.linalg.norm(p0 - p_WA, axis=1)
+    est = Eskf(InitialState(t=0.0, p_WB=p0, q_WB=[1, 0, 0, 0]), EskfConfig(sync_sigma_ns=sync_ns))
+    for k in range(1, 202):
+        t = k * 0.01
+        est.process(ImuSample(t=t, w_WB_B=np.zeros(3), aproper_WB_B=np.array([0, 0, 9.81])))
+        if k % 10 == 0 and k <= 200:
+            if kinds[k > 100] == "pseudorange":
+                rows = [RangeMeasurement(t, b, p_WA[b], d[b] + 30.0, 0.3, kind="pseudorange") for b in range(5)]
+            else:
+                rows = [RangeMeasurement(t, b, p_WA[b], d[b] - d[0], 0.3, kind="tdoa", ref_id=0, p_WA_ref=p_WA[0],
+                                         sigma_ref=0.3) for b in range(1, 5)]
+            for z in rows:
+                est.process(z)
+    return est.estimate().p_WB - p0
+
+
+def test_one_eskf_run_takes_pseudoranges_and_differences_in_either_order():
+    """A difference leaves the UE clock out of its rows (it cancels) when a clock block exists; a block without the
+    UE clock (differences first, with gNB biases) refuses pseudoranges clearly."""
+    for kinds in (("pseudorange", "tdoa"), ("tdoa", "pseudorange")):
+        assert np.linalg.norm(_static_eskf_run(kinds, 0.0)) < 0.05, kinds  # measured 0.000 m
+    assert np.linalg.norm(_static_eskf_run(("pseudorange", "tdoa"), 20.0)) < 0.05
+    with pytest.raises(UnsupportedMeasurement, match="after range differences with sync_sigma_ns > 0"):
+        _static_eskf_run(("tdoa", "pseudorange"), 20.0)
+
+
+def test_a_tdoa_group_is_never_differenced_against_a_refused_row():
+    """A reference link still waiting to be cleared is refused; the group is re-referenced to a row the test keeps."""
+    from toa5g.estimators._eskf import NlosScreen, screen_tdoa_group
+
+    screen = NlosScreen(5.0)
+    screen.refuses(0, 10.0)  # link 0 refused before: it waits for clear epochs
+    p_WA = np.array([[10.0, 0, 3], [0, 10, 3], [-10, 0, 3], [0, -10, 3]])
+    group = [RangeMeasurement(1.0, b, p_WA[b], 0.1 * b, 0.3, kind="tdoa", ref_id=0, p_WA_ref=p_WA[0], sigma_ref=0.3)
+             for b in (1, 2, 3)]
+
+    def refusals(ids, _p_WA, z, sigma):  # innovations = the rows' values (a perfect prediction)
+        return screen.against_shortest(ids, z, np.diag(sigma ** 2))
+
+    kept, refused = screen_tdoa_group(group, refusals)
+    assert refused == [] and [z.bs_id for z in kept] == [2, 3] and all(z.ref_id == 1 for z in kept)
+    assert [z.range for z in kept] == pytest.approx([0.1, 0.2])
