@@ -9,6 +9,7 @@ with (estimation reference, §2).
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -107,7 +108,7 @@ def position_bound(t: np.ndarray, p_WB: np.ndarray, q_WB: np.ndarray, w_WB_B: np
 
     for i in range(len(t)):
         propagate(max(i - 1, 0), t[i])
-        sig_f[i] = np.sqrt(np.trace(cov[P, P]))  # the online estimate is read before ranges at this tick
+        sig_f[i] = math.sqrt(cov[12, 12] + cov[13, 13] + cov[14, 14])  # read before the ranges at this tick (σ of δp)
         t_next = t[i + 1] if i + 1 < len(t) else np.inf
         while j < len(t_range) and t_range[j] < t_next:
             propagate(i, t_range[j])

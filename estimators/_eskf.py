@@ -51,7 +51,7 @@ from ._kernels import ep_smooth as ep_smooth_kernel
 from ._messages import GroundTruth, ImuSample, InitialState, Message, StateEstimate
 from ._quantized import MIN_CELL_MASS, QuantizedSites, cell_blur_m, cell_posterior, implied_site, range_marginals
 from ._registry import UnsupportedMeasurement, check_kind, check_time, checked_imu, usable_range
-from ._so3 import quat_log_between_single, quat_mul_exp_single, quat_to_rot_single, skew
+from ._so3 import quat_exp, quat_log_between_single, quat_mul, quat_mul_exp_single, quat_to_rot_single, skew
 from ._stationary import SENSOR_NOISE_DENSITIES, RestDetector
 
 G_W = np.array([0.0, 0.0, -9.81])
@@ -883,20 +883,20 @@ class Eskf:
             to_post, to_pred = self._expectation_propagation()
         else:
             to_post, to_pred = self._rts()
-        t_epoch = np.array([e[0] for e in self._epochs])
-        out_p, out_q = [], []
-        for t, x, k in zip(self._ticks_t, map(_record, self._ticks_x), self._ticks_epoch, strict=True):
-            if k == 0:  # before the first range epoch
-                corr = to_pred[0] if n else np.zeros(15)
-            elif k == n:  # after the last one: the filter's own prediction
-                corr = np.zeros(15)
-            else:  # between epoch k-1 (after its update) and epoch k (before its update)
-                alpha = (t - t_epoch[k - 1]) / (t_epoch[k] - t_epoch[k - 1])
-                corr = (1.0 - alpha) * to_post[k - 1] + alpha * to_pred[k]
-            y = _boxplus(x, corr)
-            out_p.append(y[12:15])
-            out_q.append(y[15:19])
-        return np.array(self._ticks_t), np.array(out_p), np.array(out_q)
+        t = np.array(self._ticks_t)
+        x = np.array(self._ticks_x)  # (N, 16): [q, b_g, v, b_a, p]
+        k = np.array(self._ticks_epoch)
+        corr = np.zeros((len(t), 15))
+        if n:  # before the first range epoch: its predicted correction; after the last: none (the filter's own)
+            corr[k == 0] = to_pred[0]
+            inner = (k > 0) & (k < n)  # between epoch k-1 (after its update) and epoch k (before its update)
+            t_epoch = np.array([e[0] for e in self._epochs])
+            post, pred = np.array(to_post), np.array(to_pred)
+            ki = k[inner]
+            alpha = ((t[inner] - t_epoch[ki - 1]) / (t_epoch[ki] - t_epoch[ki - 1]))[:, None]
+            corr[inner] = (1.0 - alpha) * post[ki - 1] + alpha * pred[ki]
+        q = quat_mul(x[:, 0:4], quat_exp(corr[:, TH]))  # x ⊕ corr, as ``_boxplus`` on each tick
+        return t, x[:, 13:16] + corr[:, P], q / np.linalg.norm(q, axis=1, keepdims=True)
 
     def _rts(self) -> tuple[list, list]:
         """Per epoch: x_s ⊖ x⁺ and x_s ⊖ x⁻ of the RTS-smoothed nominal state."""
