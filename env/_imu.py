@@ -295,8 +295,14 @@ def clock_options(estimator: str, options: dict | None, clock: ClockModel) -> di
     if specs is None or "config" in out or "imu" in out:
         return out
     default = EskfConfig()
-    for key, value in (("clock_oscillator", clock.oscillator), ("clock_drift0_sigma_ppb", clock.ue_drift0_sigma_ppb),
-                       ("sync_sigma_ns", clock.bs_sync_sigma_ns), ("sync_wander_ns", clock.bs_sync_wander_ns)):
+    for key, value in clock_fields(clock).items():
         if key in specs and value != getattr(default, key) and not (key == "clock_drift0_sigma_ppb" and value <= 0):
             out.setdefault(key, value)  # (a drift known exactly, 0 ppb, is no prior the filters can take)
     return out
+
+
+def clock_fields(clock: ClockModel) -> dict:
+    """The ``EskfConfig`` clock fields that a deployment's ``clock`` declares: the UE oscillator, its drift's
+    spread, the gNBs' synchronization σ (``ClockModel.bs_sync_sigma_ns``) and wander."""
+    return {"clock_oscillator": clock.oscillator, "clock_drift0_sigma_ppb": clock.ue_drift0_sigma_ppb,
+            "sync_sigma_ns": clock.bs_sync_sigma_ns, "sync_wander_ns": clock.bs_sync_wander_ns}

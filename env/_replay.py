@@ -72,7 +72,16 @@ from ._datasets import (
     save_tum,
 )
 from ._export import export_run, load_initial_state, load_toa, recorded_true_ranges, toa_folder
-from ._imu import ImuData, ImuNoiseModel, ImuProfile, VibrationModel, clock_options, noise_at_rest, sensor_options
+from ._imu import (
+    ImuData,
+    ImuNoiseModel,
+    ImuProfile,
+    VibrationModel,
+    clock_fields,
+    clock_options,
+    noise_at_rest,
+    sensor_options,
+)
 from ._physics import QuadrotorPhysics
 from ._plausibility import check_sequence, raise_on_errors
 from ._recording import RunLog, write_recording
@@ -472,10 +481,10 @@ def run_replay(config: ReplayConfig = ReplayConfig(), estimator: Estimator | Non
         imu_model = getattr(imu_model, "imu", imu_model)  # a graph keeps its IMU model in config.imu
         t_b, p_b, sigma_b, p_ref, sigma_ref = bound_rows(ranges)
         clock_truth = config.deployment.clock  # the bound knows the true clock models: the limit, not a filter's
-        bound_config = dataclasses.replace(
-            imu_model if isinstance(imu_model, EskfConfig) else EskfConfig(), clock_oscillator=clock_truth.oscillator,
-            clock_drift0_sigma_ppb=max(clock_truth.ue_drift0_sigma_ppb, 1e-6),
-            sync_sigma_ns=clock_truth.bs_sync_sigma_ns, sync_wander_ns=clock_truth.bs_sync_wander_ns)
+        truth_fields = clock_fields(clock_truth)
+        truth_fields["clock_drift0_sigma_ppb"] = max(truth_fields["clock_drift0_sigma_ppb"], 1e-6)  # (must be > 0)
+        bound_config = dataclasses.replace(imu_model if isinstance(imu_model, EskfConfig) else EskfConfig(),
+                                           **truth_fields)
         bound = position_bound(truth.t, truth.p_WB, truth.q_WB, truth.w_WB_B, ideal_f, t_b, p_b, sigma_b,
                                bound_config, p_ref, sigma_ref,
                                ClockModel(oscillator=clock_truth.oscillator) if config.measurement == "pseudorange"

@@ -24,6 +24,7 @@ from ._eskf import (
     prior_covariance,
     process_noise_diagonal,
     range_rows,
+    sync_spread,
 )
 from ._kernels import eskf_propagate_covariance, eskf_range_update, stacked_update
 from ._so3 import quat_to_rot
@@ -91,7 +92,7 @@ def position_bound(t: np.ndarray, p_WB: np.ndarray, q_WB: np.ndarray, w_WB_B: np
     # the clock block (``ClockStates``: the UE clock of pseudoranges, the gNBs' sync biases) once it has started, and
     # each row's gNB (and reference) as an index into the distinct antennas
     block: ClockStates | None = None
-    sync = (config.sync_sigma_ns * 1e-9 * SPEED_OF_LIGHT, config.sync_wander_ns * 1e-9 * SPEED_OF_LIGHT)
+    sync = sync_spread(config)
     antennas = np.asarray(p_WA, float).reshape(-1, 3)
     if p_ref is not None:
         antennas = np.vstack([antennas, np.asarray(p_ref, float).reshape(-1, 3)])
@@ -122,8 +123,6 @@ def position_bound(t: np.ndarray, p_WB: np.ndarray, q_WB: np.ndarray, w_WB_B: np
                 k = j
                 while k < len(t_range) and t_range[k] == t_range[j]:
                     k += 1
-                J = range_rows(p_range[j], p_WA[j:k], None if p_ref is None else p_ref[j])[1]
-                R_j = np.diag(sigma_m[j:k] ** 2) + (0.0 if p_ref is None else float(sigma_ref_m[j]) ** 2)
                 ids, refs = bs_of[j:k].tolist(), None if p_ref is None else ref_of[j:k].tolist()
                 if block is None and (clock is not None or sync[0] > 0):  # the first epoch starts the block
                     block = ClockStates(clock, *sync)
@@ -136,6 +135,8 @@ def position_bound(t: np.ndarray, p_WB: np.ndarray, q_WB: np.ndarray, w_WB_B: np
                         phis[-1] = np.eye(len(pred[-1]))
                         j = k
                         continue
+                J = range_rows(p_range[j], p_WA[j:k], None if p_ref is None else p_ref[j])[1]
+                R_j = np.diag(sigma_m[j:k] ** 2) + (0.0 if p_ref is None else float(sigma_ref_m[j]) ** 2)
                 if block is None:  # differences between synchronized gNBs
                     stacked_update(cov, np.zeros(15), J, POSITION_COLUMNS, R_j, np.zeros(k - j), -1.0)
                     post[-1] = cov.copy()

@@ -118,6 +118,11 @@ def clock_fix(cov: np.ndarray, p: np.ndarray, p_WA: np.ndarray, z: np.ndarray, s
             np.diag([noise + float(u_bar @ cov[P, P] @ u_bar), drift_sigma_mps ** 2]))
 
 
+def sync_spread(config: EskfConfig) -> tuple[float, float]:
+    """(prior σ [m], random walk [m/√s]) of each gNB's sync bias, from ``sync_sigma_ns`` and ``sync_wander_ns``."""
+    return config.sync_sigma_ns * 1e-9 * SPEED_OF_LIGHT, config.sync_wander_ns * 1e-9 * SPEED_OF_LIGHT
+
+
 class ClockStates:
     """The states an unsynchronized network adds after the ESKF's 15 error states, shared by the ESKF and the
     posterior bound.
@@ -468,10 +473,11 @@ class NlosScreen:
         self.gate_sigma = gate_sigma
         self._links: dict[int, int] = {}  # bs_id -> epochs in a row within 1 σ since it was refused
 
-    @property
-    def pending(self) -> bool:
-        """Whether a refused link is waiting to be cleared (its refusals carry over from epoch to epoch)."""
-        return bool(self._links)
+    def cannot_refuse(self, r: np.ndarray, sigma: np.ndarray) -> bool:
+        """Whether ``against_shortest`` would refuse none of the rows of innovations ``r`` up to a common term and
+        noise σ ``sigma``, for certain: no link is waiting to be cleared and no two rows differ by more than the
+        gate times √2·σ_min, the least σ a difference can have (the cheap test that spares the covariance)."""
+        return not self._links and float(np.ptp(r)) <= self.gate_sigma * math.sqrt(2.0) * float(np.min(sigma))
 
     def against_shortest(self, ids: list[int], r: np.ndarray, S: np.ndarray) -> tuple[list[bool], int]:
         """(refused per row, the shortest row) of one epoch's one-way rows from the links ``ids`` with innovations
@@ -673,7 +679,7 @@ class Eskf:
             self._clock.append((self._t, self._cs.x[0] / SPEED_OF_LIGHT, self._cs.x[1] / SPEED_OF_LIGHT))
         tdoa = [z for z in rows if z.kind == "tdoa"]
         if tdoa and self._cs is None and self.config.sync_sigma_ns > 0:
-            self._cs = ClockStates(None, *self._sync_spread())
+            self._cs = ClockStates(None, *sync_spread(self.config))
             self._cs.t = self._t
         for ref_id in dict.fromkeys(z.ref_id for z in tdoa):
             group = [z for z in tdoa if z.ref_id == ref_id]
@@ -685,14 +691,10 @@ class Eskf:
         self._epoch_fused = fused
         self._post_due = self.config.smoother
 
-    def _sync_spread(self) -> tuple[float, float]:
-        """(prior σ [m], random walk [m/√s]) of each gNB's sync bias, from ``sync_sigma_ns`` and ``sync_wander_ns``."""
-        return self.config.sync_sigma_ns * 1e-9 * SPEED_OF_LIGHT, self.config.sync_wander_ns * 1e-9 * SPEED_OF_LIGHT
-
     def _start_clock(self, rows: list[RangeMeasurement]) -> None:
         """The UE clock from the first pseudorange epoch (``ClockStates.start``); those ranges are spent on it (not
         fused again), the drift starts from its prior."""
-        self._cs = ClockStates(ClockModel(oscillator=self.config.clock_oscillator), *self._sync_spread())
+        self._cs = ClockStates(ClockModel(oscillator=self.config.clock_oscillator), *sync_spread(self.config))
         self._cs.start(self._P, self._p, np.array([z.p_WA for z in rows], float), np.array([z.range for z in rows]),
                        np.array([z.sigma for z in rows]), [z.bs_id for z in rows],
                        self.config.clock_drift0_sigma_ppb * 1e-9 * SPEED_OF_LIGHT)
@@ -712,9 +714,8 @@ class Eskf:
         d, J = geometry
         if not all_finite(J):
             return [False] * len(ids), 0
-        quiet = not self._nlos.pending and (self._cs is None or not self._cs.bias)  # (the clock is common to all)
-        if quiet and np.ptp(z - d) <= self._nlos.gate_sigma * math.sqrt(2.0) * float(sigma.min()):
-            return [False] * len(ids), 0  # no row can fail: a difference's σ is at least √2·σ_min
+        if (self._cs is None or not self._cs.bias) and self._nlos.cannot_refuse(z - d, sigma):  # (a common clock)
+            return [False] * len(ids), 0
         if self._cs is None:
             idx, H, h, P = np.arange(12, 15), J, d, self._P
         else:
@@ -792,10 +793,14 @@ class Eskf:
             raise FloatingPointError(f"ESKF diverged at the pseudorange at t={z.t:.6f} s (innovation variance not "
                                      "positive); check the IMU data and the noise settings")
         self.n_updates += 1
-        self._P = cs.take(joint)
-        cs.x = cs.x + dx[15:]
-        self._inject(dx[:15])
+        self._take_joint(dx, joint)
         return 1
+
+    def _take_joint(self, dx: np.ndarray, joint: np.ndarray) -> None:
+        """Keep an update of the joint [error state, clock block] state: its covariance and ``dx`` injected."""
+        self._P = self._cs.take(joint)
+        self._cs.x = self._cs.x + dx[15:]
+        self._inject(dx[:15])
 
     def _update_joint(self, rows: list[RangeMeasurement], J: np.ndarray, R: np.ndarray, z: np.ndarray,
                       h: np.ndarray) -> int:
@@ -807,10 +812,7 @@ class Eskf:
         update = self._stacked_update(cs.joint(self._P), cols, H, R, z - (h + h_block), rows[0].t)
         if update is None:
             return 0
-        dx, joint = update
-        self._P = cs.take(joint)
-        cs.x = cs.x + dx[15:]
-        self._inject(dx[:15])
+        self._take_joint(*update)
         return len(rows)
 
     def _update_differences(self, rows: list[RangeMeasurement], p_ref: np.ndarray, z: np.ndarray,

@@ -456,8 +456,8 @@ class FactorGraph:
         if not np.all(np.isfinite(J)):
             return [False] * len(ids), 0
         r = z - d - SPEED_OF_LIGHT * np.array([self._sync_est.get(b, 0.0) for b in ids])
-        if not self._nlos.pending and np.ptp(r) <= self._nlos.gate_sigma * math.sqrt(2.0) * float(sigma.min()):
-            return [False] * len(ids), 0  # no row can fail: a difference's σ is at least √2·σ_min
+        if self._nlos.cannot_refuse(r, sigma):
+            return [False] * len(ids), 0
         cov = self._newest_cov[12:15, 12:15] + self._growth
         refused, ref = self._nlos.against_shortest(ids, r, J @ cov @ J.T + np.diag(sigma ** 2))
         self.n_rejected += sum(refused)

@@ -221,7 +221,7 @@ class MeasurementMaker:
                             self.clock.rtt_delay_s[z.bs_id], sigma=z.sigma / math.sqrt(2.0), quantization_m=0.0,
                             kind="rtt") for z, dl, u in zip(zs, down, up, strict=True)]
         # a radio that sampled on the UE's clock (``clocked``) keeps its cell: d + c·(b − δ_i) lies in it
-        pr = [replace(z, range=z.range, kind="pseudorange") if clocked else
+        pr = [replace(z, kind="pseudorange") if clocked else
               replace(z, range=z.range + c * (b - sync[z.bs_id]), quantization_m=0.0, kind="pseudorange") for z in zs]
         if self.kind == "pseudorange":
             return pr
