@@ -25,6 +25,9 @@
  *                        f = clip(M⁻¹ [max(T, 0), τ], 0, f_max), the yaw torque scaled down first where a rotor
  *                        would leave [0, f_max] (``QuadrotorDynamics.thrusts_for``)
  *   observation        the envs' observation layout (env/_gym.py)
+ *   eskf_propagate_batch, geometric_thrusts_batch, observation_batch
+ *                      the same for n vehicles at once (the batched vector env, env/_vector.py): one call, the
+ *                      per-vehicle code above row by row, so each row has the bits of the single call
  *
  * Arrays are C-contiguous float64 (float32 where the observation says so); only the buffer protocol is used,
  * so the build needs no NumPy headers. Values agree with the references up to rounding.
@@ -38,7 +41,7 @@
 #define N 15 /* error-state dimension */
 
 /* One argument read through the buffer protocol: its name (for errors), the number of values, "d" (float64)
- * or "f" (float32), whether it is written, and whether None may stand for it. */
+ * "f" (float32) or "B" (uint8), whether it is written, and whether None may stand for it. */
 typedef struct {
     const char *name;
     Py_ssize_t count;
@@ -54,8 +57,9 @@ static int acquire(PyObject *const *objs, const Arg *args, int n, Py_buffer *vie
         const Arg *a = &args[i];
         views[i].obj = NULL;
         if (a->optional && objs[i] == Py_None) continue;
-        const char *type = a->format[0] == 'd' ? "float64" : "float32";
-        const Py_ssize_t size = a->format[0] == 'd' ? (Py_ssize_t)sizeof(double) : (Py_ssize_t)sizeof(float);
+        const char f0 = a->format[0];
+        const char *type = f0 == 'd' ? "float64" : (f0 == 'f' ? "float32" : "uint8");
+        const Py_ssize_t size = f0 == 'd' ? (Py_ssize_t)sizeof(double) : (f0 == 'f' ? (Py_ssize_t)sizeof(float) : 1);
         int flags = PyBUF_C_CONTIGUOUS | PyBUF_FORMAT | (a->writable ? PyBUF_WRITABLE : 0);
         if (PyObject_GetBuffer(objs[i], &views[i], flags) != 0) {
             views[i].obj = NULL;
@@ -255,20 +259,9 @@ PyDoc_STRVAR(eskf_propagate_doc,
 "phi: (15, 15) accumulated transition (left-multiplied by this step's) or None; w_m, a_m: (3,) the\n"
 "held gyro and accelerometer sample; qc: (15,) continuous noise densities²; g_z: gravity along W z.");
 
-static PyObject *eskf_propagate(PyObject *self, PyObject *args) {
-    static const Arg spec[7] = {{"x", 16, "d", 1, 0},     {"R", 9, "d", 1, 0},  {"P", N * N, "d", 1, 1},
-                                {"phi", N * N, "d", 1, 1}, {"w_m", 3, "d", 0, 0}, {"a_m", 3, "d", 0, 0},
-                                {"qc", N, "d", 0, 0}};
-    PyObject *o[7];
-    double dt, g_z;
-    Py_buffer bx, bR, bP, bphi, bw, ba, bqc;
-    if (!PyArg_ParseTuple(args, "OOOOOOdOd", &o[0], &o[1], &o[2], &o[3], &o[4], &o[5], &dt, &o[6], &g_z)) return NULL;
-    Py_buffer views[7];
-    if (acquire(o, spec, 7, views) < 0) return NULL;
-    bx = views[0], bR = views[1], bP = views[2], bphi = views[3], bw = views[4], ba = views[5], bqc = views[6];
-    const int have_P = bP.obj != NULL, have_phi = bphi.obj != NULL;
-    double *x = bx.buf, *R = bR.buf;
-    const double *w_m = bw.buf, *a_m = ba.buf, *qc = bqc.buf;
+/* One held-sample step of the nominal state x (16,) and its R (3×3), and of P and Φ_acc where given. */
+static void propagate_one(double *x, double *R, double *P, double *phi, const double *w_m, const double *a_m,
+                          double dt, const double *qc, double g_z) {
     double *q = x, *b_g = x + 4, *v = x + 7, *b_a = x + 10, *p = x + 13;
     double w[3], a[3], acc[3];
     for (int i = 0; i < 3; i++) {
@@ -277,7 +270,7 @@ static PyObject *eskf_propagate(PyObject *self, PyObject *args) {
     }
     for (int i = 0; i < 3; i++) acc[i] = R[i * 3] * a[0] + R[i * 3 + 1] * a[1] + R[i * 3 + 2] * a[2];
     acc[2] += g_z;
-    if (have_P) propagate_covariance(bP.buf, have_phi ? bphi.buf : NULL, R, w, a, dt, qc);
+    if (P != NULL) propagate_covariance(P, phi, R, w, a, dt, qc);
     for (int i = 0; i < 3; i++) {
         p[i] = p[i] + v[i] * dt + 0.5 * acc[i] * dt * dt;
         v[i] = v[i] + acc[i] * dt;
@@ -285,8 +278,52 @@ static PyObject *eskf_propagate(PyObject *self, PyObject *args) {
     double phi_rot[3] = {w[0] * dt, w[1] * dt, w[2] * dt};
     quat_mul_exp(q, phi_rot);
     rotation(q, R);
+}
 
-    release(views, 7);
+static PyObject *eskf_propagate(PyObject *self, PyObject *args) {
+    static const Arg spec[7] = {{"x", 16, "d", 1, 0},     {"R", 9, "d", 1, 0},  {"P", N * N, "d", 1, 1},
+                                {"phi", N * N, "d", 1, 1}, {"w_m", 3, "d", 0, 0}, {"a_m", 3, "d", 0, 0},
+                                {"qc", N, "d", 0, 0}};
+    PyObject *o[7];
+    double dt, g_z;
+    if (!PyArg_ParseTuple(args, "OOOOOOdOd", &o[0], &o[1], &o[2], &o[3], &o[4], &o[5], &dt, &o[6], &g_z)) return NULL;
+    Py_buffer b[7];
+    if (acquire(o, spec, 7, b) < 0) return NULL;
+    propagate_one(b[0].buf, b[1].buf, b[2].obj != NULL ? b[2].buf : NULL,
+                  b[2].obj != NULL && b[3].obj != NULL ? b[3].buf : NULL, b[4].buf, b[5].buf, dt, b[6].buf, g_z);
+    release(b, 7);
+    Py_RETURN_NONE;
+}
+
+PyDoc_STRVAR(eskf_propagate_batch_doc,
+"eskf_propagate_batch(x, R, P, phi, w_m, a_m, dt, mode, qc, g_z)\n--\n\n"
+"eskf_propagate for n filters at once, in place: x (n, 16), R (n, 3, 3), P and phi (n, 15, 15), w_m and a_m\n"
+"(n, 3), dt (n,); mode (n,) uint8 per filter: 0 skips it, 1 propagates x and R only, 3 also P, 7 also phi\n"
+"(its bits: 1 the state, 2 P, 4 phi). The same arithmetic as eskf_propagate, row by row.");
+
+static PyObject *eskf_propagate_batch(PyObject *self, PyObject *args) {
+    PyObject *o[9];
+    double g_z;
+    if (!PyArg_ParseTuple(args, "OOOOOOOOOd", &o[0], &o[1], &o[2], &o[3], &o[4], &o[5], &o[6], &o[7], &o[8], &g_z))
+        return NULL;
+    Py_buffer first;
+    if (PyObject_GetBuffer(o[6], &first, PyBUF_C_CONTIGUOUS) != 0) return NULL;
+    const Py_ssize_t n = first.len / (Py_ssize_t)sizeof(double);
+    PyBuffer_Release(&first);
+    const Arg spec[9] = {{"x", n * 16, "d", 1, 0},     {"R", n * 9, "d", 1, 0},  {"P", n * N * N, "d", 1, 0},
+                         {"phi", n * N * N, "d", 1, 0}, {"w_m", n * 3, "d", 0, 0}, {"a_m", n * 3, "d", 0, 0},
+                         {"dt", n, "d", 0, 0},          {"mode", n, "B", 0, 0},    {"qc", N, "d", 0, 0}};
+    Py_buffer b[9];
+    if (acquire(o, spec, 9, b) < 0) return NULL;
+    double *x = b[0].buf, *R = b[1].buf, *P = b[2].buf, *phi = b[3].buf;
+    const double *w = b[4].buf, *a = b[5].buf, *dt = b[6].buf, *qc = b[8].buf;
+    const unsigned char *mode = b[7].buf;
+    for (Py_ssize_t i = 0; i < n; i++) {
+        if (!(mode[i] & 1)) continue;
+        propagate_one(x + 16 * i, R + 9 * i, mode[i] & 2 ? P + N * N * i : NULL,
+                      (mode[i] & 6) == 6 ? phi + N * N * i : NULL, w + 3 * i, a + 3 * i, dt[i], qc, g_z);
+    }
+    release(b, 9);
     Py_RETURN_NONE;
 }
 
@@ -487,21 +524,10 @@ PyDoc_STRVAR(geometric_thrusts_doc,
 "g_z] (g_z: gravity along W z);\n"
 "unmix: (4, 4) inverse mixer; thrust_max: the actuator limit. Returns the collective thrust before mixing.");
 
-static PyObject *geometric_thrusts(PyObject *self, PyObject *args) {
-    static const Arg spec[10] = {{"out", 4, "d", 1, 0},   {"p", 3, "d", 0, 0},     {"v", 3, "d", 0, 0},
-                                 {"q", 4, "d", 0, 0},     {"w", 3, "d", 0, 0},     {"p_ref", 3, "d", 0, 0},
-                                 {"v_ref", 3, "d", 0, 0}, {"a_ref", 3, "d", 0, 0}, {"params", 12, "d", 0, 0},
-                                 {"unmix", 16, "d", 0, 0}};
-    PyObject *o[10];
-    double yaw, fmax;
-    if (!PyArg_ParseTuple(args, "OOOOOOOOdOOd", &o[0], &o[1], &o[2], &o[3], &o[4], &o[5], &o[6], &o[7], &yaw, &o[8],
-                          &o[9], &fmax))
-        return NULL;
-    Py_buffer b[10];
-    if (acquire(o, spec, 10, b) < 0) return NULL;
-    double *out = b[0].buf;
-    const double *p = b[1].buf, *v = b[2].buf, *q = b[3].buf, *w = b[4].buf;
-    const double *pr = b[5].buf, *vr = b[6].buf, *ar = b[7].buf, *prm = b[8].buf, *unmix = b[9].buf;
+/* The control law and mixer of one vehicle (see geometric_thrusts); returns the collective thrust. */
+static double thrusts_one(double *out, const double *p, const double *v, const double *q, const double *w,
+                          const double *pr, const double *vr, const double *ar, double yaw, const double *prm,
+                          const double *unmix, double fmax) {
     const double m = prm[0], kp = prm[1], kv = prm[2], kr = prm[3], kw = prm[4], J[3] = {prm[5], prm[6], prm[7]};
 
     double R[9];
@@ -554,8 +580,56 @@ static PyObject *geometric_thrusts(PyObject *self, PyObject *args) {
         for (int i = 0; i < 4; i++) f[i] = base[i] + share * yaw_part[i];
     }
     for (int i = 0; i < 4; i++) out[i] = f[i] < 0.0 ? 0.0 : (f[i] > fmax ? fmax : f[i]); /* NaN stays NaN */
+    return u[0];
+}
+
+static PyObject *geometric_thrusts(PyObject *self, PyObject *args) {
+    static const Arg spec[10] = {{"out", 4, "d", 1, 0},   {"p", 3, "d", 0, 0},     {"v", 3, "d", 0, 0},
+                                 {"q", 4, "d", 0, 0},     {"w", 3, "d", 0, 0},     {"p_ref", 3, "d", 0, 0},
+                                 {"v_ref", 3, "d", 0, 0}, {"a_ref", 3, "d", 0, 0}, {"params", 12, "d", 0, 0},
+                                 {"unmix", 16, "d", 0, 0}};
+    PyObject *o[10];
+    double yaw, fmax;
+    if (!PyArg_ParseTuple(args, "OOOOOOOOdOOd", &o[0], &o[1], &o[2], &o[3], &o[4], &o[5], &o[6], &o[7], &yaw, &o[8],
+                          &o[9], &fmax))
+        return NULL;
+    Py_buffer b[10];
+    if (acquire(o, spec, 10, b) < 0) return NULL;
+    const double thrust = thrusts_one(b[0].buf, b[1].buf, b[2].buf, b[3].buf, b[4].buf, b[5].buf, b[6].buf,
+                                      b[7].buf, yaw, b[8].buf, b[9].buf, fmax);
     release(b, 10);
-    return PyFloat_FromDouble(u[0]);
+    return PyFloat_FromDouble(thrust);
+}
+
+PyDoc_STRVAR(geometric_thrusts_batch_doc,
+"geometric_thrusts_batch(out, p, v, q, w, p_ref, v_ref, a_ref, yaw_ref, params, unmix, thrust_max)\n--\n\n"
+"geometric_thrusts for n vehicles, row by row: out (n, 4); p, v, w, p_ref, v_ref, a_ref (n, 3); q (n, 4);\n"
+"yaw_ref (n,); params, unmix and thrust_max as there (shared).");
+
+static PyObject *geometric_thrusts_batch(PyObject *self, PyObject *args) {
+    PyObject *o[11];
+    double fmax;
+    if (!PyArg_ParseTuple(args, "OOOOOOOOOOOd", &o[0], &o[1], &o[2], &o[3], &o[4], &o[5], &o[6], &o[7], &o[8], &o[9],
+                          &o[10], &fmax))
+        return NULL;
+    Py_buffer first;
+    if (PyObject_GetBuffer(o[8], &first, PyBUF_C_CONTIGUOUS) != 0) return NULL;
+    const Py_ssize_t n = first.len / (Py_ssize_t)sizeof(double);
+    PyBuffer_Release(&first);
+    const Arg spec[11] = {{"out", n * 4, "d", 1, 0},   {"p", n * 3, "d", 0, 0},      {"v", n * 3, "d", 0, 0},
+                          {"q", n * 4, "d", 0, 0},     {"w", n * 3, "d", 0, 0},      {"p_ref", n * 3, "d", 0, 0},
+                          {"v_ref", n * 3, "d", 0, 0}, {"a_ref", n * 3, "d", 0, 0},  {"yaw_ref", n, "d", 0, 0},
+                          {"params", 12, "d", 0, 0},   {"unmix", 16, "d", 0, 0}};
+    Py_buffer b[11];
+    if (acquire(o, spec, 11, b) < 0) return NULL;
+    double *out = b[0].buf;
+    const double *p = b[1].buf, *v = b[2].buf, *q = b[3].buf, *w = b[4].buf, *pr = b[5].buf, *vr = b[6].buf;
+    const double *ar = b[7].buf, *yaw = b[8].buf;
+    for (Py_ssize_t i = 0; i < n; i++)
+        thrusts_one(out + 4 * i, p + 3 * i, v + 3 * i, q + 4 * i, w + 3 * i, pr + 3 * i, vr + 3 * i, ar + 3 * i, yaw[i],
+                    b[9].buf, b[10].buf, fmax);
+    release(b, 11);
+    Py_RETURN_NONE;
 }
 
 PyDoc_STRVAR(observation_doc,
@@ -564,19 +638,10 @@ PyDoc_STRVAR(observation_doc,
 "the last action (4,, float32), each rounded to float32; an entry that is not a finite number becomes 0, then\n"
 "every entry is clipped to [low, high] (19,, float32). Returns whether every entry was finite.");
 
-static PyObject *observation(PyObject *self, PyObject *args) {
-    static const Arg spec[10] = {{"out", 19, "f", 1, 0},  {"p", 3, "d", 0, 0},     {"v", 3, "d", 0, 0},
-                                 {"q", 4, "d", 0, 0},     {"w", 3, "d", 0, 0},     {"p_ref", 3, "d", 0, 0},
-                                 {"v_ref", 3, "d", 0, 0}, {"last_action", 4, "f", 0, 0}, {"low", 19, "f", 0, 0},
-                                 {"high", 19, "f", 0, 0}};
-    PyObject *o[10];
-    if (!PyArg_ParseTuple(args, "OOOOOOOOOO", &o[0], &o[1], &o[2], &o[3], &o[4], &o[5], &o[6], &o[7], &o[8], &o[9]))
-        return NULL;
-    Py_buffer b[10];
-    if (acquire(o, spec, 10, b) < 0) return NULL;
-    float *out = b[0].buf;
-    const double *p = b[1].buf, *v = b[2].buf, *q = b[3].buf, *w = b[4].buf, *pr = b[5].buf, *vr = b[6].buf;
-    const float *act = b[7].buf, *low = b[8].buf, *high = b[9].buf;
+/* The observation of one vehicle (see observation); returns whether every entry was finite. */
+static int observation_one(float *out, const double *p, const double *v, const double *q, const double *w,
+                           const double *pr, const double *vr, const float *act, const float *low,
+                           const float *high) {
     double R[9];
     rotation(q, R);
     const double values[19] = {
@@ -594,8 +659,52 @@ static PyObject *observation(PyObject *self, PyObject *args) {
         }
         out[i] = x < low[i] ? low[i] : (x > high[i] ? high[i] : x);
     }
+    return finite;
+}
+
+static PyObject *observation(PyObject *self, PyObject *args) {
+    static const Arg spec[10] = {{"out", 19, "f", 1, 0},  {"p", 3, "d", 0, 0},     {"v", 3, "d", 0, 0},
+                                 {"q", 4, "d", 0, 0},     {"w", 3, "d", 0, 0},     {"p_ref", 3, "d", 0, 0},
+                                 {"v_ref", 3, "d", 0, 0}, {"last_action", 4, "f", 0, 0}, {"low", 19, "f", 0, 0},
+                                 {"high", 19, "f", 0, 0}};
+    PyObject *o[10];
+    if (!PyArg_ParseTuple(args, "OOOOOOOOOO", &o[0], &o[1], &o[2], &o[3], &o[4], &o[5], &o[6], &o[7], &o[8], &o[9]))
+        return NULL;
+    Py_buffer b[10];
+    if (acquire(o, spec, 10, b) < 0) return NULL;
+    const int finite = observation_one(b[0].buf, b[1].buf, b[2].buf, b[3].buf, b[4].buf, b[5].buf, b[6].buf, b[7].buf,
+                                       b[8].buf, b[9].buf);
     release(b, 10);
     return PyBool_FromLong(finite);
+}
+
+PyDoc_STRVAR(observation_batch_doc,
+"observation_batch(out, p, v, q, w, p_ref, v_ref, last_action, low, high)\n--\n\n"
+"observation for n vehicles, row by row: out (n, 19) float32; p, v, w, p_ref, v_ref (n, 3); q (n, 4);\n"
+"last_action (n, 4) float32; low, high (19,) float32 (shared).");
+
+static PyObject *observation_batch(PyObject *self, PyObject *args) {
+    PyObject *o[10];
+    if (!PyArg_ParseTuple(args, "OOOOOOOOOO", &o[0], &o[1], &o[2], &o[3], &o[4], &o[5], &o[6], &o[7], &o[8], &o[9]))
+        return NULL;
+    Py_buffer first;
+    if (PyObject_GetBuffer(o[3], &first, PyBUF_C_CONTIGUOUS) != 0) return NULL;
+    const Py_ssize_t n = first.len / (Py_ssize_t)(4 * sizeof(double));
+    PyBuffer_Release(&first);
+    const Arg spec[10] = {{"out", n * 19, "f", 1, 0},  {"p", n * 3, "d", 0, 0},     {"v", n * 3, "d", 0, 0},
+                          {"q", n * 4, "d", 0, 0},     {"w", n * 3, "d", 0, 0},     {"p_ref", n * 3, "d", 0, 0},
+                          {"v_ref", n * 3, "d", 0, 0}, {"last_action", n * 4, "f", 0, 0}, {"low", 19, "f", 0, 0},
+                          {"high", 19, "f", 0, 0}};
+    Py_buffer b[10];
+    if (acquire(o, spec, 10, b) < 0) return NULL;
+    float *out = b[0].buf;
+    const double *p = b[1].buf, *v = b[2].buf, *q = b[3].buf, *w = b[4].buf, *pr = b[5].buf, *vr = b[6].buf;
+    const float *act = b[7].buf;
+    for (Py_ssize_t i = 0; i < n; i++)
+        observation_one(out + 19 * i, p + 3 * i, v + 3 * i, q + 4 * i, w + 3 * i, pr + 3 * i, vr + 3 * i, act + 4 * i,
+                        b[8].buf, b[9].buf);
+    release(b, 10);
+    Py_RETURN_NONE;
 }
 
 /* ---- expectation propagation over recorded ESKF epochs (``ep_smooth``; NumPy reference: ``ep_smooth_reference``
@@ -1047,6 +1156,7 @@ static PyObject *stacked_update(PyObject *self, PyObject *args) {
 
 static PyMethodDef methods[] = {
     {"eskf_propagate", eskf_propagate, METH_VARARGS, eskf_propagate_doc},
+    {"eskf_propagate_batch", eskf_propagate_batch, METH_VARARGS, eskf_propagate_batch_doc},
     {"eskf_propagate_covariance", eskf_propagate_covariance, METH_VARARGS, eskf_propagate_covariance_doc},
     {"eskf_range_update", eskf_range_update, METH_VARARGS, eskf_range_update_doc},
     {"eskf_inject", eskf_inject, METH_VARARGS, eskf_inject_doc},
@@ -1054,7 +1164,9 @@ static PyMethodDef methods[] = {
     {"eskf_range_fuse", eskf_range_fuse, METH_VARARGS, eskf_range_fuse_doc},
     {"all_finite", all_finite, METH_VARARGS, all_finite_doc},
     {"geometric_thrusts", geometric_thrusts, METH_VARARGS, geometric_thrusts_doc},
+    {"geometric_thrusts_batch", geometric_thrusts_batch, METH_VARARGS, geometric_thrusts_batch_doc},
     {"observation", observation, METH_VARARGS, observation_doc},
+    {"observation_batch", observation_batch, METH_VARARGS, observation_batch_doc},
     {"ep_smooth", ep_smooth, METH_VARARGS, ep_smooth_doc},
     {"stacked_update", stacked_update, METH_VARARGS, stacked_update_doc},
     {NULL, NULL, 0, NULL},
