@@ -560,6 +560,7 @@ class Eskf:
         self._ticks_t: list[float] = []
         self._ticks_x: list[np.ndarray] = []
         self._ticks_epoch: list[int] = []
+        self.keeps_ticks = True  # False in the batched vector env (``BatchedEskf``): no per-tick smoother records
         self._epoch_t, self._epoch_p = float("nan"), self._p.copy()  # linearization point of the epoch
         self._range_epoch: list[int] = []  # per fused range: its smoother epoch
         self._range_rows: list[tuple] = []  # per fused range: (p_WA, range, cell, blur, by its cell) (smoother)
@@ -585,13 +586,7 @@ class Eskf:
     # -- protocol -----------------------------------------------------------------------------
     def process(self, message: Message) -> None:
         """Propagate with an IMU sample or update with a range; other messages are ignored."""
-        if self._differences and message.t > self._differences[0].t:
-            self._fuse_differences()
-        if message.t > self._epoch_t and (self._post_due or self._window_due):  # the epoch is complete
-            self._close_epoch()
-            if self._window_due:
-                self._window_due = False
-                self._solve_window()
+        self._settle(message.t)
         if isinstance(message, ImuSample):
             if message.t < self._t:
                 check_time(self._t, message.t, "IMU sample")
@@ -630,6 +625,22 @@ class Eskf:
                 self._site_lam.append(lam)
                 self._site_nu.append(nu)
                 self._window_due = self._window_due or (by_cell and self.config.window_s > 0)
+
+    def _settle(self, t: float) -> None:
+        """Before a message at ``t``: fuse the pseudorange/TDoA rows of an earlier epoch, and close a complete epoch
+        (its updated record, its EP window)."""
+        if self._differences and t > self._differences[0].t:
+            self._fuse_differences()
+        if t > self._epoch_t and (self._post_due or self._window_due):  # the epoch is complete
+            self._close_epoch()
+            if self._window_due:
+                self._window_due = False
+                self._solve_window()
+
+    @property
+    def settled(self) -> bool:
+        """Whether ``_settle`` has nothing to do for the next IMU sample (the batched ESKF skips it then)."""
+        return not (self._differences or self._post_due or self._window_due)
 
     def _begin_epoch(self) -> None:
         """The first range of a new epoch: its linearization point, the cell rule, the smoother's predicted
@@ -875,6 +886,9 @@ class Eskf:
         """
         if not self.config.smoother:
             raise RuntimeError("this ESKF was built with smoother=False: nothing recorded to smooth")
+        if not self.keeps_ticks:
+            raise RuntimeError("this ESKF ran in the batched vector env, which keeps no per-IMU-tick records: "
+                               "nothing to smooth (the online estimate is complete); run it alone to smooth")
         if not self._ticks_t:
             raise RuntimeError("no IMU samples processed yet: nothing to smooth")
         if self._differences:

@@ -92,10 +92,19 @@ class RestDetector:
 
         Call it at every epoch (not only when a rest is plausible): it is also where the window is checked for the
         vibration that arms the test."""
-        if self._t_first is None or self._samples[-1][0] - self._t_first < self.window_s or len(self._samples) < 3:
+        if self._t_first is None:
             return False
-        rate = (len(self._samples) - 1) / (self._samples[-1][0] - self._samples[0][0])
-        a = np.array([s[2] for s in self._samples])
+        samples = self._samples
+        return self._quiet(samples[0][0], samples[-1][0], len(samples), lambda: np.array([s[2] for s in samples]),
+                           lambda: np.array([s[1] for s in samples]))
+
+    def _quiet(self, t_oldest: float, t_newest: float, n: int, accel, gyro) -> bool:
+        """``at_rest`` for a window of ``n`` samples from ``t_oldest`` to ``t_newest``; ``accel()`` and ``gyro()``
+        give its (n, 3) C-contiguous samples (asked for only when needed)."""
+        if t_newest - self._t_first < self.window_s or n < 3:
+            return False
+        rate = (n - 1) / (t_newest - t_oldest)
+        a = accel()
         if not self.armed:
             hf = float(np.linalg.norm(np.diff(a, axis=0).std(axis=0))) / math.sqrt(2.0)
             self.armed = hf > VIBRATION_FACTOR * math.sqrt(3.0 * rate) * self.accel_noise_density
@@ -104,5 +113,34 @@ class RestDetector:
         accel_max, gyro_max = self.thresholds(rate)
         if not np.linalg.norm(a.std(axis=0)) < accel_max:
             return False
-        w = np.array([s[1] for s in self._samples])
-        return bool(np.linalg.norm(w.std(axis=0)) < gyro_max)
+        return bool(np.linalg.norm(gyro().std(axis=0)) < gyro_max)
+
+
+class RingRestDetector(RestDetector):
+    """A ``RestDetector`` whose samples are a row of a ring buffer that someone else fills (the batched ESKF's, one
+    row per vehicle: ``ring[k % L] = [t, ω (3), a (3)]`` for the k-th sample, ``count`` samples so far; it sets
+    ``_t_first`` at the first). The same test on the same samples: the same answers, bit for bit."""
+
+    def __init__(self, detector: RestDetector, ring: np.ndarray, count: np.ndarray, row: int) -> None:
+        super().__init__(detector.window_s, detector.accel_std_mps2, detector.gyro_std_radps,
+                         accel_noise_density=detector.accel_noise_density,
+                         gyro_noise_density=detector.gyro_noise_density)
+        self._ring, self._count, self._row = ring, count, row
+
+    def add(self, t: float, w: np.ndarray, a: np.ndarray) -> None:
+        raise TypeError("a RingRestDetector's samples are written into its ring buffer by its owner")
+
+    def at_rest(self) -> bool:
+        ring, count = self._ring[self._row], int(self._count[self._row])
+        if self._t_first is None or count == 0:
+            return False
+        size = len(ring)
+        order = np.arange(max(count - size, 0), count) % size  # oldest first
+        t = ring[order, 0]
+        keep = order[t >= t[-1] - self.window_s]
+        if len(keep) == len(order) and count > size:
+            raise RuntimeError(f"rest test: its window of {self.window_s:g} s holds more than the ring's {size} "
+                               "samples")
+        window = ring[keep]
+        return self._quiet(float(window[0, 0]), float(window[-1, 0]), len(keep),
+                           lambda: np.ascontiguousarray(window[:, 4:7]), lambda: np.ascontiguousarray(window[:, 1:4]))
