@@ -50,6 +50,22 @@ class DynamicsConfig:
             raise ValueError(f"wind_mps must be 3 finite numbers [m/s], got {self.wind_mps!r}")
 
 
+def prepare_flight(m: mujoco.MjModel, body_id: int, prefix: str, config: DynamicsConfig,
+                   contype: int = 1) -> np.ndarray:
+    """Set up the quadrotor ``body_id`` (names prefixed ``prefix``) of ``m`` for dynamic flight; returns its rotor
+    actuator ids. Ground contact: the frame (hub, arms, motors) collides (``contype``; the floor and obstacles
+    have 1) and the rotor discs stay visual (the MJCF keeps every geom visual-only for kinematic replay, which
+    this model never runs); the motor lag is ``config.motor_tau_s``."""
+    for g in range(m.ngeom):
+        if m.geom_bodyid[g] == body_id and not m.geom(g).name.removeprefix(prefix).startswith("rotor"):
+            m.geom_contype[g], m.geom_conaffinity[g] = contype, 1
+    m.body_contype[body_id] |= contype  # MuJoCo's broad phase reads these per-body unions (set at compile)
+    m.body_conaffinity[body_id] |= 1
+    act = np.array([m.actuator(prefix + n).id for n in names.THRUST_ACTUATORS])
+    m.actuator_dynprm[act, 0] = config.motor_tau_s  # 0: the thrust follows at once (actearly)
+    return act
+
+
 class QuadrotorDynamics(QuadrotorPhysics):
     """The quadrotor in dynamic flight (see the module docstring)."""
 
@@ -60,14 +76,7 @@ class QuadrotorDynamics(QuadrotorPhysics):
             raise TypeError(f"dynamics must be a DynamicsConfig (motor lag, drag, wind) or None, got {config!r}")
         self.config = config or DynamicsConfig()
         m = self.model
-        # ground contact in flight: the frame (hub, arms, motors) collides with the floor; the rotor discs stay
-        # visual. The MJCF keeps every geom visual-only for kinematic replay, which this model never runs.
-        for g in range(m.ngeom):
-            if m.geom_bodyid[g] == self.body_id and not m.geom(g).name.startswith("rotor"):
-                m.geom_contype[g], m.geom_conaffinity[g] = 1, 1
-        m.body_contype[self.body_id] |= 1  # MuJoCo's broad phase reads these per-body unions (set at compile)
-        m.body_conaffinity[self.body_id] |= 1
-        self._act = np.array([m.actuator(n).id for n in names.THRUST_ACTUATORS])
+        self._act = prepare_flight(m, self.body_id, "", self.config)
         self.thrust_max_n = float(m.actuator_ctrlrange[self._act[0], 1])
         self.dt = float(m.opt.timestep)
         self._gust = np.zeros(3)
@@ -82,7 +91,6 @@ class QuadrotorDynamics(QuadrotorPhysics):
         if self._acc.start != self._gyro.stop:
             raise ValueError("the quadrotor model must declare its accelerometer right after its gyro")
         self._imu6 = slice(self._gyro.start, self._acc.stop)  # gyro then accelerometer in sensordata
-        m.actuator_dynprm[self._act, 0] = self.config.motor_tau_s  # 0: the thrust follows at once (actearly)
         first = int(self._act[0])  # the rotor commands, by a slice when the actuators are consecutive (faster)
         consecutive = np.array_equal(self._act, np.arange(first, first + len(self._act)))
         self._ctrl_index = slice(first, first + len(self._act)) if consecutive else self._act
@@ -176,3 +184,112 @@ class QuadrotorDynamics(QuadrotorPhysics):
         body = self.model.geom_bodyid
         return any(body[d.contact[i].geom1] == self.body_id or body[d.contact[i].geom2] == self.body_id
                    for i in range(d.ncon))
+
+
+class QuadrotorFleet:
+    """``n`` quadrotors in dynamic flight, stepped together (the batched vector env's physics).
+
+    Vehicles go in blocks of up to ``block_size``, each block ONE MuJoCo model holding its vehicles (they do not
+    collide with each other: their frames have contype 2, the floor and the obstacles 1) and one MjData, so a step
+    of a block is one ``mj_step`` call (``benchmarks/bench_env.py`` measures this against ``mujoco.rollout`` over
+    one-vehicle datas and against block sizes: 8 a model is the fastest). Each vehicle
+    flies exactly as ``QuadrotorDynamics`` (the same model edits, the same drag and motor lag): its trajectory has
+    the same bits as alone until it touches something (the contact solver then works on its block's contacts
+    together: differences of 1e-16 m, and a touch ends an env episode). State and sensors are (n, ...) arrays.
+    """
+
+    def __init__(self, n: int, config: DynamicsConfig | None = None, deployment: Deployment | None = None,
+                 block_size: int = 8) -> None:
+        from ._scene import VEHICLE_PREFIX, scene_model
+
+        self.config = config or DynamicsConfig()
+        self.n = int(n)
+        self.blocks: list[tuple[mujoco.MjModel, mujoco.MjData, slice, dict[str, np.ndarray]]] = []
+        for start in range(0, self.n, block_size):
+            k = min(block_size, self.n - start)
+            m = scene_model(deployment, vehicles=k)
+            index = {name: [] for name in ("body", "qpos", "qvel", "act", "actadr", "imu", "dof")}
+            for i in range(k):
+                prefix = VEHICLE_PREFIX.format(i) if i else ""
+                body = m.body(prefix + names.BODY).id
+                act = prepare_flight(m, body, prefix, self.config, contype=2)
+                joint = m.joint(prefix + names.ROOT_JOINT)
+                gyro, acc = m.sensor(prefix + names.GYRO), m.sensor(prefix + names.ACCELEROMETER)
+                if acc.adr[0] != gyro.adr[0] + 3:
+                    raise ValueError("the quadrotor model must declare its accelerometer right after its gyro")
+                index["body"].append(body)
+                index["qpos"].append(np.arange(joint.qposadr[0], joint.qposadr[0] + 7))
+                index["qvel"].append(np.arange(joint.dofadr[0], joint.dofadr[0] + 6))
+                index["dof"].append(np.arange(joint.dofadr[0], joint.dofadr[0] + 6))
+                index["act"].append(act)
+                index["actadr"].append(m.actuator_actadr[act])
+                index["imu"].append(np.arange(gyro.adr[0], gyro.adr[0] + 6))
+            self.blocks.append((m, mujoco.MjData(m), slice(start, start + k),
+                                {key: np.array(value) for key, value in index.items()}))
+        self.dt = float(self.blocks[0][0].opt.timestep)
+        self.p = np.zeros((self.n, 3))
+        self.q = np.zeros((self.n, 4))
+        self.v = np.zeros((self.n, 3))
+        self.w = np.zeros((self.n, 3))
+        self.imu = np.zeros((self.n, 6))  # [gyro, accelerometer] at the start of the last step
+        self._wind = np.asarray(self.config.wind_mps, float)
+        self._gust = np.zeros((self.n, 3))
+        body_vehicle = []
+        for m, _, rows, index in self.blocks:  # which vehicle (global index) each geom of a block belongs to
+            of_geom = np.full(m.ngeom, -1)
+            for j, body in enumerate(index["body"]):
+                of_geom[m.geom_bodyid == body] = rows.start + j
+            body_vehicle.append(of_geom)
+        self._geom_vehicle = body_vehicle
+
+    def set_state(self, i: int, dynamics: QuadrotorDynamics) -> None:
+        """Vehicle ``i`` takes the state of ``dynamics`` (a single vehicle just reset: pose, velocity, rotor
+        commands and thrusts, no warm start, no applied force, its gust)."""
+        for b, (_, d, rows, index) in enumerate(self.blocks):
+            if rows.start <= i < rows.stop:
+                j, src = i - rows.start, dynamics.data
+                d.qpos[index["qpos"][j]] = src.qpos[dynamics._qpos]
+                d.qvel[index["qvel"][j]] = src.qvel[dynamics._qvel]
+                d.ctrl[index["act"][j]] = src.ctrl[dynamics._act]
+                d.act[index["actadr"][j]] = src.act[dynamics.model.actuator_actadr[dynamics._act]]
+                d.qacc_warmstart[index["dof"][j]] = 0.0
+                d.xfrc_applied[index["body"][j]] = 0.0
+                self._gust[i] = dynamics._gust
+                self._read(b)
+                return
+        raise IndexError(f"vehicle {i} of a fleet of {self.n}")
+
+    def advance(self, cmd: np.ndarray, n_steps: int, rngs: list | None = None) -> None:
+        """``QuadrotorDynamics.advance`` for every vehicle: (n, 4) commands within the actuator range, held for
+        ``n_steps`` physics steps with the drag (and gusts: ``rngs``, one generator per vehicle) of each vehicle's
+        velocity now; then ``p, q, v, w`` and ``imu`` (the sensors at the start of the last step) are updated."""
+        c = self.config
+        wind = self._wind
+        if c.gust_sigma_mps > 0 and rngs is not None:
+            a = math.exp(-n_steps * self.dt / c.gust_tau_s)
+            for i, rng in enumerate(rngs):  # each vehicle's own generator, as alone
+                if rng is not None:
+                    self._gust[i] = a * self._gust[i] + c.gust_sigma_mps * math.sqrt(1 - a * a) * rng.standard_normal(3)
+            wind = wind + self._gust
+        drag = np.multiply(self.v - wind, -c.drag_n_per_mps)
+        for b, (m, d, rows, index) in enumerate(self.blocks):
+            d.ctrl[index["act"]] = cmd[rows]
+            d.xfrc_applied[index["body"], :3] = drag[rows]
+            mujoco.mj_step(m, d, nstep=n_steps)
+            self._read(b)
+
+    def in_contact(self) -> np.ndarray:
+        """(n,) whether each vehicle touches anything now."""
+        out = np.zeros(self.n, bool)
+        for (_, d, _, _), of_geom in zip(self.blocks, self._geom_vehicle, strict=True):
+            if d.ncon:
+                hit = of_geom[d.contact.geom[: d.ncon]].ravel()
+                out[hit[hit >= 0]] = True
+        return out
+
+    def _read(self, b: int) -> None:
+        _, d, rows, index = self.blocks[b]
+        qpos, qvel = d.qpos[index["qpos"]], d.qvel[index["qvel"]]
+        self.p[rows], self.q[rows] = qpos[:, :3], qpos[:, 3:]
+        self.v[rows], self.w[rows] = qvel[:, :3], qvel[:, 3:]
+        self.imu[rows] = d.sensordata[index["imu"]]

@@ -12,8 +12,10 @@ from __future__ import annotations
 import mujoco
 import numpy as np
 
-from toa5g.assets import SCENE_XML
+from toa5g.assets import QUADROTOR_XML, SCENE_XML
 from toa5g.radio import Deployment
+
+from . import _constants as names
 
 OBSTACLE_GROUP = 3
 _GROUP_MASK = np.array([int(g == OBSTACLE_GROUP) for g in range(6)], np.uint8)
@@ -23,11 +25,21 @@ _OBSTACLE_RGBA = (0.55, 0.5, 0.45, 0.85)
 _OPAQUE_RGBA = (0.35, 0.3, 0.3, 1.0)
 
 
-def scene_model(deployment: Deployment | None = None) -> mujoco.MjModel:
-    """The compiled scene (``assets/quadrotor/scene.xml``) laid out for ``deployment`` (None: the file as it is)."""
-    if deployment is None:
+VEHICLE_PREFIX = "v{}_"
+"""The name prefix of vehicle i ≥ 1 in a scene of several (``scene_model(..., vehicles=n)``); vehicle 0 has none."""
+
+
+def scene_model(deployment: Deployment | None = None, vehicles: int = 1) -> mujoco.MjModel:
+    """The compiled scene (``assets/quadrotor/scene.xml``) laid out for ``deployment`` (None: the file as it is),
+    with ``vehicles`` quadrotors (the first as in the file, vehicle i ≥ 1 with its names prefixed ``v<i>_``)."""
+    if deployment is None and vehicles == 1:
         return mujoco.MjModel.from_xml_path(str(SCENE_XML))
     spec = mujoco.MjSpec.from_file(str(SCENE_XML))
+    for i in range(1, vehicles):
+        vehicle = mujoco.MjSpec.from_file(str(QUADROTOR_XML))
+        spec.worldbody.add_frame().attach_body(vehicle.body(names.BODY), VEHICLE_PREFIX.format(i), "")
+    if deployment is None:
+        return spec.compile()
     room = deployment.room
     geom = spec.geom("room")
     geom.pos, geom.size = room.center.tolist(), room.half_size.tolist()
