@@ -59,6 +59,7 @@ from ._replay import (
 )
 from ._scene import SceneLineOfSight, scene_model
 from ._trajectory import Kinematics, Motion, SplineMotion, Trajectory
+from ._vector import ToA5GVectorEnv
 
 __all__ = [
     "ADIS16448",
@@ -93,6 +94,7 @@ __all__ = [
     "SplineMotion",
     "ToA5GHoverEnv",
     "ToA5GTrackEnv",
+    "ToA5GVectorEnv",
     "TrackConfig",
     "Trajectory",
     "VibrationModel",

@@ -366,17 +366,7 @@ class ToA5GHoverEnv(gym.Env):
         dyn, process, recorder, noise = self._dyn, self._estimator.process, self._recorder, self._noise
         for _ in range(self._steps_per_control // self._steps_per_imu):  # IMU blocks, stepped inside MuJoCo
             if self._step % self._steps_per_range == 0:  # a ToA epoch at the block start
-                p_now = dyn.state()[0]
-                t_now = self._now
-                loss = None if self._line_of_sight is None else self._line_of_sight.loss_db(p_now)
-                if self.radio == "signal":
-                    zs = self._ranges.measure(t_now, p_now, loss)
-                else:  # a statistical radio samples on the UE's clock: its terms go in before the grid
-                    zs = self._ranges.measure(t_now, p_now, loss, self._maker.offsets_m(t_now))
-                distances = np.linalg.norm(p_now - self.layout.p_WA, axis=1).tolist()
-                zs = self._maker(zs, distances, clocked=self.radio != "signal")  # toa: as the radio made them
-                truths = [distances[z.bs_id] - (distances[z.ref_id] if z.kind == "tdoa" else 0.0)
-                          + self._maker.clock_term_m(z) for z in zs]  # each row's noise-free value
+                zs, truths = self._range_epoch(dyn.state()[0])
                 true_m += truths
                 for z, true_z in zip(zs, truths, strict=True):
                     rejected = getattr(self._estimator, "n_rejected", 0)
@@ -419,8 +409,9 @@ class ToA5GHoverEnv(gym.Env):
         (px, py, pz), (vx, vy, vz) = p_t.tolist(), v_t.tolist()
         (rx, ry, rz), (ux, uy, uz) = _floats(p_ref), _floats(v_ref)
         a0, a1, a2, a3 = a.tolist()
-        terms = {"alive": 1.0, "position": -math.sqrt((px - rx) ** 2 + (py - ry) ** 2 + (pz - rz) ** 2),
-                 "velocity": -0.1 * math.sqrt((vx - ux) ** 2 + (vy - uy) ** 2 + (vz - uz) ** 2),
+        dx, dy, dz, wx, wy, wz = px - rx, py - ry, pz - rz, vx - ux, vy - uy, vz - uz  # (products, not ** 2: the
+        terms = {"alive": 1.0, "position": -math.sqrt(dx * dx + dy * dy + dz * dz),  # batched env's bits)
+                 "velocity": -0.1 * math.sqrt(wx * wx + wy * wy + wz * wz),
                  "action": -0.01 * (a0 * a0 + a1 * a1 + a2 * a2 + a3 * a3)}
         reward = float(sum(terms.values()))
         reason = self._termination(p_t, q_t, s)
@@ -498,6 +489,21 @@ class ToA5GHoverEnv(gym.Env):
         if recorder is not None and (path := recorder.finish(reason)) is not None:
             self.recordings.append(path)
 
+    def _range_epoch(self, p_now: np.ndarray) -> tuple[list, list[float]]:
+        """The range rows of an epoch now, with the vehicle at ``p_now``: the radio's, through the measurement
+        layer, and each row's noise-free value."""
+        t_now = self._now
+        loss = None if self._line_of_sight is None else self._line_of_sight.loss_db(p_now)
+        if self.radio == "signal":
+            zs = self._ranges.measure(t_now, p_now, loss)
+        else:  # a statistical radio samples on the UE's clock: its terms go in before the grid
+            zs = self._ranges.measure(t_now, p_now, loss, self._maker.offsets_m(t_now))
+        distances = np.linalg.norm(p_now - self.layout.p_WA, axis=1).tolist()
+        zs = self._maker(zs, distances, clocked=self.radio != "signal")  # toa: as the radio made them
+        truths = [distances[z.bs_id] - (distances[z.ref_id] if z.kind == "tdoa" else 0.0)
+                  + self._maker.clock_term_m(z) for z in zs]  # each row's noise-free value
+        return zs, truths
+
     def _thrusts(self, a: np.ndarray, s) -> np.ndarray:
         dyn = self._dyn
         if self.action_type == "motors":
@@ -568,7 +574,8 @@ class ToA5GHoverEnv(gym.Env):
         health = {"rejected_ranges": int(getattr(self._estimator, "n_rejected", -1)),
                   "nis_last": float(nis[-1]) if nis else 0.0}
         (px, py, pz), (ex, ey, ez) = p.tolist(), est["p_WB"].tolist()
-        error = math.sqrt((ex - px) ** 2 + (ey - py) ** 2 + (ez - pz) ** 2)
+        dx, dy, dz = ex - px, ey - py, ez - pz
+        error = math.sqrt(dx * dx + dy * dy + dz * dz)
         return {"t": self._now, "truth": {"p_WB": p, "q_WB": q, "v_WB": v, "w_WB_B": w},
                 "estimate": est, "estimator_health": health,
                 "position_sigma_m": 0.0 if cov is None else math.sqrt(float(cov[12, 12] + cov[13, 13] + cov[14, 14])),

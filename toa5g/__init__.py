@@ -41,17 +41,20 @@ def headless_gl() -> str | None:
 if "MUJOCO_GL" not in os.environ and "mujoco" not in sys.modules and (_gl := headless_gl()) is not None:
     os.environ["MUJOCO_GL"] = _gl
 
-ENV_IDS = {"ToA5GHover-v0": "toa5g.env._gym:make_hover", "ToA5GTrack-v0": "toa5g.env._gym:make_track"}
-"""Each id's entry point: the env in a ``TimeLimit`` at its own episode length (``toa5g.env._gym.make_env``)."""
+ENV_IDS = {"ToA5GHover-v0": ("toa5g.env._gym:make_hover", "toa5g.env._vector:make_hover_vector"),
+           "ToA5GTrack-v0": ("toa5g.env._gym:make_track", "toa5g.env._vector:make_track_vector")}
+"""Each id's entry point (the env in a ``TimeLimit`` at its own episode length, ``toa5g.env._gym.make_env``) and
+vector entry point (the batched vector env, ``toa5g.env._vector``)."""
 
 
 def register_envs() -> None:
     """Register the toa5g environments with Gymnasium (idempotent)."""
     from gymnasium.envs.registration import register, registry
 
-    for env_id, entry_point in ENV_IDS.items():
+    for env_id, (entry_point, vector_entry_point) in ENV_IDS.items():
         if env_id not in registry:
-            register(id=env_id, entry_point=entry_point, disable_env_checker=False)
+            register(id=env_id, entry_point=entry_point, vector_entry_point=vector_entry_point,
+                     disable_env_checker=False)
 
 
 class _RegisterAfterGymnasium(importlib.abc.MetaPathFinder):

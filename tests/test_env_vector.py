@@ -1,0 +1,152 @@
+"""The native batched vector env (``vectorization_mode="vector_entry_point"``): the same episodes as the single
+envs, bit for bit, through autoresets; its compiled batch kernels and ring-buffer rest test; bad input."""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+import toa5g  # noqa: F401  (registers the environments)
+from toa5g.env import ToA5GVectorEnv
+from toa5g.estimators import RestDetector
+from toa5g.estimators._kernels import eskf_propagate, eskf_propagate_batch
+from toa5g.estimators._stationary import RingRestDetector
+
+
+def _episodes(mode: str, env_id: str, n: int, actions: np.ndarray, seed: int, **kwargs) -> list[tuple]:
+    envs = gym.make_vec(env_id, num_envs=n, vectorization_mode=mode, **kwargs)
+    out = [envs.reset(seed=seed)]
+    for a in actions:
+        out.append(envs.step(a))
+    envs.close()
+    return out
+
+
+def _differences(a, b, path: str = "") -> list[str]:
+    """Where two (nested) infos / results differ at all."""
+    if isinstance(a, dict):
+        assert a.keys() == b.keys(), path
+        return [d for key in a for d in _differences(a[key], b[key], f"{path}/{key}")]
+    if isinstance(a, tuple):
+        return [d for k, (x, y) in enumerate(zip(a, b, strict=True)) for d in _differences(x, y, f"{path}[{k}]")]
+    a, b = np.asarray(a), np.asarray(b)
+    same = a.dtype == b.dtype and a.shape == b.shape and (
+        list(a) == list(b) if a.dtype == object else a.tobytes() == b.tobytes())
+    return [] if same else [path]
+
+
+@pytest.mark.parametrize(("env_id", "kwargs"), [
+    ("ToA5GHover-v0", {"estimator": "eskf", "radio": "quantized"}),
+    ("ToA5GHover-v0", {"estimator": "eskf", "measurement": "pseudorange", "action": "ctbr"}),
+    ("ToA5GTrack-v0", {"estimator": "truth", "reference": "builtin:figure8", "observation": "truth"}),
+    ("ToA5GHover-v0", {"estimator": "ekf", "deployment": "factory", "action": "motors"}),
+])
+def test_batched_vehicles_reproduce_single_envs(env_id, kwargs):
+    """Vehicle i of the batch, reset with seed s, is ``SyncVectorEnv``'s sub-env i (the single env seeded s + i):
+    observations, rewards, terminations, truncations and every info entry equal BIT FOR BIT at every step, through
+    several next-step autoresets (1 s episodes; the batched ESKF, the batched truth, and an estimator that runs per
+    vehicle)."""
+    n, steps = 3, 260
+    actions = np.random.default_rng(5).uniform(-0.3, 0.3, (steps, n, 4)).astype(np.float32)
+    if kwargs.get("action") == "motors":
+        actions = actions * 0.1 + 0.1  # about hover thrust
+    batched = _episodes("vector_entry_point", env_id, n, actions, 11, episode_s=1.0, **kwargs)
+    single = _episodes("sync", env_id, n, actions, 11, episode_s=1.0, **kwargs)
+    ends = sum(int((r[2] | r[3]).sum()) for r in single[1:])
+    assert ends >= 2 * n  # the comparison crossed autoresets
+    for k, (x, y) in enumerate(zip(batched, single, strict=True)):
+        assert not _differences(x, y), (k, _differences(x, y))
+
+
+def test_crashing_vehicles_stay_within_1e9_of_single_envs():
+    """Rotor thrusts below hover make every vehicle fall onto the floor: where several touch it in one block, its
+    contact solver works on them together, so the crash step may differ by rounding (never more than 1e-9)."""
+    n, steps = 4, 300
+    rng = np.random.default_rng(2)
+    actions = (rng.uniform(-0.75, -0.6, (steps, n, 1)) + rng.uniform(-0.01, 0.01, (steps, n, 4))).astype(np.float32)
+    kwargs = {"estimator": "eskf", "action": "motors", "episode_s": 2.0}
+    batched = _episodes("vector_entry_point", "ToA5GHover-v0", n, actions, 3, **kwargs)
+    single = _episodes("sync", "ToA5GHover-v0", n, actions, 3, **kwargs)
+    crashes = sum(int(((r[4]["reason"] == "crashed") & r[2]).sum()) for r in single[1:])
+    assert crashes >= 3
+    for (o1, *rest1), (o2, *rest2) in zip(batched, single, strict=True):
+        np.testing.assert_allclose(o1, o2, rtol=0, atol=1e-9)
+        if rest1 and len(rest1) == 4:  # a step: (reward, terminated, truncated, info)
+            np.testing.assert_allclose(rest1[0], rest2[0], rtol=0, atol=1e-9)
+            assert np.array_equal(rest1[1], rest2[1]) and np.array_equal(rest1[2], rest2[2])
+            np.testing.assert_allclose(rest1[3]["truth"]["p_WB"], rest2[3]["truth"]["p_WB"], rtol=0, atol=1e-9)
+
+
+def test_vector_entry_point_spaces_info_layout_and_bad_input():
+    envs = gym.make_vec("ToA5GHover-v0", num_envs=5, vectorization_mode="vector_entry_point", episode_s=0.2)
+    assert isinstance(envs.unwrapped, ToA5GVectorEnv)
+    obs, info = envs.reset(seed=0)
+    assert obs.shape == (5, 19) and envs.observation_space.contains(obs)
+    assert info["ranges"]["range_m"].shape == (5, 1, 5) and info["_ranges"].all() and info["reason"].dtype == object
+    for _ in range(45):  # through the 20-step time limit and its autoreset
+        obs, reward, *_ = envs.step(envs.action_space.sample() * 0.1)
+        assert obs.shape == (5, 19) and reward.shape == (5,) and envs.observation_space.contains(obs)
+    bad = np.zeros((5, 4), np.float32)
+    bad[3, 1] = np.nan
+    with pytest.raises(ValueError, match="vehicle 3"):
+        envs.step(bad)
+    with pytest.raises(ValueError, match=r"\(5, 4\)"):
+        envs.step(np.zeros(4))
+    with pytest.raises(ValueError, match="vectorization_mode='sync'"):
+        ToA5GVectorEnv(2, record_path="run.rrd")
+    with pytest.raises(ValueError, match="num_envs"):
+        ToA5GVectorEnv(0)
+    with pytest.raises(RuntimeError, match="reset"):
+        ToA5GVectorEnv(1).step(np.zeros((1, 4)))
+    capped = gym.make_vec("ToA5GHover-v0", num_envs=2, vectorization_mode="vector_entry_point", max_episode_steps=7)
+    capped.reset(seed=0)
+    truncated = [capped.step(np.zeros((2, 4)))[3] for _ in range(7)]
+    assert truncated[-1].all() and not any(t.any() for t in truncated[:-1])
+
+
+def test_batched_propagation_is_the_single_kernel_row_by_row():
+    rng = np.random.default_rng(0)
+    n = 5
+    x = rng.normal(size=(n, 16))
+    x[:, :4] /= np.linalg.norm(x[:, :4], axis=1, keepdims=True)
+    R = np.stack([np.eye(3)] * n) + 0.01 * rng.normal(size=(n, 3, 3))
+    A = rng.normal(size=(n, 15, 15))
+    P = A @ A.transpose(0, 2, 1)
+    phi = np.stack([np.eye(15)] * n)
+    w, a, dt = rng.normal(size=(n, 3)), rng.normal(size=(n, 3)), rng.uniform(0.001, 0.01, n)
+    qc = rng.uniform(0, 1e-3, 15)
+    mode = np.array([0, 1, 3, 7, 7], np.uint8)
+    expected = [arr.copy() for arr in (x, R, P, phi)]
+    for i in range(n):
+        if mode[i]:
+            eskf_propagate(expected[0][i], expected[1][i], expected[2][i] if mode[i] & 2 else None,
+                           expected[3][i] if mode[i] & 4 else None, w[i], a[i], float(dt[i]), qc, -9.81)
+    eskf_propagate_batch(x, R, P, phi, w, a, dt, mode, qc, -9.81)
+    for got, want in zip((x, R, P, phi), expected, strict=True):
+        assert got.tobytes() == want.tobytes()
+    with pytest.raises(TypeError, match="mode"):
+        eskf_propagate_batch(x, R, P, phi, w, a, dt, mode.astype(float), qc, -9.81)
+
+
+def test_ring_rest_detector_answers_as_the_deque_one():
+    """The same IMU stream (quiet, then vibrating, then quiet again) into a ``RestDetector`` and a ring row: the
+    same answer at every epoch, arming included."""
+    rng = np.random.default_rng(1)
+    t = np.arange(600) * 0.005
+    scale = np.where((t > 0.8) & (t < 1.6), 0.5, 0.001)[:, None]
+    w, a = rng.normal(size=(600, 3)) * scale * 0.1, rng.normal(size=(600, 3)) * scale + [0, 0, 9.81]
+    alone = RestDetector(0.5)
+    ring, count = np.zeros((2, 128, 7)), np.zeros(2, np.int64)
+    batched = RingRestDetector(RestDetector(0.5), ring, count, 1)
+    answers = []
+    for k in range(600):
+        alone.add(t[k], w[k], a[k])
+        if count[1] == 0:
+            batched._t_first = float(t[k])
+        ring[1, count[1] % 128] = [t[k], *w[k], *a[k]]
+        count[1] += 1
+        if k % 40 == 39:
+            answers.append((alone.at_rest(), batched.at_rest()))
+            assert answers[-1][0] == answers[-1][1] and alone.armed == batched.armed
+    assert {x for x, _ in answers} == {True, False}
