@@ -109,7 +109,7 @@ class ToA5GVectorEnv(gym.vector.VectorEnv):
 
     # -- Gymnasium API ------------------------------------------------------------------------
     def reset(self, *, seed: int | list | None = None, options: dict[str, Any] | None = None):
-        super().reset(seed=seed)
+        super().reset(seed=seed if seed is None or isinstance(seed, int | np.integer) else None)
         n = self.num_envs
         if seed is None or isinstance(seed, int | np.integer):
             seeds = [None if seed is None else int(seed) + i for i in range(n)]
