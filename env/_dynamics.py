@@ -224,8 +224,13 @@ class QuadrotorFleet:
                 index["act"].append(act)
                 index["actadr"].append(m.actuator_actadr[act])
                 index["imu"].append(np.arange(gyro.adr[0], gyro.adr[0] + 6))
-            self.blocks.append((m, mujoco.MjData(m), slice(start, start + k),
-                                {key: np.array(value) for key, value in index.items()}))
+            index = {key: np.array(value) for key, value in index.items()}
+            for key in ("qpos", "qvel", "act", "imu"):  # the whole block's, by a slice where consecutive (a rule)
+                first, size = int(index[key][0, 0]), index[key].size
+                whole = np.arange(first, first + size)
+                index[f"{key}_all"] = slice(first, first + size) if np.array_equal(index[key].ravel(), whole) \
+                    else index[key]
+            self.blocks.append((m, mujoco.MjData(m), slice(start, start + k), index))
         self.dt = float(self.blocks[0][0].opt.timestep)
         self.p = np.zeros((self.n, 3))
         self.q = np.zeros((self.n, 4))
@@ -273,7 +278,7 @@ class QuadrotorFleet:
             wind = wind + self._gust
         drag = np.multiply(self.v - wind, -c.drag_n_per_mps)
         for b, (m, d, rows, index) in enumerate(self.blocks):
-            d.ctrl[index["act"]] = cmd[rows]
+            d.ctrl[index["act_all"]] = cmd[rows].reshape(d.ctrl[index["act_all"]].shape)
             d.xfrc_applied[index["body"], :3] = drag[rows]
             mujoco.mj_step(m, d, nstep=n_steps)
             self._read(b)
@@ -289,7 +294,8 @@ class QuadrotorFleet:
 
     def _read(self, b: int) -> None:
         _, d, rows, index = self.blocks[b]
-        qpos, qvel = d.qpos[index["qpos"]], d.qvel[index["qvel"]]
+        k = rows.stop - rows.start
+        qpos, qvel = d.qpos[index["qpos_all"]].reshape(k, 7), d.qvel[index["qvel_all"]].reshape(k, 6)
         self.p[rows], self.q[rows] = qpos[:, :3], qpos[:, 3:]
         self.v[rows], self.w[rows] = qvel[:, :3], qvel[:, 3:]
-        self.imu[rows] = d.sensordata[index["imu"]]
+        self.imu[rows] = d.sensordata[index["imu_all"]].reshape(k, 6)

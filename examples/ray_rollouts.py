@@ -1,12 +1,14 @@
 """Collect closed-loop rollouts on Ray: every worker steps its own vector env of ToA5GHover-v0 (or ToA5GTrack-v0).
 
-    python examples/ray_rollouts.py --workers 2 --envs-per-worker 4 --steps 500 --out rollouts.npz
+    python examples/ray_rollouts.py --workers 2 --envs-per-worker 64 --steps 500 --out rollouts.npz
     python examples/ray_rollouts.py --address auto ...     # the same on a running Ray cluster (toa5g on every node)
     python examples/ray_rollouts.py --local ...            # no Ray: the same workers one after the other, here
 
 Vehicle j of worker w is seeded ``seed + w·envs_per_worker + j``, so the arrays do not depend on where or in which
-order the workers ran (``--local`` gives the same bytes). Each worker runs ``gym.make_vec(..., "sync")`` through
-Gymnasium's autoresets. Saved (``--out``, one .npz written whole by rename): ``obs`` (steps + 1, N, 19),
+order the workers ran (``--local`` gives the same bytes). Each worker runs one batched vector env
+(``gym.make_vec(..., vectorization_mode="vector_entry_point")``: all its vehicles per call; ``--vectorization sync``
+for Gymnasium's ``SyncVectorEnv``, the same numbers while no vehicle crashes) through Gymnasium's autoresets: the
+workers shard the vehicles over processes and machines. Saved (``--out``, one .npz written whole by rename): ``obs`` (steps + 1, N, 19),
 ``action`` (steps, N, 4), ``reward``, ``terminated``, ``truncated`` and ``position_error_m`` (steps, N), N =
 workers × envs per worker. Prints the throughput in simulated vehicle-seconds per wall second.
 """
@@ -25,11 +27,11 @@ from toa5g._backends import BackendError, execute
 from toa5g.radio import atomic_output
 
 
-def collect(env_id: str, num_envs: int, steps: int, seed: int, policy: str,
-            env_kwargs: dict) -> dict[str, np.ndarray]:
+def collect(env_id: str, num_envs: int, steps: int, seed: int, policy: str, env_kwargs: dict,
+            vectorization: str = "vector_entry_point") -> dict[str, np.ndarray]:
     """One worker's rollout: ``steps`` steps of ``num_envs`` vehicles seeded ``seed, seed + 1, ...``."""
     toa5g.register_envs()  # a Ray worker gets this function by value, not this module's imports' side effects
-    envs = gym.make_vec(env_id, num_envs=num_envs, vectorization_mode="sync", **env_kwargs)
+    envs = gym.make_vec(env_id, num_envs=num_envs, vectorization_mode=vectorization, **env_kwargs)
     obs, _ = envs.reset(seed=seed)
     envs.action_space.seed(seed)
     out = {"obs": [obs], "action": [], "reward": [], "terminated": [], "truncated": [], "position_error_m": []}
@@ -53,6 +55,8 @@ def main(argv: list[str] | None = None) -> dict[str, np.ndarray]:
     parser.add_argument("--env", default="ToA5GHover-v0", choices=("ToA5GHover-v0", "ToA5GTrack-v0"))
     parser.add_argument("--workers", type=int, default=2, help="Ray tasks, one vector env each")
     parser.add_argument("--envs-per-worker", type=int, default=4)
+    parser.add_argument("--vectorization", choices=("vector_entry_point", "sync"), default="vector_entry_point",
+                        help="each worker's vector env: the batched one (default) or Gymnasium's SyncVectorEnv")
     parser.add_argument("--steps", type=int, default=500, help="steps per vehicle (100 Hz: 500 = 5 s)")
     parser.add_argument("--seconds", type=float, default=10.0, help="episode length [s] (autoreset after)")
     parser.add_argument("--estimator", default="eskf")
@@ -70,8 +74,8 @@ def main(argv: list[str] | None = None) -> dict[str, np.ndarray]:
     if args.out is not None and not args.out.parent.is_dir():
         parser.error(f"--out: the folder {args.out.parent} does not exist")
     kwargs = {"estimator": args.estimator, "episode_s": args.seconds}
-    jobs = [(args.env, args.envs_per_worker, args.steps, args.seed + w * args.envs_per_worker, args.policy, kwargs)
-            for w in range(args.workers)]
+    jobs = [(args.env, args.envs_per_worker, args.steps, args.seed + w * args.envs_per_worker, args.policy, kwargs,
+             args.vectorization) for w in range(args.workers)]
     start = time.perf_counter()
     parts: list = [None] * len(jobs)
     try:  # the sweep's backends: Ray (a local instance, or the cluster at --address), or here one after the other

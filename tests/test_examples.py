@@ -139,6 +139,9 @@ def test_ray_rollouts_example_gives_the_same_bytes_on_ray_and_locally(tmp_path, 
     assert "4 vehicles (2 workers × 2)" in capsys.readouterr().out
     with pytest.raises(SystemExit):
         example.main(["--workers", "0", "--local"])
+    held = ["--workers", "2", "--envs-per-worker", "2", "--steps", "60", "--seconds", "0.25", "--local"]
+    batched, sync = example.main(held), example.main([*held, "--vectorization", "sync"])  # the batched env's workers
+    assert all(batched[k].tobytes() == sync[k].tobytes() for k in sync)  # are SyncVectorEnv's, bit for bit
 
 
 def test_the_rl_example_trains_and_evaluates_where_stable_baselines3_is_installed(tmp_path, capsys):
