@@ -26,7 +26,6 @@ P ← (I − KH)P, no gating) for comparison.
 
 from __future__ import annotations
 
-import bisect
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass, replace
@@ -562,11 +561,13 @@ class Eskf:
         self._ticks_epoch: list[int] = []
         self.keeps_ticks = True  # False in the batched vector env (``BatchedEskf``): no per-tick smoother records
         self._epoch_t, self._epoch_p = float("nan"), self._p.copy()  # linearization point of the epoch
-        self._range_epoch: list[int] = []  # per fused range: its smoother epoch
-        self._range_rows: list[tuple] = []  # per fused range: (p_WA, range, cell, blur, by its cell) (smoother)
-        self._epoch_d: list[np.ndarray] = []  # per final smoother epoch: its update x⁺ ⊖ x⁻ (EP)
-        self._site_lam: list[float] = []  # per fused range: its EP site (precision, precision·range), ...
-        self._site_nu: list[float] = []  # ... first the one its own filter update implied
+        # per fused range (smoother): [p_WA, range, cell, blur, by its cell], its smoother epoch, and its EP site
+        # (precision, precision·range), first the one its own filter update implied
+        self._range_rows, self._range_epoch = _Rows((7,)), _Rows(())
+        self._site_lam, self._site_nu = _Rows(()), _Rows(())
+        # per final smoother epoch (one no update can change any more), as arrays for the EP solves: P⁻, P⁺, Φ,
+        # d = x⁺ ⊖ x⁻, p⁻, v⁻, p⁺ (the newest epoch's row is written after them at each solve)
+        self._final = tuple(_Rows(shape) for shape in ((15, 15), (15, 15), (15, 15), (15,), (3,), (3,), (3,)))
         self._window_due = False  # an epoch used cells and its window (``ep_window_s``) is not solved yet
         self._post_due = False  # the newest epoch's updated record (x⁺, P⁺) is not taken yet
         self._cells = self.config.quantization_aware is True  # this epoch fuses quantized ranges by their cells
@@ -576,7 +577,7 @@ class Eskf:
         self._block: list | None = None  # covariance block being accumulated: [R at its start, Σω̂Δt, ΣâΔt, ΣΔt]
         self._rest = rest_detector(config)
         self.n_zupt = 0  # zero-velocity updates applied
-        self._epoch_zupt: list[bool] = []  # per smoother epoch: whether it began with a zero-velocity update
+        self._epoch_zupt = _Rows(())  # per smoother epoch: 1.0 if it began with a zero-velocity update, else 0.0
         self._differences: list[RangeMeasurement] = []  # this epoch's pseudorange/tdoa rows, fused together
         self._clock: list[tuple[float, float, float]] = []  # per pseudorange epoch: (t, UE offset [s], drift [s/s])
         # the UE clock of pseudoranges and the gNBs' sync biases (``ClockStates``); None until the first epoch that
@@ -657,7 +658,7 @@ class Eskf:
             self._phi_acc = np.eye(15)
         zupt = zupt_applies(self._rest, self._v, self.config) and self._update_zero_velocity()
         if self.config.smoother:
-            self._epoch_zupt.append(zupt)
+            self._epoch_zupt.append(float(zupt))
 
     def _fuse_differences(self) -> None:
         """Fuse the epoch's pseudoranges or TDoA rows (``_differences``) in one stacked update per group.
@@ -895,7 +896,7 @@ class Eskf:
             self._fuse_differences()
         self._close_epoch()
         n = len(self._epochs)
-        if self.config.ep_passes and any(row[4] > 0 for row in self._range_rows):
+        if self.config.ep_passes and bool((self._range_rows.rows[:, 4] > 0).any()):
             to_post, to_pred = self._expectation_propagation()
         else:
             to_post, to_pred = self._rts()
@@ -965,27 +966,26 @@ class Eskf:
         ``fused_cells_only``: only the ranges the filter fused by their cells get cell sites (the online window).
         Compiled (``ep_smooth``; ``ep_smooth_reference`` is its NumPy reference).
         """
-        epochs = self._epochs[k0:]
-        while len(self._epoch_d) < len(self._epochs) - 1:  # dₖ of the epochs no update can change any more
-            e = self._epochs[len(self._epoch_d)]
-            self._epoch_d.append(_boxminus(e[3], e[1]))
-        newest = np.zeros(15) if newest_only else _boxminus(epochs[-1][3], epochs[-1][1])  # no later epoch uses it
-        d = np.array([*self._epoch_d[k0:], newest])
-        b0 = bisect.bisect_left(self._range_epoch, k0)
-        rows = np.array(self._range_rows[b0:], float).reshape(-1, 7)  # [p_WA, range, cell, blur, by cell] per range
-        if fused_cells_only:  # a quantized range the filter fused as a Gaussian stays one
-            rows[:, 4] *= rows[:, 6]
-        lam, nu = np.array(self._site_lam[b0:], float), np.array(self._site_nu[b0:], float)
-        records = (np.array([e[2] for e in epochs]), np.array([e[4] for e in epochs]),
-                   np.array([e[5] for e in epochs]), d, np.array([e[1][12:15] for e in epochs]),
-                   np.array([e[1][V] for e in epochs]), np.array([e[3][12:15] for e in epochs]),
-                   np.ascontiguousarray(rows[:, 0:3]), np.asarray(self._range_epoch[b0:], float) - k0,
-                   np.array(self._epoch_zupt[k0:], float), *(np.ascontiguousarray(rows[:, i]) for i in (3, 4, 5)))
+        final, newest = len(self._epochs) - 1, self._epochs[-1]
+        while len(self._final[0]) < final:  # the records of the epochs no update can change any more
+            e = self._epochs[len(self._final[0])]
+            for table, value in zip(self._final, _epoch_arrays(e, _boxminus(e[3], e[1])), strict=True):
+                table.append(value)
+        d_newest = np.zeros(15) if newest_only else _boxminus(newest[3], newest[1])  # no later epoch uses it
+        for table, value in zip(self._final, _epoch_arrays(newest, d_newest), strict=True):
+            table.put_after(value)
+        P_pred, P_post, phi, d, p_pred, v_pred, p_post = (table.through_next[k0:] for table in self._final)
+        b0 = int(np.searchsorted(self._range_epoch.rows, k0))
+        rows = self._range_rows.rows[b0:]  # [p_WA, range, cell, blur, by cell] per range
+        cell = rows[:, 4] * rows[:, 6] if fused_cells_only else rows[:, 4]  # a range fused as a Gaussian stays one
+        lam, nu = self._site_lam.rows[b0:], self._site_nu.rows[b0:]  # the sites move in place (keep_sites)
+        if not keep_sites:
+            lam, nu = lam.copy(), nu.copy()
+        records = (P_pred, P_post, phi, d, p_pred, v_pred, p_post, rows[:, 0:3], self._range_epoch.rows[b0:] - k0,
+                   self._epoch_zupt.rows[k0:], rows[:, 3], cell, rows[:, 5])
         smooth, cov = ep_smooth(records, lam, nu, self.config.zupt_sigma_mps ** 2, passes, self.config.ep_damping,
                                 newest_only)
-        if keep_sites:
-            self._site_lam[b0:], self._site_nu[b0:] = lam.tolist(), nu.tolist()
-        return smooth, cov, d
+        return smooth, cov, d.copy()
 
     # -- internals ----------------------------------------------------------------------------
     def _nominal(self) -> np.ndarray:
@@ -1089,6 +1089,47 @@ class Eskf:
     def _inject(self, dx: np.ndarray) -> None:
         """x ← x ⊕ δx (compiled; ``_boxplus`` is the same on records)."""
         eskf_inject(self._x, self._R, np.ascontiguousarray(dx, float))
+
+
+class _Rows:
+    """Values of one shape appended one by one into a growing array: ``rows`` is a view of those so far (no
+    conversion from a list at each read). ``put_after`` writes one more row after them that the next ``append``
+    replaces; ``through_next`` views the rows with it."""
+
+    def __init__(self, shape: tuple[int, ...]) -> None:
+        self._a = np.empty((16, *shape))
+        self._n = 0
+
+    def __len__(self) -> int:
+        return self._n
+
+    def _room(self, n: int) -> None:
+        if n > len(self._a):
+            grown = np.empty((2 * n, *self._a.shape[1:]))
+            grown[: self._n] = self._a[: self._n]
+            self._a = grown
+
+    def append(self, value) -> None:
+        self._room(self._n + 1)
+        self._a[self._n] = value
+        self._n += 1
+
+    def put_after(self, value) -> None:
+        self._room(self._n + 1)
+        self._a[self._n] = value
+
+    @property
+    def rows(self) -> np.ndarray:
+        return self._a[: self._n]
+
+    @property
+    def through_next(self) -> np.ndarray:
+        return self._a[: self._n + 1]
+
+
+def _epoch_arrays(epoch: list, d: np.ndarray) -> tuple:
+    """An epoch record's arrays for the EP solves (``Eskf._final``): P⁻, P⁺, Φ, d, p⁻, v⁻, p⁺."""
+    return epoch[2], epoch[4], epoch[5], d, epoch[1][12:15], epoch[1][V], epoch[3][12:15]
 
 
 def ep_smooth(records: tuple, lam: np.ndarray, nu: np.ndarray, zupt_var: float, passes: int, damping: float,
