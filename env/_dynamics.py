@@ -192,10 +192,11 @@ class QuadrotorFleet:
     Vehicles go in blocks of up to ``block_size``, each block ONE MuJoCo model holding its vehicles (they do not
     collide with each other: their frames have contype 2, the floor and the obstacles 1) and one MjData, so a step
     of a block is one ``mj_step`` call (``benchmarks/bench_env.py`` measures this against ``mujoco.rollout`` over
-    one-vehicle datas and against block sizes: 8 a model is the fastest). Each vehicle
-    flies exactly as ``QuadrotorDynamics`` (the same model edits, the same drag and motor lag): its trajectory has
-    the same bits as alone until it touches something (the contact solver then works on its block's contacts
-    together: differences of 1e-16 m, and a touch ends an env episode). State and sensors are (n, ...) arrays.
+    one-vehicle datas and against block sizes: 8 a model is the fastest). Each vehicle flies exactly as
+    ``QuadrotorDynamics`` (the same model edits, the same drag and motor lag): its trajectory has the same bits as
+    alone until it touches something (the contact solver then works on its block's contacts together:
+    rounding-level differences, measured up to 4e-14, and a touch ends an env episode). State and sensors are
+    (n, ...) arrays.
     """
 
     def __init__(self, n: int, config: DynamicsConfig | None = None, deployment: Deployment | None = None,

@@ -8,7 +8,8 @@ episode ends resets it (its action is ignored; reward 0, not terminated, not tru
 info). ``reset(seed=s)`` seeds vehicle i with s + i, as ``SyncVectorEnv`` does, so vehicle i reproduces
 ``gym.make(id, **kwargs)`` reset with seed s + i, BIT FOR BIT, through autoresets (test:
 ``test_batched_vehicles_reproduce_single_envs``) — while no vehicle touches anything: the contact solver works
-on the contacts of a block of vehicles together (``QuadrotorFleet``), and a touch ends the episode.
+on the contacts of a block of vehicles together (``QuadrotorFleet``), so the step a vehicle crashes on may differ
+by rounding (measured up to 4e-14), and a touch ends the episode.
 
 Per call, with no Python loop over the vehicles: the control law and mixer (``geometric_thrusts_batch``), the
 physics (``QuadrotorFleet``: blocks of vehicles in one MuJoCo model each), the IMU noise (drawn per vehicle at its
@@ -75,7 +76,12 @@ class ToA5GVectorEnv(gym.vector.VectorEnv):
         self.action_space = batch_space(proto.action_space, n)
         self.spec = None
         self.render_mode = None
-        self.max_episode_steps = proto.max_episode_steps if max_episode_steps is None else int(max_episode_steps)
+        if max_episode_steps == -1:  # Gymnasium's "no TimeLimit of the caller's"
+            max_episode_steps = None
+        if max_episode_steps is not None and not (isinstance(max_episode_steps, int | np.integer)
+                                                  and max_episode_steps >= 1):
+            raise ValueError(f"max_episode_steps must be an integer >= 1 (or None), got {max_episode_steps!r}")
+        self.max_episode_steps = proto.max_episode_steps  # the env's own limit; the caller's cap comes on top
         self._cap = None if max_episode_steps is None else int(max_episode_steps)
         self._proto = proto
         self._fleet = QuadrotorFleet(n, proto._dyn.config, proto.deployment, block_size)
@@ -105,19 +111,28 @@ class ToA5GVectorEnv(gym.vector.VectorEnv):
         self._range_shape = (n, e, k)
         self._obs = np.zeros((n, 19), np.float32)
         self._dt = 1.0 / proto.control_hz
+        self._all = np.arange(n)
+        self._uniform = False  # every vehicle's estimator runs the same way (set at reset)
+        self._mask = np.ones(n, bool)  # info's ``_key`` masks: every vehicle has every key (one read-only array)
+        self._mask.flags.writeable = False
         self.last_step_s = 0.0
 
     # -- Gymnasium API ------------------------------------------------------------------------
     def reset(self, *, seed: int | list | None = None, options: dict[str, Any] | None = None):
-        super().reset(seed=seed if seed is None or isinstance(seed, int | np.integer) else None)
         n = self.num_envs
         if seed is None or isinstance(seed, int | np.integer):
             seeds = [None if seed is None else int(seed) + i for i in range(n)]
+            super().reset(seed=None if seed is None else int(seed))
         else:
-            seeds = list(seed)
-            if len(seeds) != n:
-                raise ValueError(f"seed: expected one int, None or {n} seeds, got {len(seeds)}")
+            seeds = list(seed) if isinstance(seed, list | tuple | np.ndarray) else None
+            if seeds is None or len(seeds) != n:
+                raise ValueError(f"seed: expected an int, None or a list of {n} ints or None, got {seed!r}")
+            if any(s is not None and not isinstance(s, int | np.integer) for s in seeds):
+                raise ValueError(f"seed: expected an int, None or a list of {n} ints or None, got {seed!r}")
+            seeds = [None if s is None else int(s) for s in seeds]
+            super().reset()
         infos = [self._reset_vehicle(i, seeds[i], options) for i in range(n)]
+        self._uniform = bool((self._kind == self._kind[0]).all())
         self._started = True
         return self._obs.copy(), _stack(infos, n)
 
@@ -144,8 +159,12 @@ class ToA5GVectorEnv(gym.vector.VectorEnv):
         rows_in_table = np.zeros(n, np.int64)
         fleet, eskf = self._fleet, self._eskf
         rngs = [v._dyn_rng for v in self.vehicles] if p._dyn.config.gust_sigma_mps > 0 else None
-        running = np.flatnonzero(run)
-        by_kind = [running[self._kind[running] == kind] for kind in (_ESKF, _TRUTH, _OTHER)]
+        every = bool(run.all())
+        running = self._all if every else np.flatnonzero(run)
+        if every and self._uniform:
+            by_kind = [running if self._kind[0] == kind else self._all[:0] for kind in (_ESKF, _TRUTH, _OTHER)]
+        else:
+            by_kind = [running[self._kind[running] == kind] for kind in (_ESKF, _TRUTH, _OTHER)]
         for _ in range(self._imu_per_control):
             epoch = running[self._step[running] % p._steps_per_range == 0]
             for i in epoch.tolist():  # range epochs: the single env's own code, per vehicle
@@ -153,20 +172,27 @@ class ToA5GVectorEnv(gym.vector.VectorEnv):
             fleet.advance(thrusts, p._steps_per_imu, rngs)
             self._step[running] += p._steps_per_imu
             t_imu = (self._step - 1) * p._tick_ns * 1e-9
-            sample = running[self._k_imu[running] < self._n_imu[running]]
+            left = self._k_imu < self._n_imu
             k = np.minimum(self._k_imu, self._n_imu - 1)
-            imu = fleet.imu + self._noise[np.arange(n), k]
-            self._gyro[sample] = imu[sample, :3]
+            imu = fleet.imu + self._noise[self._all, k]
             w, acc = np.ascontiguousarray(imu[:, :3]), np.ascontiguousarray(imu[:, 3:])
-            kinds = [rows[self._k_imu[rows] < self._n_imu[rows]] for rows in by_kind]
+            if every and left.all():  # the common case: every vehicle takes its sample
+                sample, kinds = running, by_kind
+                self._gyro[:] = w
+            else:
+                sample = running[left[running]]
+                kinds = [rows[left[rows]] for rows in by_kind]
+                self._gyro[sample] = w[sample]
             if len(kinds[_ESKF]):
                 eskf.imu(kinds[_ESKF], t_imu, w, acc)
             for i in kinds[_OTHER].tolist():
                 self.vehicles[i]._estimator.process(ImuSample(float(t_imu[i]), w[i], acc[i]))
             self._k_imu[sample] += 1
-            last = np.maximum(self._k_imu - 1, 0)
-            self._truth_bias[by_kind[_TRUTH]] = self._bias[by_kind[_TRUTH], last[by_kind[_TRUTH]]]
+            if len(by_kind[_TRUTH]):
+                last = np.maximum(self._k_imu - 1, 0)
+                self._truth_bias[by_kind[_TRUTH]] = self._bias[by_kind[_TRUTH], last[by_kind[_TRUTH]]]
             for i in by_kind[_OTHER].tolist():
+                last = np.maximum(self._k_imu - 1, 0)
                 v = self.vehicles[i]
                 if v._feed_truth:
                     bias = self._bias[i, last[i]]
@@ -174,7 +200,7 @@ class ToA5GVectorEnv(gym.vector.VectorEnv):
                                                      fleet.q[i].copy(), fleet.v[i].copy(), bias[:3], bias[3:]))
         self._elapsed[running] += 1
         self._last_action[running] = a[running].astype(np.float32)
-        self._read_estimates(running)
+        self._read_estimates(*by_kind, every and self._uniform)
         obs = self._observe()
         t = self._step / p._tick_hz
         p_ref, v_ref, _ = self._references(t)
@@ -191,9 +217,12 @@ class ToA5GVectorEnv(gym.vector.VectorEnv):
             truncated |= self._elapsed >= self._cap
         info = self._info(terms, table, reason)
         reward[restart], ended[restart], truncated[restart] = 0.0, False, False
-        for i in np.flatnonzero(restart).tolist():  # next-step autoreset: its reset observation and info
-            _put(info, self._reset_vehicle(i, None, None), i)
-            obs[i] = self._obs[i]
+        if not every:
+            info = _unshare(info)
+            for i in np.flatnonzero(restart).tolist():  # next-step autoreset: its reset observation and info
+                _put(info, self._reset_vehicle(i, None, None), i)
+                obs[i] = self._obs[i]
+            self._uniform = bool((self._kind == self._kind[0]).all())
         self._ended = ended | truncated
         self.last_step_s = time.perf_counter() - start
         return obs, reward, ended, truncated, info
@@ -247,18 +276,21 @@ class ToA5GVectorEnv(gym.vector.VectorEnv):
         self._has_cov[i] = s.cov is not None
         self._cov[i] = 0.0 if s.cov is None else s.cov[12:15, 12:15]
 
-    def _read_estimates(self, running: np.ndarray) -> None:
-        """Every running vehicle's estimate now, into the arrays (batched kinds from their arrays)."""
+    def _read_estimates(self, eskf: np.ndarray, truth: np.ndarray, other: np.ndarray, every: bool) -> None:
+        """The estimates now of the running vehicles of each kind (``every``: each kind's rows are all vehicles
+        or none), into the arrays; the batched kinds from their arrays."""
         e, fleet = self._est, self._fleet
-        rows = running[self._kind[running] == _ESKF]
-        x = self._eskf.x[rows]
-        e["q"][rows], e["b_g"][rows], e["v"][rows], e["b_a"][rows], e["p"][rows] = (
-            x[:, 0:4], x[:, 4:7], x[:, 7:10], x[:, 10:13], x[:, 13:16])
-        self._cov[rows] = self._eskf.P[rows, 12:15, 12:15]
-        rows = running[self._kind[running] == _TRUTH]
-        e["p"][rows], e["q"][rows], e["v"][rows] = fleet.p[rows], fleet.q[rows], fleet.v[rows]
-        e["b_g"][rows], e["b_a"][rows] = self._truth_bias[rows, :3], self._truth_bias[rows, 3:]
-        for i in running[self._kind[running] == _OTHER].tolist():
+        if len(eskf):
+            rows = slice(None) if every else eskf
+            x = self._eskf.x[rows]
+            e["q"][rows], e["b_g"][rows], e["v"][rows], e["b_a"][rows], e["p"][rows] = (
+                x[:, 0:4], x[:, 4:7], x[:, 7:10], x[:, 10:13], x[:, 13:16])
+            self._cov[rows] = self._eskf.P[rows, 12:15, 12:15]
+        if len(truth):
+            rows = slice(None) if every else truth
+            e["p"][rows], e["q"][rows], e["v"][rows] = fleet.p[rows], fleet.q[rows], fleet.v[rows]
+            e["b_g"][rows], e["b_a"][rows] = self._truth_bias[rows, :3], self._truth_bias[rows, 3:]
+        for i in other.tolist():
             self._take_estimate(i, self.vehicles[i]._estimator.estimate())
 
     def _references(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -306,9 +338,12 @@ class ToA5GVectorEnv(gym.vector.VectorEnv):
         jump = p - pred
         size = np.sqrt(jump[:, 0] * jump[:, 0] + jump[:, 1] * jump[:, 1] + jump[:, 2] * jump[:, 2])
         step = rate * dt
-        with np.errstate(divide="ignore", invalid="ignore"):
-            scale = np.where(size <= step, 1.0, step / size)
+        scale = np.ones(self.num_envs)
+        np.divide(step, size, out=scale, where=size > step)
         moved = pred + scale[:, None] * jump
+        if on.all():  # the common case: every vehicle follows its estimate
+            self._follow_p, self._follow_v = moved, v.copy()
+            return moved.copy()
         out[on] = moved[on]
         self._follow_p[finite] = np.where(on[finite, None], moved[finite], p[finite])
         self._follow_v[finite] = v[finite]
@@ -359,6 +394,8 @@ class ToA5GVectorEnv(gym.vector.VectorEnv):
         cos_tilt = 1.0 - 2.0 * (qx * qx + qy * qy) / (w * w + qx * qx + qy * qy + qz * qz)
         tilted = cos_tilt < _COS_MAX_TILT
         left = ~((x0 <= p[:, 0]) & (p[:, 0] <= x1) & (y0 <= p[:, 1]) & (p[:, 1] <= y1)) | (p[:, 2] > z1)
+        if not (left | tilted | crashed | far | ~finite).any():
+            return reason
         for i in np.flatnonzero(left).tolist():  # the checks in the single env's order: the first that holds
             reason[i] = "left the room"
         for i in np.flatnonzero(tilted).tolist():
@@ -370,7 +407,7 @@ class ToA5GVectorEnv(gym.vector.VectorEnv):
 
     def _info(self, terms: dict[str, np.ndarray], table: dict[str, np.ndarray], reason: np.ndarray
               ) -> dict[str, Any]:
-        n, e, fleet, mask = self.num_envs, self._est, self._fleet, np.ones(self.num_envs, bool)
+        n, e, fleet = self.num_envs, self._est, self._fleet
         cov = np.where(self._has_cov[:, None, None], self._cov, 0.0)
         err = e["p"] - fleet.p
         error = np.sqrt(err[:, 0] * err[:, 0] + err[:, 1] * err[:, 1] + err[:, 2] * err[:, 2])
@@ -392,16 +429,23 @@ class ToA5GVectorEnv(gym.vector.VectorEnv):
             "estimator_health": {"rejected_ranges": rejected, "nis_last": nis},
             "position_sigma_m": sigma, "position_error_m": np.where(np.isfinite(error), error, np.inf),
             "ranges": table, "reward_terms": terms, "reason": reason}
-        return _masked(sections, mask)
+        return _masked(sections, self._mask)
 
 
 def _masked(section: dict[str, Any], mask: np.ndarray) -> dict[str, Any]:
-    """A dict of stacked values with Gymnasium's ``_key`` masks (as ``VectorEnv._add_info`` lays them out)."""
+    """A dict of stacked values with Gymnasium's ``_key`` masks (as ``VectorEnv._add_info`` lays them out; every
+    mask is the same read-only all-True array)."""
     out: dict[str, Any] = {}
     for key, value in section.items():
         out[key] = _masked(value, mask) if isinstance(value, dict) else value
-        out[f"_{key}"] = mask.copy()
+        out[f"_{key}"] = mask
     return out
+
+
+def _unshare(info: dict[str, Any]) -> dict[str, Any]:
+    """``info`` with writable masks of its own (before reset vehicles' entries go in)."""
+    return {key: _unshare(value) if isinstance(value, dict) else (value.copy() if key.startswith("_") else value)
+            for key, value in info.items()}
 
 
 def _stack(infos: list[dict[str, Any]], n: int) -> dict[str, Any]:

@@ -53,7 +53,7 @@ class BatchedEskf:
         self.filters: list[Eskf | None] = [None] * n
         self._P_rows = [self.P[i] for i in range(n)]  # the views the filters hold (identity tells a reassignment)
         self._phi_rows = [self.phi[i] for i in range(n)]
-        self._qc: np.ndarray | None = None
+        self.qc = np.zeros((n, 15))  # each filter's continuous noise densities²
         self._ring: np.ndarray | None = None  # (n, L, 7): [t, ω, a] per IMU sample, for the rest tests
         self._count = np.zeros(n, np.int64)
 
@@ -68,10 +68,7 @@ class BatchedEskf:
         """Put the fresh filter ``eskf`` in slot ``i`` (its state moves into the shared rows)."""
         if not self.supports(eskf):
             raise TypeError(f"slot {i}: a BatchedEskf holds fresh Eskf filters with cov_block_s=0, got {eskf!r}")
-        if self._qc is None:
-            self._qc = eskf._qc.copy()
-        elif not np.array_equal(self._qc, eskf._qc):
-            raise ValueError(f"slot {i}: every filter of a batch must have the same IMU noise densities")
+        self.qc[i] = eskf._qc
         self.x[i] = eskf._x
         eskf._x = self.x[i]
         eskf._q, eskf._b_g, eskf._v, eskf._b_a, eskf._p = (eskf._x[a:b] for a, b in _NOMINAL)
@@ -99,32 +96,38 @@ class BatchedEskf:
     def imu(self, rows: np.ndarray, t: np.ndarray, w: np.ndarray, a: np.ndarray) -> None:
         """One IMU sample for each filter in ``rows`` (int indices): ``t`` (n,) [s], ``w``, ``a`` (n, 3), read at
         ``rows`` — what ``Eskf.process(ImuSample(t[i], w[i], a[i]))`` does for each, in one compiled call."""
-        tr, wr, ar = t[rows], w[rows], a[rows]
-        bad = ~(np.isfinite(wr).all(axis=1) & np.isfinite(ar).all(axis=1)) | (tr < self.t[rows] - 1e-9)
-        if bad.any():  # the filter's own checks raise the error they raise alone
-            i = int(rows[np.argmax(bad)])
+        every = len(rows) == self.n  # all slots (as a rule): slices instead of gathers
+        sel = slice(None) if every else rows
+        tr, wr, ar, t_now = t[sel], w[sel], a[sel], self.t[sel]
+        if not (np.isfinite(wr).all() and np.isfinite(ar).all() and (tr >= t_now - 1e-9).all()):
+            bad = ~(np.isfinite(wr).all(axis=1) & np.isfinite(ar).all(axis=1)) | (tr < t_now - 1e-9)
+            i = int(rows[np.argmax(bad)])  # the filter's own checks raise the error they raise alone
             check_time(float(self.t[i]), float(t[i]), "IMU sample")
             self.process(i, ImuSample(float(t[i]), w[i], a[i]))
-        for i in rows[~self.settled[rows]].tolist():  # an epoch to close first (5 Hz): the filter's own code
-            self._push(i)
-            self.filters[i]._settle(float(t[i]))
-            self._pull(i)
-        dt = np.zeros(self.n)
-        dt[rows] = tr - self.t[rows]
-        mode = np.zeros(self.n, np.uint8)
-        go = rows[(dt[rows] > 0.0) & self.has_imu[rows]]
-        mode[go] = self.mode[go]
-        eskf_propagate_batch(self.x, self.R, self.P, self.phi, self.hold_w, self.hold_a, dt, mode, self._qc, _G_Z)
-        self.t[rows] = np.maximum(self.t[rows], tr)
-        self.hold_w[rows], self.hold_a[rows] = wr, ar
-        self.has_imu[rows] = True
+        if not self.settled[sel].all():
+            for i in rows[~self.settled[rows]].tolist():  # an epoch to close first (5 Hz): the filter's own code
+                self._push(i)
+                self.filters[i]._settle(float(t[i]))
+                self._pull(i)
+            t_now = self.t[sel]
+        go = (tr - t_now > 0.0) & self.has_imu[sel]
+        if every:
+            dt, mode = tr - t_now, np.where(go, self.mode, 0).astype(np.uint8)
+        else:
+            dt, mode = np.zeros(self.n), np.zeros(self.n, np.uint8)
+            dt[rows], mode[rows] = tr - t_now, np.where(go, self.mode[rows], 0)
+        eskf_propagate_batch(self.x, self.R, self.P, self.phi, self.hold_w, self.hold_a, dt, mode, self.qc, _G_Z)
+        self.t[sel] = np.maximum(t_now, tr)
+        self.hold_w[sel], self.hold_a[sel] = wr, ar
+        self.has_imu[sel] = True
         if self._ring is not None:
-            first = rows[self._count[rows] == 0]
-            for i in first.tolist():  # the first sample of an episode: the rest test's start time
-                if (f := self.filters[i]) is not None and f._rest is not None:
-                    f._rest._t_first = float(t[i])
-            self._ring[rows, self._count[rows] % self._ring.shape[1]] = np.column_stack([tr, wr, ar])
-            self._count[rows] += 1
+            count = self._count[sel]
+            if not count.all():
+                for i in rows[count == 0].tolist():  # an episode's first sample: the rest test's start time
+                    if (f := self.filters[i]) is not None and f._rest is not None:
+                        f._rest._t_first = float(t[i])
+            self._ring[rows, count % self._ring.shape[1]] = np.column_stack([tr, wr, ar])
+            self._count[sel] += 1
 
     def process(self, i: int, *messages: Message) -> None:
         """Any other messages for filter ``i`` (an epoch's ranges, say), in order, through its own ``process``."""

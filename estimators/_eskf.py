@@ -1092,16 +1092,18 @@ class Eskf:
 
 
 class _Rows:
-    """Values of one shape appended one by one into a growing array: ``rows`` is a view of those so far (no
-    conversion from a list at each read). ``put_after`` writes one more row after them that the next ``append``
-    replaces; ``through_next`` views the rows with it."""
+    """Values of one shape appended one by one, read as a growing array: ``rows`` is a view of those so far (the
+    appends since the last read are converted then, together). ``put_after`` writes one more row after them that
+    the next ``append`` replaces; ``through_next`` views the rows with it."""
 
     def __init__(self, shape: tuple[int, ...]) -> None:
         self._a = np.empty((16, *shape))
         self._n = 0
+        self._pending: list = []
+        self.append = self._pending.append  # (a bound list method: the appends cost what a list's do)
 
     def __len__(self) -> int:
-        return self._n
+        return self._n + len(self._pending)
 
     def _room(self, n: int) -> None:
         if n > len(self._a):
@@ -1109,21 +1111,27 @@ class _Rows:
             grown[: self._n] = self._a[: self._n]
             self._a = grown
 
-    def append(self, value) -> None:
-        self._room(self._n + 1)
-        self._a[self._n] = value
-        self._n += 1
+    def _flush(self) -> None:
+        if self._pending:
+            k = len(self._pending)
+            self._room(self._n + k)
+            self._a[self._n : self._n + k] = self._pending
+            self._n += k
+            self._pending.clear()
 
     def put_after(self, value) -> None:
+        self._flush()
         self._room(self._n + 1)
         self._a[self._n] = value
 
     @property
     def rows(self) -> np.ndarray:
+        self._flush()
         return self._a[: self._n]
 
     @property
     def through_next(self) -> np.ndarray:
+        self._flush()
         return self._a[: self._n + 1]
 
 

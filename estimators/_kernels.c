@@ -299,7 +299,8 @@ PyDoc_STRVAR(eskf_propagate_batch_doc,
 "eskf_propagate_batch(x, R, P, phi, w_m, a_m, dt, mode, qc, g_z)\n--\n\n"
 "eskf_propagate for n filters at once, in place: x (n, 16), R (n, 3, 3), P and phi (n, 15, 15), w_m and a_m\n"
 "(n, 3), dt (n,); mode (n,) uint8 per filter: 0 skips it, 1 propagates x and R only, 3 also P, 7 also phi\n"
-"(its bits: 1 the state, 2 P, 4 phi). The same arithmetic as eskf_propagate, row by row.");
+"(its bits: 1 the state, 2 P, 4 phi); qc (n, 15) each filter's densities². The same arithmetic as\n"
+"eskf_propagate, row by row.");
 
 static PyObject *eskf_propagate_batch(PyObject *self, PyObject *args) {
     PyObject *o[9];
@@ -312,7 +313,7 @@ static PyObject *eskf_propagate_batch(PyObject *self, PyObject *args) {
     PyBuffer_Release(&first);
     const Arg spec[9] = {{"x", n * 16, "d", 1, 0},     {"R", n * 9, "d", 1, 0},  {"P", n * N * N, "d", 1, 0},
                          {"phi", n * N * N, "d", 1, 0}, {"w_m", n * 3, "d", 0, 0}, {"a_m", n * 3, "d", 0, 0},
-                         {"dt", n, "d", 0, 0},          {"mode", n, "B", 0, 0},    {"qc", N, "d", 0, 0}};
+                         {"dt", n, "d", 0, 0},          {"mode", n, "B", 0, 0},    {"qc", n * N, "d", 0, 0}};
     Py_buffer b[9];
     if (acquire(o, spec, 9, b) < 0) return NULL;
     double *x = b[0].buf, *R = b[1].buf, *P = b[2].buf, *phi = b[3].buf;
@@ -321,7 +322,7 @@ static PyObject *eskf_propagate_batch(PyObject *self, PyObject *args) {
     for (Py_ssize_t i = 0; i < n; i++) {
         if (!(mode[i] & 1)) continue;
         propagate_one(x + 16 * i, R + 9 * i, mode[i] & 2 ? P + N * N * i : NULL,
-                      (mode[i] & 6) == 6 ? phi + N * N * i : NULL, w + 3 * i, a + 3 * i, dt[i], qc, g_z);
+                      (mode[i] & 6) == 6 ? phi + N * N * i : NULL, w + 3 * i, a + 3 * i, dt[i], qc + N * i, g_z);
     }
     release(b, 9);
     Py_RETURN_NONE;

@@ -135,12 +135,12 @@ class RingRestDetector(RestDetector):
         if self._t_first is None or count == 0:
             return False
         size = len(ring)
-        order = np.arange(max(count - size, 0), count) % size  # oldest first
-        t = ring[order, 0]
-        keep = order[t >= t[-1] - self.window_s]
-        if len(keep) == len(order) and count > size:
+        head = count % size
+        ordered = ring[:count] if count <= size else np.concatenate([ring[head:], ring[:head]])  # oldest first
+        first = int(np.searchsorted(ordered[:, 0], ordered[-1, 0] - self.window_s))  # the window: t ≥ t_last − w
+        if first == 0 and count > size:
             raise RuntimeError(f"rest test: its window of {self.window_s:g} s holds more than the ring's {size} "
                                "samples")
-        window = ring[keep]
-        return self._quiet(float(window[0, 0]), float(window[-1, 0]), len(keep),
+        window = ordered[first:]
+        return self._quiet(float(window[0, 0]), float(window[-1, 0]), len(window),
                            lambda: np.ascontiguousarray(window[:, 4:7]), lambda: np.ascontiguousarray(window[:, 1:4]))

@@ -8,9 +8,10 @@ Vehicle j of worker w is seeded ``seed + w·envs_per_worker + j``, so the arrays
 order the workers ran (``--local`` gives the same bytes). Each worker runs one batched vector env
 (``gym.make_vec(..., vectorization_mode="vector_entry_point")``: all its vehicles per call; ``--vectorization sync``
 for Gymnasium's ``SyncVectorEnv``, the same numbers while no vehicle crashes) through Gymnasium's autoresets: the
-workers shard the vehicles over processes and machines. Saved (``--out``, one .npz written whole by rename): ``obs`` (steps + 1, N, 19),
-``action`` (steps, N, 4), ``reward``, ``terminated``, ``truncated`` and ``position_error_m`` (steps, N), N =
-workers × envs per worker. Prints the throughput in simulated vehicle-seconds per wall second.
+workers shard the vehicles over processes and machines. Saved (``--out``, one .npz written whole by rename):
+``obs`` (steps + 1, N, 19), ``action`` (steps, N, 4), ``reward``, ``terminated``, ``truncated`` and
+``position_error_m`` (steps, N), N = workers × envs per worker. Prints the throughput in simulated
+vehicle-seconds per wall second.
 """
 
 from __future__ import annotations

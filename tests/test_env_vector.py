@@ -99,10 +99,38 @@ def test_vector_entry_point_spaces_info_layout_and_bad_input():
         ToA5GVectorEnv(0)
     with pytest.raises(RuntimeError, match="reset"):
         ToA5GVectorEnv(1).step(np.zeros((1, 4)))
-    capped = gym.make_vec("ToA5GHover-v0", num_envs=2, vectorization_mode="vector_entry_point", max_episode_steps=7)
-    capped.reset(seed=0)
-    truncated = [capped.step(np.zeros((2, 4)))[3] for _ in range(7)]
-    assert truncated[-1].all() and not any(t.any() for t in truncated[:-1])
+    with pytest.raises(ValueError, match="seed"):
+        envs.reset(seed=1.5)
+    envs.reset(seed=np.int64(4))
+    for cap, ends_at in ((7, 7), (150, 100), (-1, 100)):  # the caller's cap on top of the env's own 1 s limit
+        capped = gym.make_vec("ToA5GHover-v0", num_envs=2, vectorization_mode="vector_entry_point", episode_s=1.0,
+                              max_episode_steps=cap)
+        capped.reset(seed=0)
+        truncated = [capped.step(np.zeros((2, 4)))[3] for _ in range(ends_at)]
+        assert truncated[-1].all() and not any(t.any() for t in truncated[:-1]), cap
+    with pytest.raises(ValueError, match="max_episode_steps"):
+        ToA5GVectorEnv(1, max_episode_steps=0)
+
+
+def test_batched_filters_may_differ_in_their_noise_densities():
+    """A user factory whose filters differ (here: the gyro density per call) is batched all the same: each row
+    propagates with its own densities, as alone."""
+    from toa5g.estimators import make_estimator
+
+    def factory_for_mode():
+        calls = []
+
+        def factory(initial):
+            calls.append(1)
+            return make_estimator("eskf", initial, gyro_noise_density=1e-3 * len(calls))
+        return factory
+
+    actions = np.random.default_rng(1).uniform(-0.3, 0.3, (120, 3, 4)).astype(np.float32)
+    batched = _episodes("vector_entry_point", "ToA5GHover-v0", 3, actions, 2, episode_s=0.5,
+                        estimator=factory_for_mode())
+    single = _episodes("sync", "ToA5GHover-v0", 3, actions, 2, episode_s=0.5, estimator=factory_for_mode())
+    for k, (x, y) in enumerate(zip(batched, single, strict=True)):
+        assert not _differences(x, y), (k, _differences(x, y))
 
 
 def test_batched_propagation_is_the_single_kernel_row_by_row():
@@ -115,13 +143,13 @@ def test_batched_propagation_is_the_single_kernel_row_by_row():
     P = A @ A.transpose(0, 2, 1)
     phi = np.stack([np.eye(15)] * n)
     w, a, dt = rng.normal(size=(n, 3)), rng.normal(size=(n, 3)), rng.uniform(0.001, 0.01, n)
-    qc = rng.uniform(0, 1e-3, 15)
+    qc = rng.uniform(0, 1e-3, (n, 15))
     mode = np.array([0, 1, 3, 7, 7], np.uint8)
     expected = [arr.copy() for arr in (x, R, P, phi)]
     for i in range(n):
         if mode[i]:
             eskf_propagate(expected[0][i], expected[1][i], expected[2][i] if mode[i] & 2 else None,
-                           expected[3][i] if mode[i] & 4 else None, w[i], a[i], float(dt[i]), qc, -9.81)
+                           expected[3][i] if mode[i] & 4 else None, w[i], a[i], float(dt[i]), qc[i], -9.81)
     eskf_propagate_batch(x, R, P, phi, w, a, dt, mode, qc, -9.81)
     for got, want in zip((x, R, P, phi), expected, strict=True):
         assert got.tobytes() == want.tobytes()
