@@ -18,7 +18,8 @@ observation (``observation_batch``), reward, termination and ``info``. Per vehic
 range epochs (5 Hz by default: the radio, the measurement layer and the estimator's range updates), the ``ctbr``
 action's mixer, gusts, and every other estimator (``graph``, ``ekf``, your own objects) at every IMU sample.
 Not supported here (use ``SyncVectorEnv``, ``vectorization_mode="sync"``): ``render_mode``, ``record_path`` and
-``export_dir``.
+``export_dir``. With fewer than ``batch_from`` (3) vehicles, where the batched arrays' fixed cost per call does not
+pay, each vehicle steps through its own single env instead (the same results, bit for bit).
 """
 
 from __future__ import annotations
@@ -47,12 +48,14 @@ _ESKF, _TRUTH, _OTHER = 0, 1, 2  # how a vehicle's estimator runs: batched ESKF,
 class ToA5GVectorEnv(gym.vector.VectorEnv):
     """``num_envs`` vehicles of the env ``env_class`` (``hover`` or ``track``) built with ``**kwargs`` (see the
     module docstring). ``max_episode_steps``: a cap on each vehicle's episode in control steps (as
-    ``gym.make``'s ``TimeLimit``); ``block_size``: vehicles per MuJoCo model (``QuadrotorFleet``)."""
+    ``gym.make``'s ``TimeLimit``); ``block_size``: vehicles per MuJoCo model (``QuadrotorFleet``); ``batch_from``:
+    with fewer vehicles, each steps through its own single env (faster there than the batched arrays, whose
+    per-call cost is fixed; the same semantics)."""
 
     metadata: ClassVar[dict[str, Any]] = {"autoreset_mode": AutoresetMode.NEXT_STEP, "render_modes": []}
 
     def __init__(self, num_envs: int, env_class: str = "hover", max_episode_steps: int | None = None,
-                 block_size: int = 8, **kwargs: Any) -> None:
+                 block_size: int = 8, batch_from: int = 3, **kwargs: Any) -> None:
         if not (isinstance(num_envs, int | np.integer) and num_envs >= 1):
             raise ValueError(f"num_envs must be an integer >= 1, got {num_envs!r}")
         if not (isinstance(block_size, int | np.integer) and block_size >= 1):
@@ -66,9 +69,10 @@ class ToA5GVectorEnv(gym.vector.VectorEnv):
             raise ValueError(f"env_class must be 'hover' or 'track', got {env_class!r}")
         proto = cls(**kwargs)  # checks every keyword as the single env does
         self.num_envs = n = int(num_envs)
+        self._each = n < batch_from  # few vehicles: each steps as alone (the batched arrays cost more there)
         self.vehicles: list[ToA5GHoverEnv] = [proto]
         for _ in range(n - 1):  # the configuration is shared; reset() gives each its own episode state
-            env = copy.copy(proto)
+            env = cls(**kwargs) if self._each else copy.copy(proto)  # (stepping alone: its own physics)
             env._follow = copy.deepcopy(proto._follow)
             self.vehicles.append(env)
         self.single_observation_space, self.single_action_space = proto.observation_space, proto.action_space
@@ -84,7 +88,7 @@ class ToA5GVectorEnv(gym.vector.VectorEnv):
         self.max_episode_steps = proto.max_episode_steps  # the env's own limit; the caller's cap comes on top
         self._cap = None if max_episode_steps is None else int(max_episode_steps)
         self._proto = proto
-        self._fleet = QuadrotorFleet(n, proto._dyn.config, proto.deployment, block_size)
+        self._fleet = None if self._each else QuadrotorFleet(n, proto._dyn.config, proto.deployment, block_size)
         self._eskf = BatchedEskf(n, IMU_RATE_HZ)
         self._kind = np.full(n, _OTHER)
         self._imu_per_control = proto._steps_per_control // proto._steps_per_imu
@@ -150,6 +154,8 @@ class ToA5GVectorEnv(gym.vector.VectorEnv):
         if not finite[run].all():
             i = int(np.flatnonzero(run & ~finite)[0])
             raise ValueError(f"action of vehicle {i} must be 4 finite numbers in [-1, 1], got {actions[i]!r}")
+        if self._each:
+            return self._step_each(a, start)
         a = np.minimum(np.maximum(a, -1.0), 1.0)
         p = self._proto
         thrusts = self._thrusts(a)
@@ -227,6 +233,25 @@ class ToA5GVectorEnv(gym.vector.VectorEnv):
         self.last_step_s = time.perf_counter() - start
         return obs, reward, ended, truncated, info
 
+    def _step_each(self, a: np.ndarray, start: float):
+        """``step`` below ``batch_from`` vehicles: each through its own env's ``step`` (the same semantics)."""
+        n = self.num_envs
+        obs, reward = np.zeros((n, 19), np.float32), np.zeros(n)
+        ended, truncated = np.zeros(n, bool), np.zeros(n, bool)
+        infos = []
+        for i, v in enumerate(self.vehicles):
+            if self._ended[i]:  # next-step autoreset
+                info = self._reset_vehicle(i, None, None)
+                obs[i] = self._obs[i]
+            else:
+                obs[i], reward[i], ended[i], truncated[i], info = v.step(a[i])
+                self._elapsed[i] += 1
+                truncated[i] |= self._cap is not None and self._elapsed[i] >= self._cap
+            infos.append(info)
+        self._ended = ended | truncated
+        self.last_step_s = time.perf_counter() - start
+        return obs, reward, ended, truncated, _stack(infos, n)
+
     def close(self, **kwargs: Any) -> None:
         for v in self.vehicles:
             v.close()
@@ -241,6 +266,11 @@ class ToA5GVectorEnv(gym.vector.VectorEnv):
     def _reset_vehicle(self, i: int, seed: int | None, options: dict[str, Any] | None) -> dict[str, Any]:
         v = self.vehicles[i]
         obs, info = v.reset(seed=seed, options=options)
+        self._elapsed[i] = 0
+        self._ended[i] = False
+        if self._each:
+            self._obs[i] = obs
+            return info
         self._fleet.set_state(i, v._dyn)
         if self._noise is None or self._noise.shape[1] < len(v._noise):
             grown = np.zeros((self.num_envs, len(v._noise), 6))

@@ -15,7 +15,11 @@ from toa5g.estimators._stationary import RingRestDetector
 
 
 def _episodes(mode: str, env_id: str, n: int, actions: np.ndarray, seed: int, **kwargs) -> list[tuple]:
-    envs = gym.make_vec(env_id, num_envs=n, vectorization_mode=mode, **kwargs)
+    """The whole run of ``mode`` (``batched``: the batched arrays even for few vehicles)."""
+    if mode == "batched":
+        envs = ToA5GVectorEnv(n, "track" if "Track" in env_id else "hover", batch_from=1, **kwargs)
+    else:
+        envs = gym.make_vec(env_id, num_envs=n, vectorization_mode=mode, **kwargs)
     out = [envs.reset(seed=seed)]
     for a in actions:
         out.append(envs.step(a))
@@ -51,7 +55,7 @@ def test_batched_vehicles_reproduce_single_envs(env_id, kwargs):
     actions = np.random.default_rng(5).uniform(-0.3, 0.3, (steps, n, 4)).astype(np.float32)
     if kwargs.get("action") == "motors":
         actions = actions * 0.1 + 0.1  # about hover thrust
-    batched = _episodes("vector_entry_point", env_id, n, actions, 11, episode_s=1.0, **kwargs)
+    batched = _episodes("batched", env_id, n, actions, 11, episode_s=1.0, **kwargs)
     single = _episodes("sync", env_id, n, actions, 11, episode_s=1.0, **kwargs)
     ends = sum(int((r[2] | r[3]).sum()) for r in single[1:])
     assert ends >= 2 * n  # the comparison crossed autoresets
@@ -66,7 +70,7 @@ def test_crashing_vehicles_stay_within_1e9_of_single_envs():
     rng = np.random.default_rng(2)
     actions = (rng.uniform(-0.75, -0.6, (steps, n, 1)) + rng.uniform(-0.01, 0.01, (steps, n, 4))).astype(np.float32)
     kwargs = {"estimator": "eskf", "action": "motors", "episode_s": 2.0}
-    batched = _episodes("vector_entry_point", "ToA5GHover-v0", n, actions, 3, **kwargs)
+    batched = _episodes("batched", "ToA5GHover-v0", n, actions, 3, **kwargs)
     single = _episodes("sync", "ToA5GHover-v0", n, actions, 3, **kwargs)
     crashes = sum(int(((r[4]["reason"] == "crashed") & r[2]).sum()) for r in single[1:])
     assert crashes >= 3
@@ -126,10 +130,21 @@ def test_batched_filters_may_differ_in_their_noise_densities():
         return factory
 
     actions = np.random.default_rng(1).uniform(-0.3, 0.3, (120, 3, 4)).astype(np.float32)
-    batched = _episodes("vector_entry_point", "ToA5GHover-v0", 3, actions, 2, episode_s=0.5,
+    batched = _episodes("batched", "ToA5GHover-v0", 3, actions, 2, episode_s=0.5,
                         estimator=factory_for_mode())
     single = _episodes("sync", "ToA5GHover-v0", 3, actions, 2, episode_s=0.5, estimator=factory_for_mode())
     for k, (x, y) in enumerate(zip(batched, single, strict=True)):
+        assert not _differences(x, y), (k, _differences(x, y))
+
+
+def test_few_vehicles_step_as_alone_with_the_same_results():
+    """Below ``batch_from`` (3) vehicles each steps through its own single env: the same results as the batched
+    arrays, bit for bit."""
+    actions = np.random.default_rng(4).uniform(-0.3, 0.3, (150, 2, 4)).astype(np.float32)
+    each = _episodes("vector_entry_point", "ToA5GHover-v0", 2, actions, 6, episode_s=0.6, max_episode_steps=50)
+    batched = _episodes("batched", "ToA5GHover-v0", 2, actions, 6, episode_s=0.6, max_episode_steps=50)
+    assert sum(int((r[2] | r[3]).sum()) for r in each[1:]) >= 4
+    for k, (x, y) in enumerate(zip(each, batched, strict=True)):
         assert not _differences(x, y), (k, _differences(x, y))
 
 
