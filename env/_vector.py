@@ -27,6 +27,7 @@ from __future__ import annotations
 import copy
 import math
 import time
+from types import SimpleNamespace
 from typing import Any, ClassVar
 
 import gymnasium as gym
@@ -338,15 +339,13 @@ class ToA5GVectorEnv(gym.vector.VectorEnv):
         dyn = p._dyn
         if p.action_type == "motors":
             return (a + 1.0) * 0.5 * dyn.thrust_max_n
-        w_est = self._gyro - e["b_g"]
-        if p.action_type == "ctbr":  # the rate loop and the mixer's yaw share, per vehicle
-            J, kw = dyn.inertia, p._controller.gains.kw
+        if p.action_type == "ctbr":  # the rate loop and the mixer's yaw share: the single env's code, per vehicle
             out = np.zeros((self.num_envs, 4))
-            for i in range(self.num_envs):
-                w = w_est[i]
-                torque = J * kw * (a[i, 1:] * p.max_rate_radps - w) + np.cross(w, J * w)
-                out[i] = dyn.thrusts_for((a[i, 0] + 1.0) * dyn.mass * 9.81, torque)
+            for i, v in enumerate(self.vehicles):
+                v._gyro = self._gyro[i]
+                out[i] = v._thrusts(a[i], SimpleNamespace(b_g=e["b_g"][i]))
             return out
+        w_est = self._gyro - e["b_g"]
         t = self._step / p._tick_hz
         p_ref, v_ref, a_ref = self._references(t)
         p_seen = self._follow(e["p"], e["v"])
