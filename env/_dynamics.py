@@ -233,10 +233,9 @@ class QuadrotorFleet:
                     else index[key]
             self.blocks.append((m, mujoco.MjData(m), slice(start, start + k), index))
         self.dt = float(self.blocks[0][0].opt.timestep)
-        self.p = np.zeros((self.n, 3))
-        self.q = np.zeros((self.n, 4))
-        self.v = np.zeros((self.n, 3))
-        self.w = np.zeros((self.n, 3))
+        self._qpos, self._qvel = np.zeros((self.n, 7)), np.zeros((self.n, 6))  # the free joints', per vehicle
+        self.p, self.q = self._qpos[:, :3], self._qpos[:, 3:]  # (views: p_WB, q_WB, v_WB, w_WB_B)
+        self.v, self.w = self._qvel[:, :3], self._qvel[:, 3:]
         self.imu = np.zeros((self.n, 6))  # [gyro, accelerometer] at the start of the last step
         self._wind = np.asarray(self.config.wind_mps, float)
         self._gust = np.zeros((self.n, 3))
@@ -296,7 +295,6 @@ class QuadrotorFleet:
     def _read(self, b: int) -> None:
         _, d, rows, index = self.blocks[b]
         k = rows.stop - rows.start
-        qpos, qvel = d.qpos[index["qpos_all"]].reshape(k, 7), d.qvel[index["qvel_all"]].reshape(k, 6)
-        self.p[rows], self.q[rows] = qpos[:, :3], qpos[:, 3:]
-        self.v[rows], self.w[rows] = qvel[:, :3], qvel[:, 3:]
+        self._qpos[rows] = d.qpos[index["qpos_all"]].reshape(k, 7)
+        self._qvel[rows] = d.qvel[index["qvel_all"]].reshape(k, 6)
         self.imu[rows] = d.sensordata[index["imu_all"]].reshape(k, 6)

@@ -1112,26 +1112,29 @@ class _Rows:
             self._a = grown
 
     def _flush(self) -> None:
-        if self._pending:
-            k = len(self._pending)
+        k = len(self._pending)
+        if k:
             self._room(self._n + k)
             self._a[self._n : self._n + k] = self._pending
             self._n += k
             self._pending.clear()
 
     def put_after(self, value) -> None:
-        self._flush()
+        if self._pending:
+            self._flush()
         self._room(self._n + 1)
         self._a[self._n] = value
 
     @property
     def rows(self) -> np.ndarray:
-        self._flush()
+        if self._pending:
+            self._flush()
         return self._a[: self._n]
 
     @property
     def through_next(self) -> np.ndarray:
-        self._flush()
+        if self._pending:
+            self._flush()
         return self._a[: self._n + 1]
 
 
