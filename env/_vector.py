@@ -17,9 +17,10 @@ reset, as alone, then indexed), the ESKF's IMU steps (``BatchedEskf``) and the `
 observation (``observation_batch``), reward, termination and ``info``. Per vehicle, in Python, as alone: resets,
 range epochs (5 Hz by default: the radio, the measurement layer and the estimator's range updates), the ``ctbr``
 action's mixer, gusts, and every other estimator (``graph``, ``ekf``, your own objects) at every IMU sample.
-Not supported here (use ``SyncVectorEnv``, ``vectorization_mode="sync"``): ``render_mode``, ``record_path`` and
-``export_dir``. With fewer than ``batch_from`` (3) vehicles, where the batched arrays' fixed cost per call does not
-pay, each vehicle steps through its own single env instead (the same results, bit for bit).
+Not supported here (use ``SyncVectorEnv``, ``vectorization_mode="sync"``): ``record_path`` and ``export_dir``;
+``render_mode="rgb_array"`` renders one frame per vehicle. With fewer than ``batch_from`` (3) vehicles, where the
+batched arrays' fixed cost per call does not pay, each vehicle steps through its own single env instead (the same
+results, bit for bit).
 """
 
 from __future__ import annotations
@@ -31,6 +32,7 @@ from types import SimpleNamespace
 from typing import Any, ClassVar
 
 import gymnasium as gym
+import mujoco
 import numpy as np
 from gymnasium.vector import AutoresetMode
 from gymnasium.vector.utils import batch_space
@@ -53,7 +55,8 @@ class ToA5GVectorEnv(gym.vector.VectorEnv):
     with fewer vehicles, each steps through its own single env (faster there than the batched arrays, whose
     per-call cost is fixed; the same semantics)."""
 
-    metadata: ClassVar[dict[str, Any]] = {"autoreset_mode": AutoresetMode.NEXT_STEP, "render_modes": []}
+    metadata: ClassVar[dict[str, Any]] = {"autoreset_mode": AutoresetMode.NEXT_STEP, "render_modes": ["rgb_array"],
+                                          "render_fps": ToA5GHoverEnv.metadata["render_fps"]}
 
     def __init__(self, num_envs: int, env_class: str = "hover", max_episode_steps: int | None = None,
                  block_size: int = 8, batch_from: int = 3, **kwargs: Any) -> None:
@@ -61,7 +64,10 @@ class ToA5GVectorEnv(gym.vector.VectorEnv):
             raise ValueError(f"num_envs must be an integer >= 1, got {num_envs!r}")
         if not (isinstance(block_size, int | np.integer) and block_size >= 1):
             raise ValueError(f"block_size must be an integer >= 1, got {block_size!r}")
-        for key in ("render_mode", "record_path", "export_dir"):
+        render_mode = kwargs.get("render_mode")
+        if render_mode not in (None, "rgb_array"):
+            raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
+        for key in ("record_path", "export_dir"):
             if kwargs.get(key) is not None:
                 raise ValueError(f"{key} is not supported by the batched vector env; use gym.make_vec(..., "
                                  f"vectorization_mode='sync') for per-vehicle {key}")
@@ -80,7 +86,7 @@ class ToA5GVectorEnv(gym.vector.VectorEnv):
         self.observation_space = batch_space(proto.observation_space, n)
         self.action_space = batch_space(proto.action_space, n)
         self.spec = None
-        self.render_mode = None
+        self.render_mode = render_mode
         if max_episode_steps == -1:  # Gymnasium's "no TimeLimit of the caller's"
             max_episode_steps = None
         if max_episode_steps is not None and not (isinstance(max_episode_steps, int | np.integer)
@@ -252,6 +258,22 @@ class ToA5GVectorEnv(gym.vector.VectorEnv):
         self._ended = ended | truncated
         self.last_step_s = time.perf_counter() - start
         return obs, reward, ended, truncated, _stack(infos, n)
+
+    def render(self) -> tuple[np.ndarray, ...] | None:
+        """``render_mode="rgb_array"``: one frame per vehicle (as ``SyncVectorEnv`` gives them), each drawn by the
+        single env's renderer with the vehicle's state put in its scene."""
+        if self.render_mode != "rgb_array":
+            return None
+        if self._each:
+            return tuple(v.render() for v in self.vehicles)
+        proto, fleet = self._proto, self._fleet
+        d, m = proto._dyn.data, proto._dyn.model
+        frames = []
+        for i in range(self.num_envs):  # the copies share the prototype's physics, free between their resets
+            d.qpos[proto._dyn._qpos], d.qvel[proto._dyn._qvel] = fleet._qpos[i], fleet._qvel[i]
+            mujoco.mj_forward(m, d)
+            frames.append(proto.render())
+        return tuple(frames)
 
     def close(self, **kwargs: Any) -> None:
         for v in self.vehicles:

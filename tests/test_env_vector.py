@@ -99,6 +99,8 @@ def test_vector_entry_point_spaces_info_layout_and_bad_input():
         envs.step(np.zeros(4))
     with pytest.raises(ValueError, match="vectorization_mode='sync'"):
         ToA5GVectorEnv(2, record_path="run.rrd")
+    with pytest.raises(ValueError, match="render_mode"):
+        ToA5GVectorEnv(2, render_mode="human")
     with pytest.raises(ValueError, match="num_envs"):
         ToA5GVectorEnv(0)
     with pytest.raises(RuntimeError, match="reset"):
@@ -193,3 +195,20 @@ def test_ring_rest_detector_answers_as_the_deque_one():
             answers.append((alone.at_rest(), batched.at_rest()))
             assert answers[-1][0] == answers[-1][1] and alone.armed == batched.armed
     assert {x for x, _ in answers} == {True, False}
+
+
+def test_rgb_array_renders_one_frame_per_vehicle():
+    """Each vehicle's frame is the single env's view of it (drawn at the step's end state, where the single env
+    draws MuJoCo's kinematics of its last physics step's start: within a few grey levels)."""
+    kwargs = {"render_mode": "rgb_array", "episode_s": 1.0, "start_offset_m": 1.5}
+    batched = ToA5GVectorEnv(3, batch_from=1, **kwargs)
+    single = gym.make_vec("ToA5GHover-v0", num_envs=3, vectorization_mode="sync", **kwargs)
+    for envs in (batched, single):
+        envs.reset(seed=8)
+        for _ in range(5):
+            envs.step(np.zeros((3, 4), np.float32))
+    frames, expected = batched.render(), single.render()
+    assert len(frames) == 3 and all(f.shape == (240, 320, 3) and f.dtype == np.uint8 for f in frames)
+    for f, g in zip(frames, expected, strict=True):
+        assert np.abs(f.astype(int) - g.astype(int)).mean() < 2.0
+    assert np.abs(frames[0].astype(int) - frames[1].astype(int)).mean() > 0.01  # the vehicles are apart
