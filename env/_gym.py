@@ -409,8 +409,9 @@ class ToA5GHoverEnv(gym.Env):
         (px, py, pz), (vx, vy, vz) = p_t.tolist(), v_t.tolist()
         (rx, ry, rz), (ux, uy, uz) = _floats(p_ref), _floats(v_ref)
         a0, a1, a2, a3 = a.tolist()
-        dx, dy, dz, wx, wy, wz = px - rx, py - ry, pz - rz, vx - ux, vy - uy, vz - uz  # (products, not ** 2: the
-        terms = {"alive": 1.0, "position": -math.sqrt(dx * dx + dy * dy + dz * dz),  # batched env's bits)
+        # products, not ** 2 (CPython's pow differs from x * x in the last bit): the batched env's arithmetic
+        dx, dy, dz, wx, wy, wz = px - rx, py - ry, pz - rz, vx - ux, vy - uy, vz - uz
+        terms = {"alive": 1.0, "position": -math.sqrt(dx * dx + dy * dy + dz * dz),
                  "velocity": -0.1 * math.sqrt(wx * wx + wy * wy + wz * wz),
                  "action": -0.01 * (a0 * a0 + a1 * a1 + a2 * a2 + a3 * a3)}
         reward = float(sum(terms.values()))
