@@ -106,8 +106,25 @@ def _episode_path(base: Path, episode: int) -> Path:
 def make_env(env_class: str, **kwargs: Any) -> gym.Env:
     """The Gymnasium entry point: the env ``env_class`` (``hover`` or ``track``) in a ``TimeLimit`` at its own
     episode length, so that ``env.spec.max_episode_steps`` follows ``episode_s`` and ``control_hz``."""
-    env = {"hover": ToA5GHoverEnv, "track": ToA5GTrackEnv}[env_class](**kwargs)
+    cls = {"hover": ToA5GHoverEnv, "track": ToA5GTrackEnv}[env_class]
+    check_keywords(cls, kwargs)
+    env = cls(**kwargs)
     return gym.wrappers.TimeLimit(env, env.max_episode_steps)
+
+
+def check_keywords(cls: type, kwargs: dict[str, Any], extra: tuple[str, ...] = ()) -> None:
+    """A TypeError that names the valid keywords (and the closest) for a keyword ``cls`` does not take."""
+    import inspect
+
+    named = (inspect.Parameter.POSITIONAL_OR_KEYWORD, inspect.Parameter.KEYWORD_ONLY)
+    valid = {name for c in cls.__mro__ if "__init__" in vars(c)
+             for name, p in inspect.signature(vars(c)["__init__"]).parameters.items()
+             if name != "self" and p.kind in named}
+    valid |= set(extra)
+    for key in kwargs:
+        if key not in valid:
+            error = unknown_name(f"keyword of {cls.__name__}", key, valid)
+            raise TypeError(str(error)) from None
 
 
 def make_hover(**kwargs: Any) -> gym.Env:
@@ -355,7 +372,7 @@ class ToA5GHoverEnv(gym.Env):
             raise RuntimeError(f"the episode has ended ({self._ended}); call reset() before step()")
         a = np.asarray(action, dtype=np.float64)
         if a.shape != (4,) or not (math.isfinite(sum(a.tolist())) or np.isfinite(a).all()):
-            raise ValueError(f"action must be 4 finite numbers in [-1, 1], got {action!r}")
+            raise ValueError(f"action must be 4 finite numbers (clipped to [-1, 1]), got {action!r}")
         a = np.minimum(np.maximum(a, -1.0), 1.0)
         start = time.perf_counter()
         s = self._estimate  # the estimate the last observation was built from

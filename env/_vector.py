@@ -26,6 +26,7 @@ results, bit for bit).
 from __future__ import annotations
 
 import copy
+import dataclasses
 import math
 import time
 from types import SimpleNamespace
@@ -43,7 +44,7 @@ from toa5g.estimators._eskf import TruthEstimator
 from toa5g.estimators._kernels import geometric_thrusts_batch, observation_batch
 
 from ._dynamics import QuadrotorFleet
-from ._gym import _COS_MAX_TILT, IMU_RATE_HZ, MAX_TILT_DEG, ToA5GHoverEnv, ToA5GTrackEnv
+from ._gym import _COS_MAX_TILT, IMU_RATE_HZ, MAX_TILT_DEG, ToA5GHoverEnv, ToA5GTrackEnv, check_keywords
 
 _ESKF, _TRUTH, _OTHER = 0, 1, 2  # how a vehicle's estimator runs: batched ESKF, batched truth, its own process()
 
@@ -62,8 +63,9 @@ class ToA5GVectorEnv(gym.vector.VectorEnv):
                  block_size: int = 8, batch_from: int = 3, **kwargs: Any) -> None:
         if not (isinstance(num_envs, int | np.integer) and num_envs >= 1):
             raise ValueError(f"num_envs must be an integer >= 1, got {num_envs!r}")
-        if not (isinstance(block_size, int | np.integer) and block_size >= 1):
-            raise ValueError(f"block_size must be an integer >= 1, got {block_size!r}")
+        for name, value in (("block_size", block_size), ("batch_from", batch_from)):
+            if not (isinstance(value, int | np.integer) and value >= 1):
+                raise ValueError(f"{name} must be an integer >= 1, got {value!r}")
         render_mode = kwargs.get("render_mode")
         if render_mode not in (None, "rgb_array"):
             raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
@@ -74,7 +76,8 @@ class ToA5GVectorEnv(gym.vector.VectorEnv):
         cls = {"hover": ToA5GHoverEnv, "track": ToA5GTrackEnv}.get(env_class)
         if cls is None:
             raise ValueError(f"env_class must be 'hover' or 'track', got {env_class!r}")
-        proto = cls(**kwargs)  # checks every keyword as the single env does
+        check_keywords(cls, kwargs, ("num_envs", "max_episode_steps", "block_size", "batch_from"))
+        proto = cls(**kwargs)  # checks every value as the single env does
         self.num_envs = n = int(num_envs)
         self._each = n < batch_from  # few vehicles: each steps as alone (the batched arrays cost more there)
         self.vehicles: list[ToA5GHoverEnv] = [proto]
@@ -160,7 +163,8 @@ class ToA5GVectorEnv(gym.vector.VectorEnv):
         finite = np.isfinite(a).all(axis=1)
         if not finite[run].all():
             i = int(np.flatnonzero(run & ~finite)[0])
-            raise ValueError(f"action of vehicle {i} must be 4 finite numbers in [-1, 1], got {actions[i]!r}")
+            raise ValueError(f"action of vehicle {i} must be 4 finite numbers (clipped to [-1, 1]), got "
+                             f"{actions[i]!r}")
         if self._each:
             return self._step_each(a, start)
         a = np.minimum(np.maximum(a, -1.0), 1.0)
@@ -274,6 +278,18 @@ class ToA5GVectorEnv(gym.vector.VectorEnv):
             mujoco.mj_forward(m, d)
             frames.append(proto.render())
         return tuple(frames)
+
+    @property
+    def spec(self):
+        """The registry's spec (``gym.make_vec`` sets it), with ``max_episode_steps`` the episodes' length in steps
+        (the caller's cap, else the env's own limit, as the single env's spec has it)."""
+        return self._spec
+
+    @spec.setter
+    def spec(self, value) -> None:
+        if value is not None and value.max_episode_steps is None:
+            value = dataclasses.replace(value, max_episode_steps=self._cap or self.max_episode_steps)
+        self._spec = value
 
     def close(self, **kwargs: Any) -> None:
         for v in self.vehicles:

@@ -90,8 +90,9 @@ def main(argv: list[str] | None = None) -> dict[str, np.ndarray]:
     ends = int(np.sum(rollouts["terminated"] | rollouts["truncated"]))
     sim_s = n * args.steps / 100.0  # the envs step at 100 Hz by default
     print(f"{args.env}: {n} vehicles ({args.workers} workers × {args.envs_per_worker}), {args.steps} steps each, "
-          f"{sim_s:.0f} simulated vehicle-seconds in {wall:.1f} s wall ({sim_s / wall:.0f} per second, Ray start "
-          f"included); {ends} episodes ended ({int(rollouts['terminated'].sum())} terminated); mean reward per step "
+          f"{sim_s:.0f} simulated vehicle-seconds in {wall:.1f} s wall ({sim_s / wall:.0f} per second"
+          f"{'' if args.local else ', Ray start included'}); {ends} episodes ended "
+          f"({int(rollouts['terminated'].sum())} terminated); mean reward per step "
           f"{rollouts['reward'].mean():+.3f}; median estimator error {np.median(rollouts['position_error_m']):.3f} m")
     if args.out is not None:
         with atomic_output(args.out) as tmp, open(tmp, "wb") as f:

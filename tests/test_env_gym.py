@@ -111,7 +111,7 @@ def test_bad_actions_and_configs_raise():
             env.step(bad)
     with pytest.raises(KeyError, match="Did you mean 'eskf'"):
         gym.make("ToA5GHover-v0", estimator="eskff")
-    with pytest.raises(TypeError, match="unexpected keyword"):
+    with pytest.raises(TypeError, match="unknown keyword of ToA5GHoverEnv 'speed'; valid: action, bs, "):
         gym.make("ToA5GHover-v0", speed=3)
     with pytest.raises(ValueError, match=r"2\.\.5 BS"):
         gym.make("ToA5GHover-v0", bs=0)

@@ -103,6 +103,11 @@ def test_vector_entry_point_spaces_info_layout_and_bad_input():
         ToA5GVectorEnv(2, render_mode="human")
     with pytest.raises(ValueError, match="num_envs"):
         ToA5GVectorEnv(0)
+    with pytest.raises(TypeError, match="Did you mean 'estimator'"):  # the single env and the batched one
+        gym.make_vec("ToA5GHover-v0", num_envs=4, vectorization_mode="vector_entry_point", estimater="eskf")
+    with pytest.raises(TypeError, match="Did you mean 'reference'"):
+        gym.make("ToA5GTrack-v0", referense="builtin:circle")
+    assert envs.spec.max_episode_steps == 20  # as the single env's spec: its episode's length in steps
     with pytest.raises(RuntimeError, match="reset"):
         ToA5GVectorEnv(1).step(np.zeros((1, 4)))
     with pytest.raises(ValueError, match="seed"):
