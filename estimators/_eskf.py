@@ -73,6 +73,7 @@ POSITION_COLUMNS = np.arange(12.0, 15.0)  # δp in the error state (float64 indi
 _CLOCKED_COLUMNS = np.arange(12.0, 16.0)  # δp and the UE clock offset in [error state, c·b, c·ḃ]
 MAX_STATES = 64  # the compiled stacked update's limit: the 15 error states, the UE clock and the gNBs' biases
 _NOMINAL = ((0, 4), (4, 7), (7, 10), (10, 13), (13, 16))  # q, b_g, v, b_a, p in ``Eskf._x``
+_ESKF_KINDS = ("toa", "rtt", "pseudorange", "tdoa")  # the measurement kinds the ESKF models
 
 
 def transition(R_WB: np.ndarray, w: np.ndarray, a: np.ndarray, dt: float) -> np.ndarray:
@@ -587,7 +588,8 @@ class Eskf:
     # -- protocol -----------------------------------------------------------------------------
     def process(self, message: Message) -> None:
         """Propagate with an IMU sample or update with a range; other messages are ignored."""
-        self._settle(message.t)
+        if self._differences or self._post_due or self._window_due:
+            self._settle(message.t)
         if isinstance(message, ImuSample):
             if message.t < self._t:
                 check_time(self._t, message.t, "IMU sample")
@@ -601,16 +603,20 @@ class Eskf:
                 self._ticks_x.append(self._x.copy())  # laid out as ``_x``: turned into records when smoothing
                 self._ticks_epoch.append(len(self._epochs))
         elif isinstance(message, RangeMeasurement):
-            check_time(self._t, message.t, "range")
-            check_kind("eskf", message, ("toa", "rtt", "pseudorange", "tdoa"))
+            if message.t < self._t - 1e-9:
+                check_time(self._t, message.t, "range")
+            if message.kind not in _ESKF_KINDS:
+                check_kind("eskf", message, _ESKF_KINDS)
             if not usable_range(message) or (message.kind == "tdoa" and not _usable_reference(message)):
                 self.n_rejected += 1  # a NaN/inf range or a non-positive sigma carries no information
                 return
             if message.kind in ("pseudorange", "tdoa"):  # fused as one stacked update when the epoch is complete
                 self._differences.append(message)
                 return
-            self._propagate_to(message.t)
-            self._flush_covariance()
+            if message.t != self._t:
+                self._propagate_to(message.t)
+            if self._block is not None:
+                self._flush_covariance()
             if self._epoch_t != self._t:  # the first range of a new epoch
                 self._begin_epoch()
             site = self._update_range(message)
