@@ -3,7 +3,7 @@ replay, the geometric controller and the closed-loop hover runner."""
 
 from ._builtin import BUILTIN_MOTIONS, FlatMotion, builtin_motion
 from ._candidates import CEILING_GRID, candidate_positions, ceiling_grid
-from ._closed_loop import HoverConfig, TrackConfig, fly_hover, fly_track, format_flights
+from ._closed_loop import HoverConfig, TrackConfig, fly_hover, fly_hovers, fly_track, fly_tracks, format_flights
 from ._control import GeometricController, GeometricGains
 from ._datasets import (
     GROUND_TRUTH_PLACES,
@@ -110,7 +110,9 @@ __all__ = [
     "find_ground_truth",
     "fit_allan_noise",
     "fly_hover",
+    "fly_hovers",
     "fly_track",
+    "fly_tracks",
     "format_flights",
     "format_placement",
     "hf_std",

@@ -1,9 +1,10 @@
 """Closed-loop experiments flown by the built-in geometric controller (setpoint action 0).
 
 ``fly_hover(...)`` holds the target of ``ToA5GHover-v0`` from a seeded random start; ``fly_track(...)``
-follows the reference of ``ToA5GTrack-v0`` (built-in or a EuRoC ground truth). Both score the flight the
-same way: RMS / max distance to where the vehicle should be (over the whole flight and after ``settle_s``)
-and the estimator's ATE over the flight.
+follows the reference of ``ToA5GTrack-v0`` (built-in or a EuRoC ground truth); ``fly_hovers`` / ``fly_tracks``
+fly many seeds at once in the batched vector env, with the same rows. All score a flight the same way: RMS / max
+distance to where the vehicle should be (over the whole flight and after ``settle_s``) and the estimator's ATE
+over the flight.
 """
 
 from __future__ import annotations
@@ -17,7 +18,7 @@ from typing import Any
 import numpy as np
 
 from toa5g.estimators import ate
-from toa5g.radio import Deployment, RangeMeasurement, get_deployment
+from toa5g.radio import Deployment, get_deployment
 
 from ._control import GeometricGains
 from ._dynamics import DynamicsConfig
@@ -121,6 +122,74 @@ def fly_track(config: TrackConfig = TrackConfig(), dynamics: DynamicsConfig | No
     return {"reference": config.reference, **_fly(env, config, gains, wall0, progress, plot_path)}
 
 
+def fly_hovers(config: HoverConfig, seeds: list[int], dynamics: DynamicsConfig | None = None,
+               gains: GeometricGains | None = None) -> list[dict[str, Any]]:
+    """``fly_hover`` of ``config`` for each seed in ``seeds``, all at once in the batched vector env
+    (``ToA5GVectorEnv``): the same rows, bit for bit, except ``wall_s`` (the batch's wall time shared out)."""
+    from ._vector import ToA5GVectorEnv
+
+    wall0 = time.perf_counter()
+    envs = ToA5GVectorEnv(len(seeds), "hover", episode_s=config.duration_s, target=config.target,
+                          **_env_kwargs(config, dynamics, gains, None))
+    return _fly_many(envs, [dataclasses.replace(config, seed=seed) for seed in seeds], gains, wall0)
+
+
+def fly_tracks(config: TrackConfig, seeds: list[int], dynamics: DynamicsConfig | None = None,
+               gains: GeometricGains | None = None) -> list[dict[str, Any]]:
+    """``fly_track`` for each seed in ``seeds``, all at once (as ``fly_hovers``)."""
+    from ._vector import ToA5GVectorEnv
+
+    wall0 = time.perf_counter()
+    envs = ToA5GVectorEnv(len(seeds), "track", reference=config.reference, ground_truth=config.ground_truth,
+                          episode_s=config.duration_s, **_env_kwargs(config, dynamics, gains, None))
+    rows = _fly_many(envs, [dataclasses.replace(config, seed=seed) for seed in seeds], gains, wall0)
+    return [{"reference": config.reference, **row} for row in rows]
+
+
+def _fly_many(envs, configs: list[HoverConfig], gains: GeometricGains | None, wall0: float) -> list[dict[str, Any]]:
+    """Every vehicle's first episode, scored as ``_fly`` scores one (they fly on while the others finish)."""
+    n = len(configs)
+    envs.reset(seed=[c.seed for c in configs])
+    hold = np.zeros((n, 4), dtype=np.float32)
+    flights = [_Flight() for _ in range(n)]
+    live = np.ones(n, bool)
+    while live.any():
+        _, _, terminated, truncated, info = envs.step(hold)
+        for i in np.flatnonzero(live).tolist():
+            vehicle = envs.vehicles[i]
+            flights[i].add(info["truth"]["p_WB"][i], info["estimate"]["p_WB"][i],
+                           vehicle.reference(float(info["t"][i]))[0], float(info["t"][i]),
+                           float(info["position_sigma_m"][i]), vehicle.last_ranges, vehicle.last_true_ranges_m)
+            if terminated[i] or truncated[i]:
+                flights[i].reason, live[i] = info["reason"][i], False
+    envs.close()
+    wall = (time.perf_counter() - wall0) / n
+    return [_score(config, gains, flight, wall) for config, flight in zip(configs, flights, strict=True)]
+
+
+@dataclass
+class _Flight:
+    """One flight's per-step records, for scoring."""
+
+    true_p: list = dataclasses.field(default_factory=list)
+    est_p: list = dataclasses.field(default_factory=list)
+    ref_p: list = dataclasses.field(default_factory=list)
+    t: list = dataclasses.field(default_factory=list)
+    sigma: list = dataclasses.field(default_factory=list)
+    ranges: list = dataclasses.field(default_factory=list)
+    true_m: list = dataclasses.field(default_factory=list)
+    reason: str = ""
+
+    def add(self, true_p, est_p, ref_p, t: float, sigma: float, ranges: list, true_m: list) -> None:
+        self.true_p.append(true_p)
+        self.est_p.append(est_p)
+        self.ref_p.append(ref_p)
+        self.t.append(t)
+        self.sigma.append(sigma)
+        self.ranges += ranges
+        self.true_m += true_m
+
+
 def _fly(env: ToA5GHoverEnv, config: HoverConfig, gains: GeometricGains | None, wall0: float,
          progress: bool = False, plot_path: str | os.PathLike | None = None) -> dict[str, Any]:
     from toa5g import progress_bar
@@ -128,30 +197,30 @@ def _fly(env: ToA5GHoverEnv, config: HoverConfig, gains: GeometricGains | None, 
     _, info = env.reset(seed=config.seed)
     bar = progress_bar(env.max_episode_steps / env.control_hz, "flight", "s", progress, bar_format=_BAR)
     hold = np.zeros(4, dtype=np.float32)
-    true_p, est_p, ref_p, t_step, sigma, reason = [], [], [], [], [], ""
-    ranges: list[RangeMeasurement] = []
-    true_m: list[np.ndarray] = []
+    flight = _Flight()
     while True:
         _, _, terminated, truncated, info = env.step(hold)
-        true_p.append(info["truth"]["p_WB"])
-        est_p.append(info["estimate"]["p_WB"])
-        ref_p.append(env.reference(info["t"])[0])
-        t_step.append(info["t"])
-        sigma.append(info["position_sigma_m"])
-        ranges += env.unwrapped.last_ranges
-        true_m += env.unwrapped.last_true_ranges_m
-        if len(true_p) % 100 == 0:
+        flight.add(info["truth"]["p_WB"], info["estimate"]["p_WB"], env.reference(info["t"])[0], info["t"],
+                   info["position_sigma_m"], env.unwrapped.last_ranges, env.unwrapped.last_true_ranges_m)
+        if len(flight.t) % 100 == 0:
             bar.update(100 / env.control_hz)
         if terminated or truncated:
-            reason = info["reason"]
+            flight.reason = info["reason"]
             break
     bar.close()
     env.close()
-    true_p, est_p = np.array(true_p), np.array(est_p)
-    err = np.linalg.norm(true_p - np.array(ref_p), axis=1)
     if plot_path is not None:
-        _plot_flight(plot_path, env, config, np.array(t_step), est_p, true_p, np.array(ref_p), np.array(sigma),
-                     ranges, np.array(true_m, float))
+        _plot_flight(plot_path, env, config, np.array(flight.t), np.array(flight.est_p), np.array(flight.true_p),
+                     np.array(flight.ref_p), np.array(flight.sigma), flight.ranges, np.array(flight.true_m, float))
+    return _score(config, gains, flight, time.perf_counter() - wall0)
+
+
+def _score(config: HoverConfig, gains: GeometricGains | None, flight: _Flight, wall_s: float) -> dict[str, Any]:
+    """A flight's row: RMS / max distance to the reference (over the flight and after ``settle_s``), the estimator's
+    ATE, the links' summary."""
+    true_p, est_p, reason, ranges, true_m = (np.array(flight.true_p), np.array(flight.est_p), flight.reason,
+                                             flight.ranges, flight.true_m)
+    err = np.linalg.norm(true_p - np.array(flight.ref_p), axis=1)
     settled = err[round(config.settle_s * config.control_hz):]
     finite = np.all(np.isfinite(est_p), axis=1)
     site = config.deployment
@@ -166,7 +235,7 @@ def _fly(env: ToA5GHoverEnv, config: HoverConfig, gains: GeometricGains | None, 
         "ate_m": ate(est_p[finite], true_p[finite]) if finite.any() else None,
         "terminated": bool(reason), "reason": reason, "sim_s": len(err) / config.control_hz,
         **link_summary(ranges, np.array(true_m, float), len(site.bs)),
-        "wall_s": time.perf_counter() - wall0,
+        "wall_s": wall_s,
     }
 
 

@@ -126,6 +126,7 @@ class ToA5GVectorEnv(gym.vector.VectorEnv):
         self._obs = np.zeros((n, 19), np.float32)
         self._dt = 1.0 / proto.control_hz
         self._all = np.arange(n)
+        self._with_ranges: set[int] = set()  # vehicles whose ``last_ranges`` hold the last step's
         self._uniform = False  # every vehicle's estimator runs the same way (set at reset)
         self._mask = np.ones(n, bool)  # info's ``_key`` masks: every vehicle has every key (one read-only array)
         self._mask.flags.writeable = False
@@ -174,6 +175,9 @@ class ToA5GVectorEnv(gym.vector.VectorEnv):
         table = {"t": np.zeros(self._range_shape[:2]), "range_m": np.zeros(self._range_shape),
                  "valid": np.zeros(self._range_shape, bool), "los": np.zeros(self._range_shape, bool)}
         rows_in_table = np.zeros(n, np.int64)
+        for i in self._with_ranges:  # the last step's ranges are not this step's
+            self.vehicles[i].last_ranges, self.vehicles[i].last_true_ranges_m = [], []
+        self._with_ranges = set()
         fleet, eskf = self._fleet, self._eskf
         rngs = [v._dyn_rng for v in self.vehicles] if p._dyn.config.gust_sigma_mps > 0 else None
         every = bool(run.all())
@@ -432,7 +436,12 @@ class ToA5GVectorEnv(gym.vector.VectorEnv):
     def _range_epoch(self, i: int, table: dict[str, np.ndarray], rows: np.ndarray) -> None:
         v = self.vehicles[i]
         v._step = int(self._step[i])
-        zs, _ = v._range_epoch(self._fleet.p[i].copy())
+        zs, truths = v._range_epoch(self._fleet.p[i].copy())
+        if i not in self._with_ranges:  # this step's ranges, as the single env keeps them (``last_ranges``)
+            self._with_ranges.add(i)
+            v.last_ranges, v.last_true_ranges_m = [], []
+        v.last_ranges += zs
+        v.last_true_ranges_m += truths
         if self._kind[i] == _ESKF:
             self._eskf.process(i, *zs)
         else:

@@ -4,7 +4,8 @@
     python examples/hover_estimators.py --estimators eskf --option quantization_aware=true --seeds 0 1 2 3 4
 
 Prints RMS distance to the target after a 5 s settle, the max, and each estimator's ATE; rows are appended
-to ``--out`` (JSONL) as they finish.
+to ``--out`` (JSONL) as they finish. The seeds of one scenario and estimator fly at once in the batched vector env
+(``toa5g.env.fly_hovers``: the same flights as one at a time).
 """
 
 from __future__ import annotations
@@ -15,7 +16,7 @@ from pathlib import Path
 
 from toa5g import progress_bar, results_dir
 from toa5g.cli import parse_options
-from toa5g.env import HoverConfig, fly_hover, format_flights
+from toa5g.env import HoverConfig, fly_hovers, format_flights
 
 
 def main(argv: list[str] | None = None) -> list[dict]:
@@ -39,14 +40,14 @@ def main(argv: list[str] | None = None) -> list[dict]:
     with open(args.out, "a") as sink, progress_bar(total, "hover flights", "flight", not args.no_progress) as bar:
         for scenario in args.scenarios:
             for name in args.estimators:
-                for seed in args.seeds:
-                    r = fly_hover(HoverConfig(estimator=name, scenario=scenario, radio=args.radio,
-                                              detector=args.detector if args.radio == "signal" else "paper",
-                                              duration_s=args.seconds, seed=seed, estimator_options=options))
+                config = HoverConfig(estimator=name, scenario=scenario, radio=args.radio,
+                                     detector=args.detector if args.radio == "signal" else "paper",
+                                     duration_s=args.seconds, estimator_options=options)
+                for r in fly_hovers(config, args.seeds):
                     sink.write(json.dumps(r) + "\n")
-                    sink.flush()
-                    bar.update()
                     rows.append(r)
+                sink.flush()
+                bar.update(len(args.seeds))
     label = " ".join(args.option) or "default options"
     radio = args.radio + (f"/{args.detector}" if args.radio == "signal" else "")
     print(format_flights(rows, f"hover {args.seconds:g} s, 5 BS, {radio} ranges, {label}: geometric controller "

@@ -255,3 +255,25 @@ def test_replay_hover_and_track_draw_their_run_with_plot(tmp_path, capsys):
     with pytest.raises(SystemExit) as exit_info:
         main(["replay", "--plot", str(tmp_path / "run.jpg")])
     assert exit_info.value.code == 2 and "--plot" in capsys.readouterr().err and not (tmp_path / "run.jpg").exists()
+
+
+def test_hover_and_track_fly_many_seeds_at_once(tmp_path, capsys):
+    """``--seeds``: every seed in the batched vector env, each row the single flight's (``fly_hovers`` /
+    ``fly_tracks`` against ``fly_hover`` / ``fly_track``, bit for bit but the wall time)."""
+    import dataclasses
+
+    from toa5g.env import HoverConfig, TrackConfig, fly_hover, fly_hovers, fly_track, fly_tracks
+
+    for config, one, many in ((HoverConfig(duration_s=4.0), fly_hover, fly_hovers),
+                              (TrackConfig(duration_s=4.0, reference="builtin:figure8"), fly_track, fly_tracks)):
+        rows = many(config, [3, 4, 5])
+        for row, seed in zip(rows, (3, 4, 5), strict=True):
+            alone = one(dataclasses.replace(config, seed=seed))
+            assert {k: v for k, v in row.items() if k != "wall_s"} == {k: v for k, v in alone.items() if k != "wall_s"}
+    out = tmp_path / "seeds.json"
+    assert main(["hover", "--seeds", "0", "1", "2", "--seconds", "6", "--json", str(out)]) == 0
+    assert [r["seed"] for r in json.loads(out.read_text())] == [0, 1, 2]
+    assert "3 seeds at once" in capsys.readouterr().out
+    with pytest.raises(SystemExit) as exit_info:
+        main(["hover", "--seeds", "0", "1", "--rrd", str(tmp_path / "x.rrd")])
+    assert exit_info.value.code == 2 and "--seeds" in capsys.readouterr().err

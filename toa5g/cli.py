@@ -304,6 +304,9 @@ def _closed_loop_parser(sub: argparse._SubParsersAction, name: str) -> None:
     p.add_argument("--export-dir", default=None, metavar="DIR",
                    help="also write the flight's IMU samples, ranges, truth and estimate as a EuRoC-style folder "
                         "(as toa5g export does for a replay): run your own estimator on exactly these streams")
+    p.add_argument("--seeds", type=int, nargs="+", default=None, metavar="SEED",
+                   help="fly these seeds at once in the batched vector env (the same flights as one --seed each) "
+                        "and print them as a table; --json writes the list of results")
     _run_arguments(p, "flight")
 
 
@@ -320,6 +323,8 @@ def _run_closed_loop(args: argparse.Namespace) -> int:
                   seed=args.seed, estimator_options=estimator_options_from(args.option, args.estimator),
                   measurement=args.measurement)
     gains = gains_from(args.gain)
+    if args.seeds is not None:
+        return _fly_seeds(args, common, gains)
     if args.command == "hover":
         r = fly_hover(HoverConfig(**common), gains=gains, record_path=args.rrd, progress=not args.no_progress,
                       plot_path=args.plot, export_dir=args.export_dir)
@@ -339,6 +344,32 @@ def _run_closed_loop(args: argparse.Namespace) -> int:
           f"RMS error {r['rms_pos_err_m']:.3f} m "
           f"(after 5 s: {settled} m), max {r['max_pos_err_m']:.3f} m | estimator ATE {_num(r['ate_m'])} m"
           + (f"\n  terminated: {r['reason']}" if r["terminated"] else "") + _recording_line(args.rrd))
+    return 0
+
+
+def _fly_seeds(args: argparse.Namespace, common: dict, gains) -> int:
+    """``--seeds``: every seed at once in the batched vector env (``fly_hovers`` / ``fly_tracks``), as a table."""
+    from toa5g.env import HoverConfig, TrackConfig, fly_hovers, fly_tracks, format_flights, write_json
+
+    for flag, value in (("--rrd", args.rrd), ("--plot", args.plot), ("--export-dir", args.export_dir)):
+        if value is not None:
+            raise ValueError(f"{flag} writes one flight; with --seeds, fly each seed with --seed for it")
+    if args.command == "hover":
+        rows = fly_hovers(HoverConfig(**common), args.seeds, gains=gains)
+    else:
+        rows = fly_tracks(TrackConfig(reference=args.reference, ground_truth=args.ground_truth, **common), args.seeds,
+                          gains=gains)
+    if args.json:
+        write_json(args.json, rows)
+    r = rows[0]
+    radio = r["radio"] + (f"/{r['detector']}" if r["detector"] else "")
+    crashed = sum(row["terminated"] for row in rows)
+    settled = [row["rms_pos_err_settled_m"] for row in rows if row["rms_pos_err_settled_m"] is not None]
+    print(format_flights(rows, f"toa5g {__version__} {args.command}: {len(rows)} seeds at once, {r['estimator']}, "
+                               f"{r['bs']} BS, radio={radio}"))
+    mean = f"mean RMS error after 5 s {sum(settled) / len(settled):.3f} m over {len(settled)} flights; " \
+        if settled else ""
+    print(f"  {mean}{crashed} of {len(rows)} ended early")
     return 0
 
 
