@@ -86,6 +86,16 @@ static void release(Py_buffer *views, int n) {
     }
 }
 
+/* The batch size of a batch kernel: the rows of ``obj``, a buffer of ``per_row`` float64 values per row (the
+ * kernel's acquire then checks every argument against it); -1 with the buffer error set. */
+static Py_ssize_t batch_rows(PyObject *obj, Py_ssize_t per_row) {
+    Py_buffer b;
+    if (PyObject_GetBuffer(obj, &b, PyBUF_C_CONTIGUOUS) != 0) return -1;
+    const Py_ssize_t n = b.len / (per_row * (Py_ssize_t)sizeof(double));
+    PyBuffer_Release(&b);
+    return n;
+}
+
 /* The nonzeros of an N×N matrix, row by row (Φ has about 80 of its 225 entries). */
 typedef struct {
     int start[N + 1];
@@ -307,10 +317,8 @@ static PyObject *eskf_propagate_batch(PyObject *self, PyObject *args) {
     double g_z;
     if (!PyArg_ParseTuple(args, "OOOOOOOOOd", &o[0], &o[1], &o[2], &o[3], &o[4], &o[5], &o[6], &o[7], &o[8], &g_z))
         return NULL;
-    Py_buffer first;
-    if (PyObject_GetBuffer(o[6], &first, PyBUF_C_CONTIGUOUS) != 0) return NULL;
-    const Py_ssize_t n = first.len / (Py_ssize_t)sizeof(double);
-    PyBuffer_Release(&first);
+    const Py_ssize_t n = batch_rows(o[6], 1);
+    if (n < 0) return NULL;
     const Arg spec[9] = {{"x", n * 16, "d", 1, 0},     {"R", n * 9, "d", 1, 0},  {"P", n * N * N, "d", 1, 0},
                          {"phi", n * N * N, "d", 1, 0}, {"w_m", n * 3, "d", 0, 0}, {"a_m", n * 3, "d", 0, 0},
                          {"dt", n, "d", 0, 0},          {"mode", n, "B", 0, 0},    {"qc", n * N, "d", 0, 0}};
@@ -613,10 +621,8 @@ static PyObject *geometric_thrusts_batch(PyObject *self, PyObject *args) {
     if (!PyArg_ParseTuple(args, "OOOOOOOOOOOd", &o[0], &o[1], &o[2], &o[3], &o[4], &o[5], &o[6], &o[7], &o[8], &o[9],
                           &o[10], &fmax))
         return NULL;
-    Py_buffer first;
-    if (PyObject_GetBuffer(o[8], &first, PyBUF_C_CONTIGUOUS) != 0) return NULL;
-    const Py_ssize_t n = first.len / (Py_ssize_t)sizeof(double);
-    PyBuffer_Release(&first);
+    const Py_ssize_t n = batch_rows(o[8], 1);
+    if (n < 0) return NULL;
     const Arg spec[11] = {{"out", n * 4, "d", 1, 0},   {"p", n * 3, "d", 0, 0},      {"v", n * 3, "d", 0, 0},
                           {"q", n * 4, "d", 0, 0},     {"w", n * 3, "d", 0, 0},      {"p_ref", n * 3, "d", 0, 0},
                           {"v_ref", n * 3, "d", 0, 0}, {"a_ref", n * 3, "d", 0, 0},  {"yaw_ref", n, "d", 0, 0},
@@ -688,10 +694,8 @@ static PyObject *observation_batch(PyObject *self, PyObject *args) {
     PyObject *o[10];
     if (!PyArg_ParseTuple(args, "OOOOOOOOOO", &o[0], &o[1], &o[2], &o[3], &o[4], &o[5], &o[6], &o[7], &o[8], &o[9]))
         return NULL;
-    Py_buffer first;
-    if (PyObject_GetBuffer(o[3], &first, PyBUF_C_CONTIGUOUS) != 0) return NULL;
-    const Py_ssize_t n = first.len / (Py_ssize_t)(4 * sizeof(double));
-    PyBuffer_Release(&first);
+    const Py_ssize_t n = batch_rows(o[3], 4);
+    if (n < 0) return NULL;
     const Arg spec[10] = {{"out", n * 19, "f", 1, 0},  {"p", n * 3, "d", 0, 0},     {"v", n * 3, "d", 0, 0},
                           {"q", n * 4, "d", 0, 0},     {"w", n * 3, "d", 0, 0},     {"p_ref", n * 3, "d", 0, 0},
                           {"v_ref", n * 3, "d", 0, 0}, {"last_action", n * 4, "f", 0, 0}, {"low", 19, "f", 0, 0},
