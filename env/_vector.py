@@ -139,10 +139,8 @@ class ToA5GVectorEnv(gym.vector.VectorEnv):
             seeds = [None if seed is None else int(seed) + i for i in range(n)]
             super().reset(seed=None if seed is None else int(seed))
         else:
-            seeds = list(seed) if isinstance(seed, list | tuple | np.ndarray) else None
-            if seeds is None or len(seeds) != n:
-                raise ValueError(f"seed: expected an int, None or a list of {n} ints or None, got {seed!r}")
-            if any(s is not None and not isinstance(s, int | np.integer) for s in seeds):
+            seeds = list(seed) if isinstance(seed, list | tuple | np.ndarray) else []
+            if len(seeds) != n or any(s is not None and not isinstance(s, int | np.integer) for s in seeds):
                 raise ValueError(f"seed: expected an int, None or a list of {n} ints or None, got {seed!r}")
             seeds = [None if s is None else int(s) for s in seeds]
             super().reset()
@@ -222,9 +220,8 @@ class ToA5GVectorEnv(gym.vector.VectorEnv):
         self._elapsed[running] += 1
         self._last_action[running] = a[running].astype(np.float32)
         self._read_estimates(*by_kind, every and self._uniform)
-        obs = self._observe()
-        t = self._step / p._tick_hz
-        p_ref, v_ref, _ = self._references(t)
+        p_ref, v_ref, _ = self._references(self._step / p._tick_hz)
+        obs = self._observe(p_ref, v_ref)
         d_p, d_v = fleet.p - p_ref, fleet.v - v_ref
         terms = {"alive": np.ones(n),
                  "position": -np.sqrt(d_p[:, 0] * d_p[:, 0] + d_p[:, 1] * d_p[:, 1] + d_p[:, 2] * d_p[:, 2]),
@@ -322,11 +319,10 @@ class ToA5GVectorEnv(gym.vector.VectorEnv):
                 grown[:, : self._noise.shape[1]], bias[:, : self._noise.shape[1]] = self._noise, self._bias
             self._noise, self._bias = grown, bias
         self._noise[i, : len(v._noise)], self._bias[i, : len(v._bias)] = v._noise, v._bias
-        self._n_imu[i], self._k_imu[i], self._step[i], self._elapsed[i] = len(v._noise), 0, 0, 0
+        self._n_imu[i], self._k_imu[i], self._step[i] = len(v._noise), 0, 0
         self._gyro[i] = 0.0
         self._last_action[i] = 0.0
         self._follow_on[i] = False
-        self._ended[i] = False
         est = v._estimator
         if self._kind[i] == _ESKF:
             self._eskf.release(i)
@@ -421,13 +417,13 @@ class ToA5GVectorEnv(gym.vector.VectorEnv):
         self._follow_on = finite
         return out
 
-    def _observe(self) -> np.ndarray:
+    def _observe(self, p_ref: np.ndarray, v_ref: np.ndarray) -> np.ndarray:
+        """The observations (``ToA5GHoverEnv._observe``, batched) against the references now."""
         proto, e, fleet = self._proto, self._est, self._fleet
         if proto.observation_type == "truth":
             p, q, v, w = fleet.p, fleet.q, fleet.v, fleet.w
         else:
             p, q, v, w = e["p"], e["q"], e["v"], self._gyro - e["b_g"]
-        p_ref, v_ref, _ = self._references(self._step / proto._tick_hz)
         observation_batch(self._obs, np.ascontiguousarray(p), np.ascontiguousarray(v), np.ascontiguousarray(q),
                           np.ascontiguousarray(w), np.ascontiguousarray(p_ref), np.ascontiguousarray(v_ref),
                           self._last_action, proto._obs_low, proto._obs_high)
