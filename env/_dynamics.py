@@ -50,6 +50,12 @@ class DynamicsConfig:
             raise ValueError(f"wind_mps must be 3 finite numbers [m/s], got {self.wind_mps!r}")
 
 
+def gust_step(gust: np.ndarray, config: DynamicsConfig, dt: float, rng: np.random.Generator) -> np.ndarray:
+    """The first-order Gauss–Markov gust (3,) [m/s] ``dt`` later (one draw of 3 normals from ``rng``)."""
+    a = math.exp(-dt / config.gust_tau_s)
+    return a * gust + config.gust_sigma_mps * math.sqrt(1 - a * a) * rng.standard_normal(3)
+
+
 def prepare_flight(m: mujoco.MjModel, body_id: int, prefix: str, config: DynamicsConfig,
                    contype: int = 1) -> np.ndarray:
     """Set up the quadrotor ``body_id`` (names prefixed ``prefix``) of ``m`` for dynamic flight; returns its rotor
@@ -160,8 +166,7 @@ class QuadrotorDynamics(QuadrotorPhysics):
         d.ctrl[self._ctrl_index] = cmd
         wind = self._wind
         if c.gust_sigma_mps > 0 and rng is not None:
-            a = math.exp(-n_steps * self.dt / c.gust_tau_s)
-            self._gust = a * self._gust + c.gust_sigma_mps * math.sqrt(1 - a * a) * rng.standard_normal(3)
+            self._gust = gust_step(self._gust, c, n_steps * self.dt, rng)
             wind = wind + self._gust
         np.multiply(self._v_W - wind, -c.drag_n_per_mps, out=self._drag_W)
         t_last = d.time + (n_steps - 1) * self.dt
@@ -209,7 +214,7 @@ class QuadrotorFleet:
         for start in range(0, self.n, block_size):
             k = min(block_size, self.n - start)
             m = scene_model(deployment, vehicles=k)
-            index = {name: [] for name in ("body", "qpos", "qvel", "act", "actadr", "imu", "dof")}
+            index = {name: [] for name in ("body", "qpos", "qvel", "act", "actadr", "imu")}
             for i in range(k):
                 prefix = VEHICLE_PREFIX.format(i) if i else ""
                 body = m.body(prefix + names.BODY).id
@@ -221,7 +226,6 @@ class QuadrotorFleet:
                 index["body"].append(body)
                 index["qpos"].append(np.arange(joint.qposadr[0], joint.qposadr[0] + 7))
                 index["qvel"].append(np.arange(joint.dofadr[0], joint.dofadr[0] + 6))
-                index["dof"].append(np.arange(joint.dofadr[0], joint.dofadr[0] + 6))
                 index["act"].append(act)
                 index["actadr"].append(m.actuator_actadr[act])
                 index["imu"].append(np.arange(gyro.adr[0], gyro.adr[0] + 6))
@@ -257,7 +261,7 @@ class QuadrotorFleet:
                 d.qvel[index["qvel"][j]] = src.qvel[dynamics._qvel]
                 d.ctrl[index["act"][j]] = src.ctrl[dynamics._act]
                 d.act[index["actadr"][j]] = src.act[dynamics.model.actuator_actadr[dynamics._act]]
-                d.qacc_warmstart[index["dof"][j]] = 0.0
+                d.qacc_warmstart[index["qvel"][j]] = 0.0  # (the free joint's dofs)
                 d.xfrc_applied[index["body"][j]] = 0.0
                 self._gust[i] = dynamics._gust
                 self._read(b)
@@ -271,10 +275,9 @@ class QuadrotorFleet:
         c = self.config
         wind = self._wind
         if c.gust_sigma_mps > 0 and rngs is not None:
-            a = math.exp(-n_steps * self.dt / c.gust_tau_s)
             for i, rng in enumerate(rngs):  # each vehicle's own generator, as alone
                 if rng is not None:
-                    self._gust[i] = a * self._gust[i] + c.gust_sigma_mps * math.sqrt(1 - a * a) * rng.standard_normal(3)
+                    self._gust[i] = gust_step(self._gust[i], c, n_steps * self.dt, rng)
             wind = wind + self._gust
         drag = np.multiply(self.v - wind, -c.drag_n_per_mps)
         for b, (m, d, rows, index) in enumerate(self.blocks):
