@@ -298,9 +298,7 @@ class ToA5GVectorEnv(gym.vector.VectorEnv):
 
     def estimator(self, i: int):
         """Vehicle ``i``'s estimator object (its state brought up to date)."""
-        if self._kind[i] == _ESKF:
-            self._eskf._push(i)
-        return self.vehicles[i]._estimator
+        return self._eskf.filter(i) if self._kind[i] == _ESKF else self.vehicles[i]._estimator
 
     # -- internals ----------------------------------------------------------------------------
     def _reset_vehicle(self, i: int, seed: int | None, options: dict[str, Any] | None) -> dict[str, Any]:

@@ -21,7 +21,7 @@ import numpy as np
 
 from ._eskf import _G_Z, _NOMINAL, Eskf
 from ._kernels import eskf_propagate_batch
-from ._messages import ImuSample, Message, StateEstimate
+from ._messages import ImuSample, Message
 from ._registry import check_time
 from ._stationary import RingRestDetector
 
@@ -137,10 +137,10 @@ class BatchedEskf:
             process(message)
         self._pull(i)
 
-    def estimate(self, i: int) -> StateEstimate:
-        """Filter ``i``'s ``estimate()``."""
+    def filter(self, i: int) -> Eskf:
+        """Filter ``i``, its scalar state brought up to date (its arrays are the shared rows)."""
         self._push(i)
-        return self.filters[i].estimate()
+        return self.filters[i]
 
     # -- internals ----------------------------------------------------------------------------
     def _ring_for(self, window_s: float) -> np.ndarray:

@@ -1118,12 +1118,12 @@ class _Rows:
             self._a = grown
 
     def _flush(self) -> None:
+        """Move the pending appends into the array (its callers call it only with some pending)."""
         k = len(self._pending)
-        if k:
-            self._room(self._n + k)
-            self._a[self._n : self._n + k] = self._pending
-            self._n += k
-            self._pending.clear()
+        self._room(self._n + k)
+        self._a[self._n : self._n + k] = self._pending
+        self._n += k
+        self._pending.clear()
 
     def put_after(self, value) -> None:
         if self._pending:
