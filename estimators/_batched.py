@@ -155,7 +155,7 @@ class BatchedEskf:
             self._ring = ring
             for f in self.filters:
                 if f is not None and isinstance(f._rest, RingRestDetector):
-                    f._rest._ring = ring
+                    f._rest._rings = ring
         return self._ring
 
     def _push(self, i: int) -> None:

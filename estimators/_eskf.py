@@ -42,13 +42,14 @@ from ._kernels import (
     eskf_inject,
     eskf_propagate,
     eskf_propagate_covariance,
+    eskf_range_cell,
     eskf_range_fuse,
     eskf_range_geometry,
     stacked_update,
 )
 from ._kernels import ep_smooth as ep_smooth_kernel
 from ._messages import GroundTruth, ImuSample, InitialState, Message, StateEstimate
-from ._quantized import MIN_CELL_MASS, QuantizedSites, cell_blur_m, cell_posterior, implied_site, range_marginals
+from ._quantized import MIN_CELL_MASS, QuantizedSites, cell_blur_m, cell_posterior, range_marginals
 from ._registry import UnsupportedMeasurement, check_kind, check_time, checked_imu, usable_range
 from ._so3 import quat_exp, quat_log_between_single, quat_mul, quat_mul_exp_single, quat_to_rot_single, skew
 from ._stationary import SENSOR_NOISE_DENSITIES, RestDetector
@@ -568,7 +569,7 @@ class Eskf:
         self._site_lam, self._site_nu = _Rows(()), _Rows(())
         # per final smoother epoch (one no update can change any more), as arrays for the EP solves: P⁻, P⁺, Φ,
         # d = x⁺ ⊖ x⁻, p⁻, v⁻, p⁺ (the newest epoch's row is written after them at each solve)
-        self._final = tuple(_Rows(shape) for shape in ((15, 15), (15, 15), (15, 15), (15,), (3,), (3,), (3,)))
+        self._final = _Tables(((15, 15), (15, 15), (15, 15), (15,), (3,), (3,), (3,)))
         self._window_due = False  # an epoch used cells and its window (``ep_window_s``) is not solved yet
         self._post_due = False  # the newest epoch's updated record (x⁺, P⁺) is not taken yet
         self._cells = self.config.quantization_aware is True  # this epoch fuses quantized ranges by their cells
@@ -619,13 +620,13 @@ class Eskf:
                 self._flush_covariance()
             if self._epoch_t != self._t:  # the first range of a new epoch
                 self._begin_epoch()
-            site = self._update_range(message)
+            cell = message.quantization_m
+            blur = cell_blur_m(message, self.config.quantization_noise_floor_m) if cell > 0 else 0.0
+            site = self._update_range(message, blur)
             self._epoch_fused += site is not None
             self._post_due = self.config.smoother  # the epoch's updated record is taken when it is complete
             if self.config.smoother and site is not None:  # a fused range (not gated)
                 lam, nu, by_cell = site
-                cell = message.quantization_m
-                blur = cell_blur_m(message, self.config.quantization_noise_floor_m) if cell > 0 else 0.0
                 self._range_epoch.append(len(self._epochs) - 1)
                 self._range_rows.append((*np.asarray(message.p_WA, float).tolist(), message.range, cell, blur,
                                          by_cell))
@@ -661,7 +662,7 @@ class Eskf:
         if self._cs is not None:  # the clock block and its cross-covariance to now: Φ since the last epoch
             self._cs.predict(self._phi_acc, self._t)
         if self.config.smoother or self._cs is not None:
-            self._phi_acc = np.eye(15)
+            self._phi_acc = _EYE15.copy()
         zupt = zupt_applies(self._rest, self._v, self.config) and self._update_zero_velocity()
         if self.config.smoother:
             self._epoch_zupt.append(float(zupt))
@@ -972,15 +973,14 @@ class Eskf:
         ``fused_cells_only``: only the ranges the filter fused by their cells get cell sites (the online window).
         Compiled (``ep_smooth``; ``ep_smooth_reference`` is its NumPy reference).
         """
-        final, newest = len(self._epochs) - 1, self._epochs[-1]
-        while len(self._final[0]) < final:  # the records of the epochs no update can change any more
-            e = self._epochs[len(self._final[0])]
-            for table, value in zip(self._final, _epoch_arrays(e, _boxminus(e[3], e[1])), strict=True):
-                table.append(value)
-        d_newest = np.zeros(15) if newest_only else _boxminus(newest[3], newest[1])  # no later epoch uses it
-        for table, value in zip(self._final, _epoch_arrays(newest, d_newest), strict=True):
-            table.put_after(value)
-        P_pred, P_post, phi, d, p_pred, v_pred, p_post = (table.through_next[k0:] for table in self._final)
+        final, newest, tables = len(self._epochs) - 1, self._epochs[-1], self._final
+        while tables.n < final:  # the records of the epochs no update can change any more
+            e = self._epochs[tables.n]
+            tables.put(tables.n, _epoch_arrays(e, _boxminus(e[3], e[1])))
+            tables.n += 1
+        d_newest = _ZEROS15 if newest_only else _boxminus(newest[3], newest[1])  # no later epoch uses it
+        tables.put(final, _epoch_arrays(newest, d_newest))
+        P_pred, P_post, phi, d, p_pred, v_pred, p_post = tables.view(k0, final + 1)
         b0 = int(np.searchsorted(self._range_epoch.rows, k0))
         rows = self._range_rows.rows[b0:]  # [p_WA, range, cell, blur, by cell] per range
         cell = rows[:, 4] * rows[:, 6] if fused_cells_only else rows[:, 4]  # a range fused as a Gaussian stays one
@@ -1031,12 +1031,14 @@ class Eskf:
         if block is not None and block[3] > 0:
             self._propagate_covariance(block[0], block[1] / block[3], block[2] / block[3], block[3])
 
-    def _update_range(self, z: RangeMeasurement) -> tuple[float, float, bool] | None:
-        """Fuse one range; returns the EP site its update amounts to, (precision, precision·range) in range
-        space, and whether it was fused by its cell; None when it was not fused (gated, or the UE on the antenna).
+    def _update_range(self, z: RangeMeasurement, blur: float) -> tuple[float, float, bool] | None:
+        """Fuse one range (``blur``: the noise within its cell, ``cell_blur_m``; 0 for a range without cells);
+        returns the EP site its update amounts to, (precision, precision·range) in range space, and whether it was
+        fused by its cell; None when it was not fused (gated, or the UE on the antenna).
 
         Compiled in two calls (``estimators/_kernels.c``): the linearization h(x⁻) + H(x − x⁻) with P Hᵀ, then the
-        gain, the covariance update (Joseph form, plain, or to the cell posterior's moments) and x ⊕ K·r.
+        gain, the covariance update (Joseph form, plain, or to the cell posterior's moments: ``eskf_range_cell``,
+        ``cell_posterior`` in C) and x ⊕ K·r.
         """
         geo, p_lin = self._geometry, self._p if self.config.relinearize else self._epoch_p
         try:
@@ -1061,13 +1063,11 @@ class Eskf:
             return None
         self.n_updates += 1
         if self._cells and z.quantization_m > 0 and z.t - self._refused_t > CELL_QUIET_S:
-            moments = cell_posterior(d, prior_var, z.range, z.quantization_m,
-                                     cell_blur_m(z, self.config.quantization_noise_floor_m))
-            if moments is not None:  # x | r Gaussian: the range's marginal becomes N(mean, var)
-                mean, var = moments
-                eskf_range_fuse(self._x, self._R, self._P, geo, prior_var, mean - d, 1.0 - var / prior_var, 2)
+            # x | r Gaussian: the range's marginal becomes its posterior given the cell (None: implausible cell)
+            site = eskf_range_cell(self._x, self._R, self._P, geo, z.range, z.quantization_m, blur, MIN_CELL_MASS)
+            if site is not None:
                 self.n_cell_updates += 1
-                return (*implied_site(d, prior_var, mean, var, z.range), True)
+                return (*site, True)
         eskf_range_fuse(self._x, self._R, self._P, geo, S, r, z.sigma ** 2, 0 if self.config.joseph else 1)
         return 1.0 / z.sigma ** 2, z.range / z.sigma ** 2, False
 
@@ -1099,8 +1099,7 @@ class Eskf:
 
 class _Rows:
     """Values of one shape appended one by one, read as a growing array: ``rows`` is a view of those so far (the
-    appends since the last read are converted then, together). ``put_after`` writes one more row after them that
-    the next ``append`` replaces; ``through_next`` views the rows with it."""
+    appends since the last read are converted then, together)."""
 
     def __init__(self, shape: tuple[int, ...]) -> None:
         self._a = np.empty((16, *shape))
@@ -1125,23 +1124,29 @@ class _Rows:
         self._n += k
         self._pending.clear()
 
-    def put_after(self, value) -> None:
-        if self._pending:
-            self._flush()
-        self._room(self._n + 1)
-        self._a[self._n] = value
-
     @property
     def rows(self) -> np.ndarray:
         if self._pending:
             self._flush()
         return self._a[: self._n]
 
-    @property
-    def through_next(self) -> np.ndarray:
-        if self._pending:
-            self._flush()
-        return self._a[: self._n + 1]
+
+class _Tables:
+    """Arrays of the given row shapes that grow together (``Eskf._final``): ``put(k, values)`` writes row k of
+    each, ``n`` counts the rows that are final, ``view(k0, k1)`` gives rows k0…k1−1 of each."""
+
+    def __init__(self, shapes: tuple[tuple[int, ...], ...]) -> None:
+        self._a = [np.empty((16, *shape)) for shape in shapes]
+        self.n = 0
+
+    def put(self, k: int, values: tuple) -> None:
+        if k >= len(self._a[0]):
+            self._a = [np.concatenate([a, np.empty((k + 1, *a.shape[1:]))]) for a in self._a]
+        for a, value in zip(self._a, values, strict=True):
+            a[k] = value
+
+    def view(self, k0: int, k1: int) -> list[np.ndarray]:
+        return [a[k0:k1] for a in self._a]
 
 
 def _epoch_arrays(epoch: list, d: np.ndarray) -> tuple:
@@ -1237,7 +1242,7 @@ def _record(x: np.ndarray) -> np.ndarray:
     return np.concatenate([_ZEROS3, x[4:16], x[0:4]])
 
 
-_ZEROS3 = np.zeros(3)
+_ZEROS3, _ZEROS15, _EYE15 = np.zeros(3), np.zeros(15), np.eye(15)
 
 
 def _boxminus(x: np.ndarray, y: np.ndarray) -> np.ndarray:

@@ -16,6 +16,9 @@
  *   ep_smooth          ``ep_smooth_reference``: expectation propagation over recorded epochs (the EP window)
  *   stacked_update     ``stacked_update_reference``: one vector update (Joseph form) with an H that is nonzero in a
  *                      few columns (the ESKF's pseudorange and TDoA epochs)
+ *   eskf_range_cell    the same for a quantized range fused by its cell (``cell_posterior``, ``implied_site``)
+ *   rest_spreads, ring_put  the rest test's window statistics and its ring buffer's write (``RestDetector``,
+ *                      estimators/_stationary.py)
  *   eskf_inject        x ⊕ δx, as ``_boxplus``
  *   geometric_thrusts  ``GeometricController.__call__`` then ``QuadrotorDynamics.thrusts_for`` (env/):
  *                        a = −k_p(p − p_ref) − k_v(v − v_ref) + a_ref, a_z clipped to [params 10, 11], then
@@ -482,6 +485,165 @@ static PyObject *eskf_range_fuse(PyObject *self, PyObject *args) {
     Py_RETURN_NONE;
 }
 
+/* ``cell_posterior`` (estimators/_quantized.py): mean and variance of a range with prior N(m, P) given that
+ * range + N(0, σ_t²) lies in z ± cell/2; returns 0 when the cell's prior mass is below min_mass. */
+static int cell_moments(double m, double P, double z, double cell, double sigma_t, double min_mass, double *mean,
+                        double *var) {
+    const double tau = sqrt(P + sigma_t * sigma_t);
+    const double alpha = (z - 0.5 * cell - m) / tau, beta = (z + 0.5 * cell - m) / tau;
+    const double mass = 0.5 * (erf(beta / sqrt(2.0)) - erf(alpha / sqrt(2.0)));
+    if (mass < min_mass) return 0;
+    const double s = sqrt(2.0 * M_PI);
+    const double pa = exp(-0.5 * alpha * alpha) / s, pb = exp(-0.5 * beta * beta) / s;
+    const double ratio = (pa - pb) / mass;
+    *mean = m + P / tau * ratio;
+    double v = P - (P * P / (tau * tau)) * (ratio * ratio - (alpha * pa - beta * pb) / mass);
+    const double low = P * sigma_t * sigma_t / (P + sigma_t * sigma_t);
+    *var = fmin(fmax(v, low), P);
+    return 1;
+}
+
+PyDoc_STRVAR(eskf_range_cell_doc,
+"eskf_range_cell(x, R, P, geometry, z, cell, blur, min_mass) -> (lam, nu) or None\n--\n\n"
+"Fuse one quantized range by its cell, in place, from its eskf_range_geometry output: the range's posterior\n"
+"moments given that it lies in z ± cell/2 blurred by N(0, blur²) (``cell_posterior``), then x and P moved to\n"
+"them (eskf_range_fuse mode 2). Returns the Gaussian site the update amounts to (``implied_site``), or None,\n"
+"changing nothing, when the cell's prior mass is below min_mass (the caller fuses a Gaussian instead).");
+
+static PyObject *eskf_range_cell(PyObject *self, PyObject *args) {
+    static const Arg spec[4] = {{"x", 16, "d", 1, 0}, {"R", 9, "d", 1, 0}, {"P", N * N, "d", 1, 0},
+                                {"geometry", 20, "d", 0, 0}};
+    PyObject *o[4];
+    double z, cell, blur, min_mass;
+    if (!PyArg_ParseTuple(args, "OOOOdddd", &o[0], &o[1], &o[2], &o[3], &z, &cell, &blur, &min_mass)) return NULL;
+    Py_buffer v[4];
+    if (acquire(o, spec, 4, v) < 0) return NULL;
+    double *x = v[0].buf, *P = v[2].buf;
+    const double *geo = v[3].buf, *u = geo + 2, *PH = geo + 5;
+    const double d = geo[0], prior = geo[1];
+    double mean, var;
+    if (!cell_moments(d, prior, z, cell, blur, min_mass, &mean, &var)) {
+        release(v, 4);
+        Py_RETURN_NONE;
+    }
+    double K[N], dx[N];
+    for (int i = 0; i < N; i++) K[i] = PH[i] / prior;
+    range_covariance(P, K, PH, u, 1.0 - var / prior, 2);
+    for (int i = 0; i < N; i++) dx[i] = K[i] * (mean - d);
+    inject(x, v[1].buf, dx);
+    release(v, 4);
+    const double lam = 1.0 / var - 1.0 / prior; /* implied_site */
+    if (lam < 1e-6) return Py_BuildValue("(dd)", 1e-6, 1e-6 * z);
+    return Py_BuildValue("(dd)", lam, mean / var - d / prior);
+}
+
+PyDoc_STRVAR(rest_spreads_doc,
+"rest_spreads(ring, count, window_s) -> (n, t_oldest, t_newest, hf, accel, gyro)\n--\n\n"
+"The rest test's window statistics (``RestDetector``) over a ring buffer of IMU samples, ring (L, 7) with\n"
+"ring[k % L] = [t, ω (3), a (3)] for the k-th of ``count`` samples: the window is the samples with\n"
+"t ≥ t_newest − window_s; n its size, accel and gyro the norms of its per-axis standard deviations, hf that of\n"
+"the accelerometer's sample-to-sample differences over √2. n = -1 when the window fills the ring (it needs a\n"
+"larger one), n = 0 for an empty ring.");
+
+/* The norm of the per-axis (population) standard deviations of the 3-vectors at offset ``off`` of the n ring rows
+ * from ``first`` on (wrapping at L), or of their n − 1 successive differences (``diff``); two passes. */
+static double spread3(const double *ring, Py_ssize_t L, Py_ssize_t first, Py_ssize_t n, int off, int diff) {
+    const Py_ssize_t m = diff ? n - 1 : n;
+    double mean[3] = {0.0, 0.0, 0.0}, ss[3] = {0.0, 0.0, 0.0};
+    for (int pass = 0; pass < 2; pass++) {
+        for (Py_ssize_t k = 0; k < m; k++) {
+            const double *a = ring + ((first + k) % L) * 7 + off, *b = ring + ((first + k + 1) % L) * 7 + off;
+            for (int i = 0; i < 3; i++) {
+                const double value = diff ? b[i] - a[i] : a[i];
+                if (pass == 0) mean[i] += value;
+                else ss[i] += (value - mean[i]) * (value - mean[i]);
+            }
+        }
+        if (pass == 0) {
+            for (int i = 0; i < 3; i++) mean[i] /= (double)m;
+        }
+    }
+    return sqrt(ss[0] / (double)m + ss[1] / (double)m + ss[2] / (double)m);
+}
+
+static PyObject *rest_spreads(PyObject *self, PyObject *args) {
+    PyObject *obj;
+    Py_ssize_t count;
+    double window;
+    if (!PyArg_ParseTuple(args, "Ond", &obj, &count, &window)) return NULL;
+    Py_buffer b;
+    if (PyObject_GetBuffer(obj, &b, PyBUF_C_CONTIGUOUS | PyBUF_FORMAT) != 0) return NULL;
+    const char *f = b.format;
+    if (f[0] == '@' || f[0] == '=' || f[0] == '<') f++;
+    const Py_ssize_t L = b.len / (7 * (Py_ssize_t)sizeof(double));
+    if (strcmp(f, "d") != 0 || L < 1 || b.len != L * 7 * (Py_ssize_t)sizeof(double) || count < 0) {
+        PyErr_Format(PyExc_TypeError, "rest_spreads: expected a C-contiguous float64 (L, 7) ring and a count >= 0, "
+                     "got format %s, %zd bytes, count %zd", b.format, b.len, count);
+        PyBuffer_Release(&b);
+        return NULL;
+    }
+    const double *ring = b.buf;
+    PyObject *out;
+    if (count == 0) {
+        out = Py_BuildValue("(nddddd)", (Py_ssize_t)0, 0.0, 0.0, 0.0, 0.0, 0.0);
+    } else {
+        const Py_ssize_t newest = (count - 1) % L, held = count < L ? count : L;
+        const double t_new = ring[newest * 7], t_from = t_new - window;
+        Py_ssize_t n = 1;
+        while (n < held && ring[((newest - n) % L + L) % L * 7] >= t_from) n++;
+        if (n == held && count > L) { /* the oldest sample held is still in the window */
+            out = Py_BuildValue("(nddddd)", (Py_ssize_t)-1, 0.0, 0.0, 0.0, 0.0, 0.0);
+        } else {
+            const Py_ssize_t first = ((newest - n + 1) % L + L) % L;
+            const double hf = n > 1 ? spread3(ring, L, first, n, 4, 1) / sqrt(2.0) : 0.0;
+            out = Py_BuildValue("(nddddd)", n, ring[first * 7], t_new, hf, spread3(ring, L, first, n, 4, 0),
+                                spread3(ring, L, first, n, 1, 0));
+        }
+    }
+    PyBuffer_Release(&b);
+    return out;
+}
+
+PyDoc_STRVAR(ring_put_doc,
+"ring_put(ring, count, t, w, a, window_s) -> bool\n--\n\n"
+"Write the IMU sample number ``count`` [t, w (3), a (3)] into row count % L of the ring (L, 7) of a rest test\n"
+"(``RestDetector.add``); False, writing nothing, when that row holds a sample still within window_s of t (the\n"
+"window would not fit: the caller grows the ring).");
+
+static PyObject *ring_put(PyObject *self, PyObject *args) {
+    PyObject *o[3];
+    Py_ssize_t count;
+    double t, window;
+    if (!PyArg_ParseTuple(args, "OndOOd", &o[0], &count, &t, &o[1], &o[2], &window)) return NULL;
+    Py_buffer b;
+    if (PyObject_GetBuffer(o[0], &b, PyBUF_C_CONTIGUOUS | PyBUF_FORMAT | PyBUF_WRITABLE) != 0) return NULL;
+    const char *f = b.format;
+    if (f[0] == '@' || f[0] == '=' || f[0] == '<') f++;
+    const Py_ssize_t L = b.len / (7 * (Py_ssize_t)sizeof(double));
+    if (strcmp(f, "d") != 0 || L < 1 || b.len != L * 7 * (Py_ssize_t)sizeof(double) || count < 0) {
+        PyErr_Format(PyExc_TypeError, "ring_put: expected a writable C-contiguous float64 (L, 7) ring and a count "
+                     ">= 0, got format %s, %zd bytes, count %zd", b.format, b.len, count);
+        PyBuffer_Release(&b);
+        return NULL;
+    }
+    static const Arg spec[2] = {{"w", 3, "d", 0, 0}, {"a", 3, "d", 0, 0}};
+    Py_buffer v[2];
+    if (acquire(o + 1, spec, 2, v) < 0) {
+        PyBuffer_Release(&b);
+        return NULL;
+    }
+    double *row = (double *)b.buf + (count % L) * 7;
+    const int room = count < L || row[0] < t - window;
+    if (room) {
+        const double *w = v[0].buf, *a = v[1].buf;
+        row[0] = t;
+        for (int i = 0; i < 3; i++) row[1 + i] = w[i], row[4 + i] = a[i];
+    }
+    release(v, 2);
+    PyBuffer_Release(&b);
+    return PyBool_FromLong(room);
+}
+
 PyDoc_STRVAR(eskf_inject_doc,
 "eskf_inject(x, R, dx) -> None\n--\n\n"
 "x ⊕ dx in place: q ← normalize(q ⊗ Exp(dx[0:3])), R ← R(q), and the biases, velocity and position add\n"
@@ -764,32 +926,16 @@ static int solve_inplace(double *A, double *B, int n, int m) {
             for (int j = 0; j < m; j++) B[i * m + j] -= f * B[c * m + j];
         }
     }
-    for (int c = n - 1; c >= 0; c--) {
-        for (int j = 0; j < m; j++) {
-            double s = B[c * m + j];
-            for (int k = c + 1; k < n; k++) s -= A[c * n + k] * B[k * m + j];
-            B[c * m + j] = s / A[c * n + c];
+    for (int c = n - 1; c >= 0; c--) { /* row by row (the same sums in the same order; the inner loop vectorizes) */
+        double *b = B + c * m;
+        for (int k = c + 1; k < n; k++) {
+            const double a = A[c * n + k], *bk = B + k * m;
+            for (int j = 0; j < m; j++) b[j] -= a * bk[j];
         }
+        const double diag = A[c * n + c];
+        for (int j = 0; j < m; j++) b[j] /= diag;
     }
     return 0;
-}
-
-/* ``cell_posterior`` (estimators/_quantized.py): mean and variance of a range with prior N(m, P) given that
- * range + N(0, σ_t²) lies in z ± cell/2; returns 0 when the cell's prior mass is below min_mass. */
-static int cell_moments(double m, double P, double z, double cell, double sigma_t, double min_mass, double *mean,
-                        double *var) {
-    const double tau = sqrt(P + sigma_t * sigma_t);
-    const double alpha = (z - 0.5 * cell - m) / tau, beta = (z + 0.5 * cell - m) / tau;
-    const double mass = 0.5 * (erf(beta / sqrt(2.0)) - erf(alpha / sqrt(2.0)));
-    if (mass < min_mass) return 0;
-    const double s = sqrt(2.0 * M_PI);
-    const double pa = exp(-0.5 * alpha * alpha) / s, pb = exp(-0.5 * beta * beta) / s;
-    const double ratio = (pa - pb) / mass;
-    *mean = m + P / tau * ratio;
-    double v = P - (P * P / (tau * tau)) * (ratio * ratio - (alpha * pa - beta * pb) / mass);
-    const double low = P * sigma_t * sigma_t / (P + sigma_t * sigma_t);
-    *var = fmin(fmax(v, low), P);
-    return 1;
 }
 
 PyDoc_STRVAR(ep_smooth_doc,
@@ -963,12 +1109,16 @@ static PyObject *ep_smooth(PyObject *self, PyObject *args) {
             }
             for (int i = 0; i < N * N; i++) D[i] = post_cov[(k + 1) * N * N + i] - prior_cov[(k + 1) * N * N + i];
             matmul(C, D, M2, N, N, N);
-            for (int i = 0; i < N; i++) { /* + (C D) Cᵀ, symmetric: the upper triangle, mirrored */
+            for (int i = 0; i < N; i++) { /* + (C D) Cᵀ, symmetric: the upper triangle, mirrored; M1 holds Cᵀ */
+                double s[N];
+                for (int j = i; j < N; j++) s[j] = 0.0;
+                for (int l = 0; l < N; l++) {
+                    const double a = M2[i * N + l], *ct = M1 + l * N;
+                    for (int j = i; j < N; j++) s[j] += a * ct[j];
+                }
                 for (int j = i; j < N; j++) {
-                    double s = 0.0;
-                    for (int l = 0; l < N; l++) s += M2[i * N + l] * C[j * N + l];
-                    post_cov[k * N * N + i * N + j] += s;
-                    if (j != i) post_cov[k * N * N + j * N + i] += s;
+                    post_cov[k * N * N + i * N + j] += s[j];
+                    if (j != i) post_cov[k * N * N + j * N + i] += s[j];
                 }
             }
         }
@@ -1167,6 +1317,9 @@ static PyMethodDef methods[] = {
     {"eskf_inject", eskf_inject, METH_VARARGS, eskf_inject_doc},
     {"eskf_range_geometry", eskf_range_geometry, METH_VARARGS, eskf_range_geometry_doc},
     {"eskf_range_fuse", eskf_range_fuse, METH_VARARGS, eskf_range_fuse_doc},
+    {"eskf_range_cell", eskf_range_cell, METH_VARARGS, eskf_range_cell_doc},
+    {"rest_spreads", rest_spreads, METH_VARARGS, rest_spreads_doc},
+    {"ring_put", ring_put, METH_VARARGS, ring_put_doc},
     {"all_finite", all_finite, METH_VARARGS, all_finite_doc},
     {"geometric_thrusts", geometric_thrusts, METH_VARARGS, geometric_thrusts_doc},
     {"geometric_thrusts_batch", geometric_thrusts_batch, METH_VARARGS, geometric_thrusts_batch_doc},

@@ -27,9 +27,10 @@ speed to be small before they apply the update.
 from __future__ import annotations
 
 import math
-from collections import deque
 
 import numpy as np
+
+from ._kernels import rest_spreads, ring_put
 
 FLOOR_FACTOR = 12.0
 """A quiet window's spreads are below this many times the sensor's white-noise spread (see the module)."""
@@ -38,6 +39,8 @@ VIBRATION_FACTOR = 4.0
 SENSOR_NOISE_DENSITIES = (2.0e-3, 1.7e-4)
 """(accelerometer [m/s²/√Hz], gyro [rad/s/√Hz]) white-noise densities assumed when none are given: the EuRoC
 ADIS16448's (sensor.yaml)."""
+_RING_START = 256
+"""Samples a detector's ring holds at first (0.5 s at 200 Hz fits; it doubles when a window needs more)."""
 
 
 class RestDetector:
@@ -69,7 +72,8 @@ class RestDetector:
         self.gyro_std_radps = gyro_std_radps
         self.accel_noise_density = float(accel_noise_density)
         self.gyro_noise_density = float(gyro_noise_density)
-        self._samples: deque[tuple[float, np.ndarray, np.ndarray]] = deque()
+        self._ring = np.zeros((_RING_START, 7))  # [t, ω (3), a (3)] of the k-th sample at k % L
+        self._count = 0
         self._t_first: float | None = None
         self.armed = False
 
@@ -80,40 +84,46 @@ class RestDetector:
                 self.gyro_std_radps if self.gyro_std_radps is not None else floor * self.gyro_noise_density)
 
     def add(self, t: float, w: np.ndarray, a: np.ndarray) -> None:
-        """Append an IMU sample (time-ordered) and drop those older than the window."""
+        """Append an IMU sample (time-ordered); the ring doubles when the window would not fit in it."""
         if self._t_first is None:
             self._t_first = float(t)
-        self._samples.append((float(t), w, a))
-        while self._samples[0][0] < t - self.window_s:
-            self._samples.popleft()
+        try:
+            written = ring_put(self._ring, self._count, t, w, a, self.window_s)
+        except TypeError:  # not float64 arrays of 3: convert, and check the time
+            t, w, a = float(t), np.ascontiguousarray(w, float).reshape(3), np.ascontiguousarray(a, float).reshape(3)
+            written = ring_put(self._ring, self._count, t, w, a, self.window_s)
+        if not written:  # the sample it would overwrite is still in the window: twice the ring, oldest first
+            ring, k = self._ring, self._count % len(self._ring)
+            self._ring = np.concatenate([ring[k:], ring[:k], np.zeros_like(ring)])
+            self._count = len(ring)
+            ring_put(self._ring, self._count, t, w, a, self.window_s)
+        self._count += 1
 
     def at_rest(self) -> bool:
         """True when the test is armed and the newest full window of samples is quiet on both sensors.
 
         Call it at every epoch (not only when a rest is plausible): it is also where the window is checked for the
-        vibration that arms the test."""
+        vibration that arms the test. The window's statistics are compiled (``rest_spreads``)."""
         if self._t_first is None:
             return False
-        samples = self._samples
-        return self._quiet(samples[0][0], samples[-1][0], len(samples), lambda: np.array([s[2] for s in samples]),
-                           lambda: np.array([s[1] for s in samples]))
-
-    def _quiet(self, t_oldest: float, t_newest: float, n: int, accel, gyro) -> bool:
-        """``at_rest`` for a window of ``n`` samples from ``t_oldest`` to ``t_newest``; ``accel()`` and ``gyro()``
-        give its (n, 3) C-contiguous samples (asked for only when needed)."""
+        ring, count = self._samples()
+        n, t_oldest, t_newest, hf, accel, gyro = rest_spreads(ring, count, self.window_s)
+        if n < 0:
+            raise RuntimeError(f"rest test: its window of {self.window_s:g} s holds more than the ring's "
+                               f"{len(ring)} samples")
         if t_newest - self._t_first < self.window_s or n < 3:
             return False
         rate = (n - 1) / (t_newest - t_oldest)
-        a = accel()
         if not self.armed:
-            hf = float(np.linalg.norm(np.diff(a, axis=0).std(axis=0))) / math.sqrt(2.0)
             self.armed = hf > VIBRATION_FACTOR * math.sqrt(3.0 * rate) * self.accel_noise_density
             if not self.armed:
                 return False
         accel_max, gyro_max = self.thresholds(rate)
-        if not np.linalg.norm(a.std(axis=0)) < accel_max:
-            return False
-        return bool(np.linalg.norm(gyro().std(axis=0)) < gyro_max)
+        return accel < accel_max and gyro < gyro_max
+
+    def _samples(self) -> tuple[np.ndarray, int]:
+        """The ring and the number of samples written to it."""
+        return self._ring, self._count
 
 
 class RingRestDetector(RestDetector):
@@ -125,22 +135,10 @@ class RingRestDetector(RestDetector):
         super().__init__(detector.window_s, detector.accel_std_mps2, detector.gyro_std_radps,
                          accel_noise_density=detector.accel_noise_density,
                          gyro_noise_density=detector.gyro_noise_density)
-        self._ring, self._count, self._row = ring, count, row
+        self._rings, self._counts, self._row = ring, count, row
 
     def add(self, t: float, w: np.ndarray, a: np.ndarray) -> None:
         raise TypeError("a RingRestDetector's samples are written into its ring buffer by its owner")
 
-    def at_rest(self) -> bool:
-        ring, count = self._ring[self._row], int(self._count[self._row])
-        if self._t_first is None or count == 0:
-            return False
-        size = len(ring)
-        head = count % size
-        ordered = ring[:count] if count <= size else np.concatenate([ring[head:], ring[:head]])  # oldest first
-        first = int(np.searchsorted(ordered[:, 0], ordered[-1, 0] - self.window_s))  # the window: t ≥ t_last − w
-        if first == 0 and count > size:
-            raise RuntimeError(f"rest test: its window of {self.window_s:g} s holds more than the ring's {size} "
-                               "samples")
-        window = ordered[first:]
-        return self._quiet(float(window[0, 0]), float(window[-1, 0]), len(window),
-                           lambda: np.ascontiguousarray(window[:, 4:7]), lambda: np.ascontiguousarray(window[:, 1:4]))
+    def _samples(self) -> tuple[np.ndarray, int]:
+        return self._rings[self._row], int(self._counts[self._row])

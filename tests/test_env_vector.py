@@ -10,7 +10,7 @@ import pytest
 import toa5g  # noqa: F401  (registers the environments)
 from toa5g.env import ToA5GVectorEnv
 from toa5g.estimators import RestDetector
-from toa5g.estimators._kernels import eskf_propagate, eskf_propagate_batch
+from toa5g.estimators._kernels import eskf_propagate, eskf_propagate_batch, rest_spreads, ring_put
 from toa5g.estimators._stationary import RingRestDetector
 
 
@@ -179,27 +179,39 @@ def test_batched_propagation_is_the_single_kernel_row_by_row():
         eskf_propagate_batch(x, R, P, phi, w, a, dt, mode.astype(float), qc, -9.81)
 
 
-def test_ring_rest_detector_answers_as_the_deque_one():
-    """The same IMU stream (quiet, then vibrating, then quiet again) into a ``RestDetector`` and a ring row: the
-    same answer at every epoch, arming included."""
+def test_ring_rest_detector_answers_as_the_detector_alone():
+    """The same IMU stream (quiet, then vibrating, then quiet again) into a ``RestDetector`` (its own ring, grown
+    from 128 rows as the 1.2 s window needs) and a row of a shared ring: the same answer at every epoch, arming
+    included; the compiled window statistics (``rest_spreads``) are NumPy's on the window's samples."""
     rng = np.random.default_rng(1)
     t = np.arange(600) * 0.005
     scale = np.where((t > 0.8) & (t < 1.6), 0.5, 0.001)[:, None]
     w, a = rng.normal(size=(600, 3)) * scale * 0.1, rng.normal(size=(600, 3)) * scale + [0, 0, 9.81]
-    alone = RestDetector(0.5)
-    ring, count = np.zeros((2, 128, 7)), np.zeros(2, np.int64)
-    batched = RingRestDetector(RestDetector(0.5), ring, count, 1)
+    window = 1.2
+    alone = RestDetector(window)
+    alone._ring = np.zeros((128, 7))
+    ring, count = np.zeros((2, 300, 7)), np.zeros(2, np.int64)
+    batched = RingRestDetector(RestDetector(window), ring, count, 1)
     answers = []
     for k in range(600):
         alone.add(t[k], w[k], a[k])
         if count[1] == 0:
             batched._t_first = float(t[k])
-        ring[1, count[1] % 128] = [t[k], *w[k], *a[k]]
+        ring[1, count[1] % 300] = [t[k], *w[k], *a[k]]
         count[1] += 1
         if k % 40 == 39:
             answers.append((alone.at_rest(), batched.at_rest()))
             assert answers[-1][0] == answers[-1][1] and alone.armed == batched.armed
-    assert {x for x, _ in answers} == {True, False}
+            inside = np.flatnonzero(t[: k + 1] >= t[k] - window)
+            stats = rest_spreads(alone._ring, alone._count, window)
+            expected = (len(inside), t[inside][0], t[k], np.linalg.norm(np.diff(a[inside], axis=0).std(axis=0))
+                        / np.sqrt(2), np.linalg.norm(a[inside].std(axis=0)), np.linalg.norm(w[inside].std(axis=0)))
+            np.testing.assert_allclose(stats, expected, rtol=1e-9)
+            assert rest_spreads(ring[1], int(count[1]), window) == stats
+    assert {x for x, _ in answers} == {True, False} and len(alone._ring) == 256
+    assert rest_spreads(np.zeros((4, 7)), 9, 1e3)[0] == -1  # a window the ring cannot hold
+    with pytest.raises(TypeError, match="float64"):
+        ring_put(np.zeros((4, 7), np.float32), 0, 0.0, np.zeros(3), np.zeros(3), 1.0)
 
 
 def test_rgb_array_renders_one_frame_per_vehicle():
@@ -217,3 +229,4 @@ def test_rgb_array_renders_one_frame_per_vehicle():
     for f, g in zip(frames, expected, strict=True):
         assert np.abs(f.astype(int) - g.astype(int)).mean() < 2.0
     assert np.abs(frames[0].astype(int) - frames[1].astype(int)).mean() > 0.01  # the vehicles are apart
+

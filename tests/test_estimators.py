@@ -300,10 +300,12 @@ def test_compiled_propagation_matches_the_numpy_reference():
         eskf_inject,
         eskf_propagate,
         eskf_propagate_covariance,
+        eskf_range_cell,
         eskf_range_fuse,
         eskf_range_geometry,
         eskf_range_update,
     )
+    from toa5g.estimators._quantized import MIN_CELL_MASS, cell_posterior, implied_site
     from toa5g.estimators._so3 import quat_mul_exp_single, quat_to_rot_single
 
     rng = np.random.default_rng(11)
@@ -363,17 +365,34 @@ def test_compiled_propagation_matches_the_numpy_reference():
             x_ref, rot_ref = x.copy(), rot.copy()
             eskf_inject(x_ref, rot_ref, K * r)
             np.testing.assert_allclose(x_out, x_ref, rtol=1e-12, atol=1e-14)
+        # a quantized range by its cell: cell_posterior's moments through mode 2, and implied_site's site
+        z, cell, blur = geo[0] + rng.normal(0, 0.5), rng.uniform(0.5, 3.0), rng.uniform(0.0, 0.3)
+        moments = cell_posterior(geo[0], geo[1], z, cell, blur)
+        x_out, rot_out, cov_out = x.copy(), rot.copy(), cov.copy()
+        site = eskf_range_cell(x_out, rot_out, cov_out, geo, z, cell, blur, MIN_CELL_MASS)
+        if moments is None:
+            assert site is None
+            np.testing.assert_array_equal(cov_out, cov)
+            np.testing.assert_array_equal(x_out, x)
+        else:
+            mean, post_var = moments
+            x_ref, rot_ref, cov_ref = x.copy(), rot.copy(), cov.copy()
+            eskf_range_fuse(x_ref, rot_ref, cov_ref, geo, geo[1], mean - geo[0], 1.0 - post_var / geo[1], 2)
+            np.testing.assert_allclose(cov_out, cov_ref, rtol=1e-12, atol=1e-14)
+            np.testing.assert_allclose(x_out, x_ref, rtol=1e-12, atol=1e-14)
+            np.testing.assert_allclose(site, implied_site(geo[0], geo[1], mean, post_var, z), rtol=1e-10)
         on_antenna = np.empty(20)
         eskf_range_geometry(x, cov, p_wa, p_wa, on_antenna)
         assert np.isnan(on_antenna[0])
-    with pytest.raises(ValueError, match="mode must be 0, 1 or 2"):
-        eskf_range_fuse(x, rot, cov, geo, 1.0, 0.0, 1.0, 3)
         dx = rng.normal(0, 0.1, 15)
         record = _boxplus(np.concatenate([np.zeros(3), x[4:16], x[0:4]]), dx)
         eskf_inject(x, rot, dx)
         np.testing.assert_allclose(np.concatenate([x[0:4], x[4:16]]), np.concatenate([record[15:19], record[3:15]]),
                                    rtol=1e-14, atol=1e-14)
         np.testing.assert_allclose(rot, quat_to_rot_single(x[0:4]), rtol=1e-15, atol=1e-15)
+    with pytest.raises(ValueError, match="mode must be 0, 1 or 2"):
+        eskf_range_fuse(x, rot, cov, geo, 1.0, 0.0, 1.0, 3)
+    assert eskf_range_cell(x, rot, cov, geo, geo[0] + 1e3, 0.5, 0.1, MIN_CELL_MASS) is None  # an implausible cell
     assert all_finite(np.zeros(3), np.full(2, 1e308)) and all_finite()
     assert not all_finite(np.zeros(3), np.array([0.0, np.inf])) and not all_finite(np.array([np.nan]))
     with pytest.raises(TypeError, match="float64"):
