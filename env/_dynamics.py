@@ -21,6 +21,10 @@ from toa5g.radio import Deployment
 from . import _constants as names
 from ._physics import QuadrotorPhysics
 
+_NO_CONTACT = int(mujoco.mjtDisableBit.mjDSBL_CONTACT)
+CLEARANCE_CALLS = 4
+"""``QuadrotorFleet.advance`` tests its vehicles' clearance (``Clearance``) for this many calls ahead at once."""
+
 
 @dataclass(frozen=True, kw_only=True)
 class DynamicsConfig:
@@ -191,6 +195,76 @@ class QuadrotorDynamics(QuadrotorPhysics):
                    for i in range(d.ncon))
 
 
+class Clearance:
+    """Which vehicles of a MuJoCo model are clear of everything they could touch for a while, so that the model's
+    collision detection can be skipped (``mjDSBL_CONTACT``) for a step block without changing a bit: with no contact
+    found the constraint solver has nothing to do either way.
+
+    What a vehicle can touch: the geoms welded to the world whose contact masks pair with its frame's (the floor,
+    the obstacles; not the other vehicles of the model, which do not collide with it). A plane is a half-space (the
+    signed distance along its normal), any other geom its world-aligned bounding box. A vehicle is a sphere about its
+    body origin holding its colliding geoms. It is clear for ``horizon_s`` when that sphere, grown by how far the
+    vehicle can move in that time (|v|·T + ½·a_max·T², a_max: all rotors at full thrust plus ``SLACK_MPS2`` for
+    gravity, drag and gusts) and ``MARGIN_M`` and the geoms' contact margins, touches none of them.
+    """
+
+    MARGIN_M = 0.05
+    SLACK_MPS2 = 50.0
+
+    def __init__(self, m: mujoco.MjModel, bodies: np.ndarray, accel_max_mps2: float) -> None:
+        d = mujoco.MjData(m)
+        mujoco.mj_kinematics(m, d)
+        weld = m.body_weldid[m.geom_bodyid]
+        mine = np.isin(weld, m.body_weldid[np.asarray(bodies)]) & ((m.geom_contype | m.geom_conaffinity) > 0)
+        radius = [max((float(np.linalg.norm(d.geom_xpos[g] - d.xpos[b])) + float(m.geom_rbound[g])
+                       for g in np.flatnonzero(mine & (weld == m.body_weldid[b]))), default=0.0) for b in bodies]
+        frame = np.flatnonzero(mine)
+        c_mask = np.bitwise_or.reduce(m.geom_contype[frame]) if len(frame) else 0
+        a_mask = np.bitwise_or.reduce(m.geom_conaffinity[frame]) if len(frame) else 0
+        static = np.flatnonzero((weld == 0) & (((m.geom_contype & a_mask) | (m.geom_conaffinity & c_mask)) > 0))
+        margin = float(m.geom_margin[frame].max(initial=0.0) + m.geom_margin[static].max(initial=0.0))
+        self.radius = np.array(radius) + margin + self.MARGIN_M
+        plane = m.geom_type[static] == mujoco.mjtGeom.mjGEOM_PLANE
+        xmat = d.geom_xmat[static].reshape(-1, 3, 3)
+        self._normal = xmat[plane][:, :, 2]  # (planes, 3) and their offsets along it
+        self._offset = np.einsum("ij,ij->i", self._normal, d.geom_xpos[static][plane])
+        aabb = m.geom_aabb[static][~plane]  # [centre (3), half sizes (3)] in the geom's frame
+        rot = xmat[~plane]
+        self._centre = d.geom_xpos[static][~plane] + np.einsum("nij,nj->ni", rot, aabb[:, :3])
+        self._half = np.einsum("nij,nj->ni", np.abs(rot), aabb[:, 3:])
+        self.accel_max = float(accel_max_mps2) + self.SLACK_MPS2
+
+    def clear(self, p: np.ndarray, v: np.ndarray, horizon_s: float) -> np.ndarray:
+        """(n,) whether each vehicle at ``p`` (n, 3) moving at ``v`` (n, 3) touches nothing within ``horizon_s``."""
+        reach = self.radius + np.sqrt(np.einsum("ij,ij->i", v, v)) * horizon_s + 0.5 * self.accel_max * horizon_s ** 2
+        ok = ((p @ self._normal.T - self._offset) > reach[:, None]).all(axis=1)
+        if len(self._centre):
+            gap = np.maximum(np.abs(p[:, None, :] - self._centre) - self._half, 0.0)
+            ok &= (np.einsum("nkj,nkj->nk", gap, gap) > (reach * reach)[:, None]).all(axis=1)
+        return ok
+
+
+def _rows_view(a: np.ndarray, idx: np.ndarray) -> np.ndarray | None:
+    """A (k, w) view of the 1-D array ``a`` at the (k, w) indices ``idx`` when each row is a consecutive run and
+    the rows are evenly spaced (no copy: writes go through), else None."""
+    k, w = idx.shape
+    first = int(idx[0, 0])
+    stride = int(idx[1, 0] - idx[0, 0]) if k > 1 else w
+    if stride < w or not np.array_equal(idx, first + stride * np.arange(k)[:, None] + np.arange(w)):
+        return None
+    return a[first:first + stride * k].reshape(k, stride)[:, :w]
+
+
+def _block_views(d: mujoco.MjData, index: dict) -> tuple[np.ndarray, ...] | None:
+    """Views into a block's MjData (MuJoCo never reallocates it) of its vehicles' (k, 7) qpos, (k, 6) qvel, (k, 6)
+    IMU, (k, 4) rotor commands and (k, 3) applied forces, where each is laid out evenly (as a rule); else None
+    (``QuadrotorFleet`` then gathers them by index)."""
+    views = [_rows_view(getattr(d, name), index[key]) for name, key in
+             (("qpos", "qpos"), ("qvel", "qvel"), ("sensordata", "imu"), ("ctrl", "act"))]
+    force = _rows_view(d.xfrc_applied.reshape(-1), 6 * index["body"][:, None] + np.arange(3))
+    return None if any(v is None for v in views) or force is None else (*views, force)
+
+
 class QuadrotorFleet:
     """``n`` quadrotors in dynamic flight, stepped together (the batched vector env's physics).
 
@@ -200,8 +274,10 @@ class QuadrotorFleet:
     one-vehicle datas and against block sizes: 8 a model is the fastest). Each vehicle flies exactly as
     ``QuadrotorDynamics`` (the same model edits, the same drag and motor lag): its trajectory has the same bits as
     alone until it touches something (the contact solver then works on its block's contacts together:
-    rounding-level differences, measured up to 4e-14, and a touch ends an env episode). State and sensors are
-    (n, ...) arrays.
+    rounding-level differences, measured up to 4e-14, and a touch ends an env episode). A block whose vehicles are
+    all clear of the floor and the obstacles for the next calls (``Clearance``) steps with MuJoCo's collision
+    detection off, which changes no bit (nothing to find) and saves about a tenth of the physics. State and
+    sensors are (n, ...) arrays.
     """
 
     def __init__(self, n: int, config: DynamicsConfig | None = None, deployment: Deployment | None = None,
@@ -235,7 +311,15 @@ class QuadrotorFleet:
                 whole = np.arange(first, first + size)
                 index[f"{key}_all"] = slice(first, first + size) if np.array_equal(index[key].ravel(), whole) \
                     else index[key]
-            self.blocks.append((m, mujoco.MjData(m), slice(start, start + k), index))
+            d = mujoco.MjData(m)
+            index["views"] = _block_views(d, index)
+            self.blocks.append((m, d, slice(start, start + k), index))
+        m, _, _, index = self.blocks[0]  # every block has the same scene, and vehicles like its first
+        self._clearance = Clearance(m, index["body"], 4.0 * m.actuator_ctrlrange[index["act"][0, 0], 1]
+                                    / float(m.body_subtreemass[index["body"][0]]))
+        self._clearance.radius = np.resize(self._clearance.radius, self.n)
+        self._clear_left_s = 0.0  # how long the last clearance test still covers
+        self._block_clear = np.zeros(len(self.blocks), bool)
         self.dt = float(self.blocks[0][0].opt.timestep)
         self._qpos, self._qvel = np.zeros((self.n, 7)), np.zeros((self.n, 6))  # the free joints', per vehicle
         self.p, self.q = self._qpos[:, :3], self._qpos[:, 3:]  # (views: p_WB, q_WB, v_WB, w_WB_B)
@@ -265,6 +349,7 @@ class QuadrotorFleet:
                 d.xfrc_applied[index["body"][j]] = 0.0
                 self._gust[i] = dynamics._gust
                 self._read(b)
+                self._clear_left_s = 0.0  # a vehicle moved: test again
                 return
         raise IndexError(f"vehicle {i} of a fleet of {self.n}")
 
@@ -280,9 +365,23 @@ class QuadrotorFleet:
                     self._gust[i] = gust_step(self._gust[i], c, n_steps * self.dt, rng)
             wind = wind + self._gust
         drag = np.multiply(self.v - wind, -c.drag_n_per_mps)
+        horizon = n_steps * self.dt
+        if self._clear_left_s < horizon:  # a new clearance test, good for the next CLEARANCE_CALLS calls like this
+            self._clear_left_s = CLEARANCE_CALLS * horizon
+            clear = self._clearance.clear(self.p, self.v, self._clear_left_s)
+            self._block_clear = np.logical_and.reduceat(clear, [rows.start for _, _, rows, _ in self.blocks])
+        self._clear_left_s -= horizon
         for b, (m, d, rows, index) in enumerate(self.blocks):
-            d.ctrl[index["act_all"]] = cmd[rows].reshape(d.ctrl[index["act_all"]].shape)
-            d.xfrc_applied[index["body"], :3] = drag[rows]
+            if (views := index["views"]) is not None:
+                views[3][...] = cmd[rows]
+                views[4][...] = drag[rows]
+            else:
+                d.ctrl[index["act_all"]] = cmd[rows].reshape(d.ctrl[index["act_all"]].shape)
+                d.xfrc_applied[index["body"], :3] = drag[rows]
+            if self._block_clear[b]:  # nobody can touch anything: MuJoCo's collision detection is skipped
+                m.opt.disableflags |= _NO_CONTACT
+            else:
+                m.opt.disableflags &= ~_NO_CONTACT
             mujoco.mj_step(m, d, nstep=n_steps)
             self._read(b)
 
@@ -297,6 +396,9 @@ class QuadrotorFleet:
 
     def _read(self, b: int) -> None:
         _, d, rows, index = self.blocks[b]
+        if (views := index["views"]) is not None:
+            self._qpos[rows], self._qvel[rows], self.imu[rows] = views[:3]
+            return
         k = rows.stop - rows.start
         self._qpos[rows] = d.qpos[index["qpos_all"]].reshape(k, 7)
         self._qvel[rows] = d.qvel[index["qvel_all"]].reshape(k, 6)

@@ -230,3 +230,43 @@ def test_rgb_array_renders_one_frame_per_vehicle():
         assert np.abs(f.astype(int) - g.astype(int)).mean() < 2.0
     assert np.abs(frames[0].astype(int) - frames[1].astype(int)).mean() > 0.01  # the vehicles are apart
 
+
+def test_fleet_skips_collision_detection_only_where_nothing_can_be_touched():
+    """``Clearance``: clear in free flight, not near the floor, an obstacle or when fast towards one; and a fleet
+    vehicle flying into a factory wall touches it at the same step, at the same place, as the vehicle alone (its
+    block's collision detection is back on in time), while its neighbour hovers clear."""
+    import mujoco
+
+    from toa5g.env._dynamics import QuadrotorDynamics, QuadrotorFleet
+    from toa5g.radio import get_deployment
+
+    site = get_deployment("factory")
+    fleet = QuadrotorFleet(2, None, site, 8)
+    clearance = fleet._clearance
+    p = np.array([[0.0, 0.0, 1.5], [0.0, 0.0, 0.2], [0.0, 2.45, 1.5], [0.0, 0.0, 1.5]])
+    v = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, 0.0], [0.0, 0.0, 0.0], [0.0, 0.0, -70.0]])
+    clearance.radius = np.resize(clearance.radius, 4)
+    assert clearance.clear(p, v, 0.02).tolist() == [True, False, False, False]
+
+    alone = QuadrotorDynamics(None, site)
+    hover = np.full(4, alone.mass * 9.81 / 4)
+    fleet = QuadrotorFleet(2, None, site, 8)
+    starts = [(np.array([0.0, 1.5, 1.5]), np.array([0.0, 3.0, 0.0])), (np.array([2.0, 0.0, 1.5]), np.zeros(3))]
+    for i, (p0, v0) in enumerate(starts):
+        alone.reset_state(p0, np.array([1.0, 0, 0, 0]), v0)
+        fleet.set_state(i, alone)
+    alone.reset_state(*starts[0][:1], np.array([1.0, 0, 0, 0]), starts[0][1])
+    skipped = 0
+    for step in range(200):
+        fleet.advance(np.tile(hover, (2, 1)), 5)
+        alone.advance(hover, 5)
+        skipped += bool(fleet.blocks[0][0].opt.disableflags & mujoco.mjtDisableBit.mjDSBL_CONTACT)
+        p_alone = alone.state()[0]
+        assert fleet.in_contact()[0] == alone.in_contact(), step
+        if alone.in_contact():
+            np.testing.assert_allclose(fleet.p[0], p_alone, rtol=0, atol=1e-9)
+            break
+        np.testing.assert_array_equal(fleet.p[0], p_alone)
+    else:
+        raise AssertionError("the vehicle never reached the wall")
+    assert not fleet.in_contact()[1] and skipped >= 20  # the block skipped collisions while far from the wall
