@@ -69,6 +69,11 @@ class GraphConfig:
         bs_prior_sigma_m: landmark prior sigma [m] (the paper's tight prior when not estimating).
         integration_sigma: preintegration integration-noise sigma (its square ≥ 1e-7 keeps the solves determinate).
         relinearize_threshold, relinearize_skip: iSAM2 parameters.
+        wildfire_threshold: iSAM2's Gauss–Newton wildfire threshold: after an update, the solution of an older clique
+            is recomputed only where its parent's moved by more than this (tangent units). The newest nodes, at the
+            root, are always exact, and ``smoothed_trajectory`` back-substitutes the whole tree (exact), so this
+            bounds only how far back in time each online read-out reaches: GTSAM's 0.001 walks back over most of the
+            flight at every epoch (the read-out cost grows with it), 0.01 stops within a few epochs.
         covariance: compute the newest node's marginal covariance after each update (for NEES).
         ep_passes: expectation-propagation passes of ``smoothed_trajectory()`` over the ranges that declare
             ``quantization_m`` (see ``toa5g.estimators.QuantizedSites``); each pass is a batch
@@ -104,6 +109,7 @@ class GraphConfig:
     integration_sigma: float = 1e-3
     relinearize_threshold: float = 0.1
     relinearize_skip: int = 10
+    wildfire_threshold: float = 0.01
     covariance: bool = True
     ep_passes: int = 6
     ep_damping: float = 0.5
@@ -130,7 +136,8 @@ GRAPH_OPTIONS: Mapping[str, Spec] = MappingProxyType({
     "lag_s": positive("s", 86_400.0, optional=True),
     "robust": Spec(str, choices=tuple(ROBUST_K), optional=True), "robust_k": positive(high=100.0, optional=True),
     "estimate_bs": Spec(bool), "bs_prior_sigma_m": positive("m", 1e4), "integration_sigma": positive(high=1.0),
-    "relinearize_threshold": positive(high=1e3), "relinearize_skip": Spec(int, 1, 10_000), "covariance": Spec(bool),
+    "relinearize_threshold": positive(high=1e3), "relinearize_skip": Spec(int, 1, 10_000),
+    "wildfire_threshold": nonnegative(high=1e3), "covariance": Spec(bool),
     "ep_passes": nonnegative(high=100, kind=int), "ep_damping": Spec(float, 0.0, 1.0, low_open=True),
     "clock": Spec(object, optional=True),
 })
@@ -157,6 +164,7 @@ class FactorGraph:
         isam_params = gtsam.ISAM2Params()
         isam_params.setRelinearizeThreshold(config.relinearize_threshold)
         isam_params.relinearizeSkip = config.relinearize_skip
+        isam_params.setOptimizationParams(gtsam.ISAM2GaussNewtonParams(config.wildfire_threshold))
         if config.lag_s is None:
             self._solver = gtsam.ISAM2(isam_params)
         else:
@@ -254,8 +262,12 @@ class FactorGraph:
         self._close_epoch()
         if self._graph.size():
             self._solve()
-        if self.config.lag_s is None:
-            self._refresh_nodes(range(len(self._node_t)))
+        if self.config.lag_s is None:  # every node from the whole tree's back-substitution (exact at any wildfire)
+            best = self._solver.calculateBestEstimate()
+            from gtsam.symbol_shorthand import B, V, X
+
+            self._node_est = [(best.atPose3(X(i)), np.array(best.atVector(V(i))), best.atConstantBias(B(i)))
+                              for i in range(len(self._node_t))]
         nodes = self._node_est
         if self._ep and any(z.quantization_m > 0 for _, z in self._ranges):
             if self._ep_nodes is None or self._ep_nodes[0] != len(self._ranges):
@@ -631,7 +643,6 @@ class FactorGraph:
         if self._cells:  # the sites: new factors on existing keys, no new stamps
             self._graph = self._cell_sites()
             self._update_solver({})
-        self.update_s.append(time.perf_counter() - start)
         for i in self._clock_nodes[len(self._clock_est):]:  # new clock nodes, as first solved
             self._clock_est.append((self._node_t[i], self._solver.calculateEstimateDouble(C(i)),
                                     self._solver.calculateEstimateDouble(D(i))))
@@ -667,6 +678,7 @@ class FactorGraph:
             cov[np.ix_(idx, idx)] = block
             self._newest_cov = cov
             self._growth = np.zeros((3, 3))
+        self.update_s.append(time.perf_counter() - start)  # the whole solve, the read-outs (back-substitution) too
 
     def _update_solver(self, key_times: dict[int, float]) -> None:
         """Hand the pending factors and values to iSAM2 (or the fixed-lag smoother, with ``key_times``)

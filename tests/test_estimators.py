@@ -213,6 +213,29 @@ def test_graph_matches_the_eskf_online_and_smoothed():
     assert len(graph.update_s) == 150  # one solve per range epoch (5 Hz x 30 s)
 
 
+def test_graph_wildfire_threshold_changes_the_read_out_cost_not_the_answer():
+    """iSAM2's wildfire threshold only limits how far back each online read-out back-substitutes: the newest node is
+    at the root either way, and the smoothed trajectory back-substitutes the whole tree. GTSAM's own 0.001 against
+    the default 0.01 and against 0 (every clique, every time): the same online and smoothed tracks (to within what
+    different relinearization moments leave)."""
+    msgs, initial, kin = _scenario_stream(30.0, noise_free_imu=False)
+    config = EskfConfig(accel_noise_density=2e-3, gyro_noise_density=1.7e-4)
+    runs = {}
+    from toa5g.estimators import GraphConfig
+
+    for wildfire in (0.0, 0.001, GraphConfig().wildfire_threshold):
+        graph = make_estimator("graph", initial, imu=config, wildfire_threshold=wildfire)
+        runs[wildfire] = (_run(graph, msgs), graph.smoothed_trajectory()[1])
+    (online0, smooth0), *others = runs.values()
+    for online, smooth in others:  # a few mm at most, against tracks 0.1-0.2 m RMS off the truth
+        assert np.abs(online - online0).max() < 0.01 and np.abs(smooth - smooth0).max() < 0.01
+        assert _rms(online, kin) == pytest.approx(_rms(online0, kin), rel=0.02)
+        assert _rms(smooth, kin) == pytest.approx(_rms(smooth0, kin), rel=0.02)
+    assert GraphConfig().wildfire_threshold == 0.01
+    with pytest.raises(ValueError, match="wildfire_threshold"):
+        GraphConfig(wildfire_threshold=-1.0)
+
+
 @pytest.mark.parametrize("options", [{"policy": "paper", "node_interval_s": 0.1}, {"lag_s": 2.0}])
 def test_graph_policies_and_fixed_lag_track(options):
     msgs, initial, kin = _scenario_stream(30.0, noise_free_imu=False)
