@@ -5,6 +5,11 @@ is fed to each estimator; the medians are printed beside the paper's timings, an
 per-update cost is compared between the first and the last minute of the flight (flat = bounded).
 The same flight's ranges as pseudoranges and TDoA give the cost of each measurement kind beside ``toa``.
 
+``range µs`` is one range's update alone (a range after the first of its epoch; the first also opens the epoch:
+its rest test and zero-velocity update); ``update µs`` is a whole epoch of 5 ranges with what it leaves to the
+next message (closing the epoch, the EP window). A graph ``solve`` is everything its epoch costs after the IMU:
+the iSAM2 update(s), reading the newest node out (where iSAM2 back-substitutes), its marginal covariance.
+
     python benchmarks/bench_estimators.py [--quick] [--minutes 10]
 """
 
@@ -60,7 +65,8 @@ def timed_run(name: str, msgs: list, initial: InitialState, **options) -> dict[s
     closes = np.flatnonzero(is_range[:-1] & ~is_range[1:]) + 1  # first message after an epoch's ranges
     epoch = np.add.reduceat(np.where(is_range, dt, 0.0), np.flatnonzero(is_range & ~np.r_[False, is_range[:-1]]))
     epoch = epoch[:len(closes)] + np.maximum(dt[closes] - np.median(predict), 0.0)
-    return {"predict": predict, "epoch": epoch, "solve": np.array(getattr(est, "update_s", []))}
+    later = is_range & np.r_[False, is_range[:-1]]  # a range after another of its epoch: its update alone
+    return {"predict": predict, "epoch": epoch, "range": dt[later], "solve": np.array(getattr(est, "update_s", []))}
 
 
 def main() -> None:
@@ -73,7 +79,7 @@ def main() -> None:
     print(f"# {machine_line()}")
     msgs, initial = flight(short_s)
     n_epochs = sum(isinstance(m, RangeMeasurement) for m in msgs) // 5
-    print(f"\n{'estimator':30s} {'predict µs':>11s} {'(mean)':>7s} {'update µs (5 ranges)':>21s} "
+    print(f"\n{'estimator':30s} {'predict µs':>11s} {'(mean)':>7s} {'range µs':>9s} {'update µs (5 ranges)':>21s} "
           f"{'predict + update µs':>20s} {'paper cycle µs':>15s}")
     for label, name, options in (("eskf (cells + 2 s EP window)", "eskf", {}),
                                  ("eskf, Gaussian update", "eskf", {"quantization_aware": False}),
@@ -81,8 +87,9 @@ def main() -> None:
                                  ("eskf, 40 ms covariance blocks", "eskf", {"cov_block_s": 0.04})):
         t = timed_run(name, msgs, initial, **options)
         pred, upd = np.median(t["predict"]) * 1e6, np.median(t["epoch"]) * 1e6
-        print(f"{label:30s} {pred:11.1f} {np.mean(t['predict']) * 1e6:7.1f} {upd:21.1f} {pred + upd:20.1f} "
-              f"{PAPER_ESKF_MS * 1e3:15.0f}")
+        per_range = np.median(t["range"]) * 1e6 if len(t["range"]) else float("nan")  # eskf-paper: fused at the end
+        print(f"{label:30s} {pred:11.1f} {np.mean(t['predict']) * 1e6:7.1f} {per_range:9.1f} {upd:21.1f} "
+              f"{pred + upd:20.1f} {PAPER_ESKF_MS * 1e3:15.0f}")
     print(f"\n{'graph':24s} {'solve ms median':>16s} {'p95 ms':>8s} {'solves':>7s} {'paper ms':>9s}")
     for label, options in (("iSAM2, nodes at epochs", {}), ("iSAM2, paper policy", {"policy": "paper"}),
                            ("fixed-lag 2 s", {"lag_s": 2.0}), ("iSAM2, cell likelihood", {"quantization_aware": True})):

@@ -10,6 +10,7 @@ import functools
 import itertools
 import json
 import math
+import operator
 import os
 import time
 from dataclasses import InitVar, dataclass, field
@@ -366,7 +367,7 @@ def run_estimator(estimator: Estimator, imu: ImuData, truth: Kinematics,
     stream += [(float(t), 1, GroundTruth(float(t), p, q, v))
                for t, p, q, v in zip(truth.t, truth.p_WB, truth.q_WB, truth.v_WB, strict=True)]
     stream += [(z.t, 2, z) for z in ranges]
-    stream.sort(key=lambda item: (item[0], item[1]))
+    stream.sort(key=operator.itemgetter(0, 1))  # by time, then IMU, truth, ranges
 
     predict_s, update_s, gated = [], [], []
     est_t, est_p, est_q, est_cov = [], [], [], []

@@ -13,6 +13,8 @@ from pathlib import Path
 
 import pytest
 
+import toa5g  # noqa: F401  (before any test module imports mujoco: it picks a headless OpenGL backend, as for a user)
+
 REPO = Path(__file__).resolve().parents[1]
 EUROC = Path(os.environ.get("TOA5G_EUROC_DIR", REPO.parent / "shared" / "euroc"))
 QUADRIGA = Path(os.environ.get("TOA5G_QUADRIGA_DIR", REPO.parent / "shared" / "quadriga"))
