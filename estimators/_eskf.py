@@ -69,6 +69,22 @@ CELL_QUIET_S = 10.0
 cell likelihood assumes every fused range's error lies in its cell, and where ranges are being refused, NLOS ranges
 that slip under the test are about."""
 
+RANGE_NOISE_RATE = 0.1
+"""``EskfConfig.robust_ranges``: each fused range without cells moves its link's running excess variance (squared
+innovation less the prior's share, r² − HPHᵀ, which a range of honest σ averages to σ²) this fraction of the way
+(about 10 epochs: 2 s at 5 Hz)."""
+RANGE_NOISE_EXCESS = 2.0
+"""A link's ranges are fused with that running variance instead of σ² once it exceeds σ² by this factor: an honest σ
+stays (its 10-sample average rarely doubles), an overconfident one (a detector's resolution where multipath rules)
+is replaced by what the link shows."""
+RANGE_NOISE_CAP = 25.0
+"""One range adds at most this many times its link's running variance (or σ², the larger; a 5 σ error) to it:
+outliers do not make it."""
+
+RANGE_HUBER_K = 1.5
+"""``robust_ranges``: a range without cells whose innovation exceeds this many σ pulls as Huber's loss says (its
+variance grown in proportion to the excess, so its pull stays at k σ's), not as a Gaussian's ever-stronger one."""
+
 TH, BG, V, BA, P = slice(0, 3), slice(3, 6), slice(6, 9), slice(9, 12), slice(12, 15)
 POSITION_COLUMNS = np.arange(12.0, 15.0)  # δp in the error state (float64 indices, as the kernel reads them)
 _CLOCKED_COLUMNS = np.arange(12.0, 16.0)  # δp and the UE clock offset in [error state, c·b, c·ḃ]
@@ -304,6 +320,19 @@ class EskfConfig:
             is weak there).
             3 σ does better in the factory (4.0 / 2.1 m) but refuses 1-3 % of the LOS ranges on the paper's grid
             and loses up to 49 % there (V1_03 3GPP 5 BS).
+        robust_ranges: fuse ranges robustly: each link's noise variance is learned from its own innovations
+            (``RANGE_NOISE_RATE``) and replaces the declared σ² once it exceeds it ``RANGE_NOISE_EXCESS``-fold, and
+            a range beyond ``RANGE_HUBER_K`` σ pulls with Huber's bounded influence instead of being refused or
+            fused at full weight. None (the default): for the ranges whose σ is a detector's resolution floor
+            (``ToaDiagnostics.sigma_floor``: the ``signal`` radio's interpolating detectors, ``refined``,
+            ``robust``, ``tapered``, which declare 0.05-0.08 sample, 0.12 m on ``industrial``, where multipath
+            scatters their ranges by 0.2-0.5 m with metre tails); True: every range without cells; False: none.
+            Quantized ranges (cells) are never touched, so neither is any result of the paper's grid. Measured on
+            ``industrial`` with the ``robust`` detector (``toa5g track --reference builtin:figure8 --scenario
+            industrial --radio signal --detector robust``, seeds 0-9): off, 7 of 10 flights crash within 35 s;
+            on, 2 do. On the ``paper`` detector, whose σ is its whole integer-sample error, it loses (V1_03 and
+            V2_02 replays, seeds 1-3: online up to 1.5×), and on the ideal ``gaussian`` radio it costs 4 % of the
+            hover error: there it stays off unless asked for.
         joseph: use the Joseph form P ← (I − KH)P(I − KH)ᵀ + KRKᵀ for the range update.
         relinearize: linearize each range of an epoch at the state updated by the ranges before it
             (iterated); False linearizes every range of the epoch at the predicted state, which is
@@ -419,6 +448,7 @@ class EskfConfig:
     clock_drift0_sigma_ppb: float = 100.0
     sync_sigma_ns: float = 0.0
     sync_wander_ns: float = 0.0
+    robust_ranges: bool | None = None
 
     def __post_init__(self) -> None:
         check_fields(self, ESKF_OPTIONS)
@@ -441,7 +471,7 @@ ESKF_OPTIONS: Mapping[str, Spec] = MappingProxyType({
     "sigma_bg0_radps": positive("rad/s", 10.0), "sigma_ba0_mps2": positive("m/s²", 100.0),
     "gate_chi2": positive(high=1e6, optional=True), "nlos_gate_sigma": positive(high=1e3, optional=True),
     **{name: Spec(bool) for name in ("joseph", "relinearize", "smoother")},
-    **{name: Spec(bool, optional=True) for name in ("quantization_aware", "zupt")},
+    **{name: Spec(bool, optional=True) for name in ("quantization_aware", "zupt", "robust_ranges")},
     "quantization_noise_floor_m": positive("m", 10.0),
     "ep_passes": nonnegative(high=1000, kind=int), "ep_damping": Spec(float, 0.0, 1.0, low_open=True),
     "ep_window_s": Spec(float, 0.0, 60.0, unit="s", optional=True), "ep_window_passes": nonnegative(high=100, kind=int),
@@ -576,6 +606,7 @@ class Eskf:
         self._epoch_fused = 0  # ranges fused in this epoch (the cell rule reads the previous epoch's count)
         self.n_cell_updates = 0  # ranges fused by their cell likelihood (``quantization_aware``)
         self._refused_t = -math.inf  # when the NLOS test last refused a range
+        self._noise: dict[int, float] = {}  # per link: the running excess variance of its ranges (robust_ranges)
         self._block: list | None = None  # covariance block being accumulated: [R at its start, Σω̂Δt, ΣâΔt, ΣΔt]
         self._rest = rest_detector(config)
         self.n_zupt = 0  # zero-velocity updates applied
@@ -1048,7 +1079,12 @@ class Eskf:
         d, prior_var = geo[:2].tolist()
         if d != d:
             return None  # the UE sits on the antenna: no direction, no information
-        S = prior_var + z.sigma ** 2
+        var = z.sigma ** 2
+        robust = self._robust(z)
+        noise = self._noise.get(z.bs_id) if robust else None
+        if noise is not None and noise > RANGE_NOISE_EXCESS * var:  # the link's ranges scatter far beyond their σ
+            var = noise
+        S = prior_var + var
         if not (math.isfinite(S) and S > 0 and math.isfinite(sum(self._p.tolist()))):
             raise FloatingPointError(f"ESKF diverged before the range at t={z.t:.6f} s (innovation variance {S!r}, "
                                      f"position {self._p}); check the IMU data and the noise settings")
@@ -1061,6 +1097,13 @@ class Eskf:
             self.n_rejected += 1
             self._refused_t = z.t
             return None
+        if robust:  # after its own use: causal, per link
+            last = self._noise.get(z.bs_id, z.sigma ** 2)
+            excess = min(max(r * r - prior_var, 0.0), RANGE_NOISE_CAP * max(last, z.sigma ** 2))
+            self._noise[z.bs_id] = last + RANGE_NOISE_RATE * (excess - last)
+            if r * r > RANGE_HUBER_K * RANGE_HUBER_K * S:  # Huber: beyond k σ the pull grows no more
+                S *= abs(r) / (RANGE_HUBER_K * math.sqrt(S))
+                var = S - prior_var
         self.n_updates += 1
         if self._cells and z.quantization_m > 0 and z.t - self._refused_t > CELL_QUIET_S:
             # x | r Gaussian: the range's marginal becomes its posterior given the cell (None: implausible cell)
@@ -1068,8 +1111,15 @@ class Eskf:
             if site is not None:
                 self.n_cell_updates += 1
                 return (*site, True)
-        eskf_range_fuse(self._x, self._R, self._P, geo, S, r, z.sigma ** 2, 0 if self.config.joseph else 1)
-        return 1.0 / z.sigma ** 2, z.range / z.sigma ** 2, False
+        eskf_range_fuse(self._x, self._R, self._P, geo, S, r, var, 0 if self.config.joseph else 1)
+        return 1.0 / var, z.range / var, False
+
+    def _robust(self, z: RangeMeasurement) -> bool:
+        """Whether ``robust_ranges`` applies to ``z``: never to quantized ranges (their cells); by default (None)
+        to those whose σ is a detector's resolution floor (``ToaDiagnostics.sigma_floor``)."""
+        if z.quantization_m > 0 or self.config.robust_ranges is False:
+            return False
+        return self.config.robust_ranges or (z.diagnostics is not None and z.diagnostics.sigma_floor)
 
     def _update_zero_velocity(self) -> bool:
         """Update with v = 0 ± ``zupt_sigma_mps`` per axis (Joseph form), unless the filter's own velocity

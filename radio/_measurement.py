@@ -19,11 +19,14 @@ class ToaDiagnostics:
         first_to_max: amplitude of the detected first peak over the strongest one (1: the LOS is the
             strongest path; small: a weak first path, where late outliers come from).
         snr_db: per-RE SNR of the strongest path estimated from the CIR [dB].
+        sigma_floor: the range's σ is the detector's sub-sample resolution (it interpolates its peak), not its
+            error: multipath scatters the range beyond it (the ESKF's ``robust_ranges`` learns by how much).
     """
 
     peak_index: int
     first_to_max: float
     snr_db: float
+    sigma_floor: bool = False
 
 
 def flag_los(ranges: list, loss_db) -> list:

@@ -101,10 +101,11 @@ class ToaResult:
         if len(p_bs) != len(self.p_bs_W):
             raise ValueError(f"layout has {len(p_bs)} BS, the ToA result {len(self.p_bs_W)}")
         out = []
+        floor = self.detector.interpolation != "none"  # its σ: a sub-sample resolution (see ToaDiagnostics)
         for i in range(len(self.t)):
             for k in range(len(p_bs)):
                 diag = ToaDiagnostics(int(self.peak_index[k, i]), float(self.first_to_max[k, i]),
-                                      float(self.snr_db[k, i]))
+                                      float(self.snr_db[k, i]), floor)
                 out.append(RangeMeasurement(float(self.t[i]), k, p_bs[k], float(self.range_m[k, i]),
                                             self.sigma_m, diag))
         return out

@@ -213,6 +213,39 @@ def test_graph_matches_the_eskf_online_and_smoothed():
     assert len(graph.update_s) == 150  # one solve per range epoch (5 Hz x 30 s)
 
 
+def test_robust_ranges_learn_a_links_real_noise_and_bound_an_outliers_pull():
+    """``robust_ranges``: ranges that declare 0.05 m but scatter by 0.3 m are fused with what each link shows (each
+    a 2 s running average of it; their mean to within 25 %), which tracks better than trusting the declared σ; one
+    range 1.2 m short (fused: shorter than predicted) moves the robust filter less; quantized ranges are
+    untouched. By default it applies to the ranges that declare a detector's resolution floor, and only to them."""
+    from toa5g.radio import ToaDiagnostics
+
+    msgs, initial, kin = _scenario_stream(30.0, noise_free_imu=False)
+    rng = np.random.default_rng(5)
+    noisy = [RangeMeasurement(m.t, m.bs_id, m.p_WA, m.range + rng.normal(0, 0.3), 0.05)
+             if isinstance(m, RangeMeasurement) else m for m in msgs]
+    on, off = Eskf(initial, EskfConfig(robust_ranges=True)), Eskf(initial)
+    p_on, p_off = _run(on, noisy), _run(off, noisy)
+    sigma = next(m.sigma for m in msgs if isinstance(m, RangeMeasurement))
+    real = np.hypot(0.3, sigma)  # the added 0.3 m and the radio's own
+    learned = np.sqrt(np.array(list(on._noise.values())))
+    assert len(learned) == 5 and np.all((0.5 * real < learned) & (learned < 1.5 * real)), learned
+    assert abs(learned.mean() / real - 1.0) < 0.25, learned
+    assert _rms(p_on, kin) < 0.8 * _rms(p_off, kin) and not off._noise
+    floored = [RangeMeasurement(m.t, m.bs_id, m.p_WA, m.range, m.sigma, ToaDiagnostics(0, 1.0, 10.0, True))
+               if isinstance(m, RangeMeasurement) else m for m in noisy]
+    assert np.array_equal(_run(Eskf(initial), floored), p_on)  # the default, for resolution-floor ranges
+    bad = _with_outlier(msgs, -1.2)  # 7 σ short: fused (the NLOS test refuses a short one beyond 15 σ)
+    jumps = []
+    for config in (EskfConfig(robust_ranges=True), EskfConfig()):
+        clean, hit = _run(Eskf(initial, config), msgs), _run(Eskf(initial, config), bad)
+        jumps.append(np.abs(hit - clean).max())
+    assert jumps[0] < 0.5 * jumps[1], jumps
+    cells = [RangeMeasurement(m.t, m.bs_id, m.p_WA, m.range, m.sigma, quantization_m=0.6)
+             if isinstance(m, RangeMeasurement) else m for m in msgs]
+    assert np.array_equal(_run(Eskf(initial, EskfConfig(robust_ranges=True)), cells), _run(Eskf(initial), cells))
+
+
 def test_graph_wildfire_threshold_changes_the_read_out_cost_not_the_answer():
     """iSAM2's wildfire threshold only limits how far back each online read-out back-substitutes: the newest node is
     at the root either way, and the smoothed trajectory back-substitutes the whole tree. GTSAM's own 0.001 against
