@@ -525,6 +525,8 @@ class NlosScreen:
 
     def refuses(self, link: int, normalized: float) -> bool:
         """Whether to refuse link ``link``'s range whose innovation is ``normalized`` σ (measured − predicted)."""
+        if link not in self._links and -self.GROSS_FACTOR * self.gate_sigma <= normalized <= self.gate_sigma:
+            return False  # (the common case first: a link in good standing, a range within the gates)
         if normalized > self.gate_sigma:
             self._links[link] = 0
             return True
@@ -659,8 +661,9 @@ class Eskf:
             if self.config.smoother and site is not None:  # a fused range (not gated)
                 lam, nu, by_cell = site
                 self._range_epoch.append(len(self._epochs) - 1)
-                self._range_rows.append((*np.asarray(message.p_WA, float).tolist(), message.range, cell, blur,
-                                         by_cell))
+                p_wa = message.p_WA
+                self._range_rows.append((*(p_wa.tolist() if type(p_wa) is np.ndarray else map(float, p_wa)),
+                                         message.range, cell, blur, by_cell))
                 self._site_lam.append(lam)
                 self._site_nu.append(nu)
                 self._window_due = self._window_due or (by_cell and self.config.window_s > 0)
@@ -1073,21 +1076,20 @@ class Eskf:
         """
         geo, p_lin = self._geometry, self._p if self.config.relinearize else self._epoch_p
         try:
-            eskf_range_geometry(self._x, self._P, p_lin, z.p_WA, geo)
+            d, prior_var = eskf_range_geometry(self._x, self._P, p_lin, z.p_WA, geo)
         except TypeError:  # an antenna position that is not a float64 array (a tuple, say)
-            eskf_range_geometry(self._x, self._P, p_lin, np.ascontiguousarray(z.p_WA, float), geo)
-        d, prior_var = geo[:2].tolist()
-        if d != d:
-            return None  # the UE sits on the antenna: no direction, no information
+            d, prior_var = eskf_range_geometry(self._x, self._P, p_lin, np.ascontiguousarray(z.p_WA, float), geo)
         var = z.sigma ** 2
-        robust = self._robust(z)
-        noise = self._noise.get(z.bs_id) if robust else None
-        if noise is not None and noise > RANGE_NOISE_EXCESS * var:  # the link's ranges scatter far beyond their σ
-            var = noise
         S = prior_var + var
-        if not (math.isfinite(S) and S > 0 and math.isfinite(sum(self._p.tolist()))):
+        if d != d:  # the UE on the antenna (no direction, no information), or a non-finite position: a diverged
+            return None  # filter, whose estimate its caller sees (the envs end the episode)
+        if not (S > 0 and S < math.inf):  # (NaN fails both)
             raise FloatingPointError(f"ESKF diverged before the range at t={z.t:.6f} s (innovation variance {S!r}, "
                                      f"position {self._p}); check the IMU data and the noise settings")
+        robust = z.quantization_m == 0 and self._robust(z)
+        if robust and (noise := self._noise.get(z.bs_id)) is not None and noise > RANGE_NOISE_EXCESS * var:
+            var = noise  # the link's ranges scatter far beyond their σ
+            S = prior_var + var
         r = z.range - d
         self.nis.append(r * r / S)
         if self.config.gate_chi2 is not None and r * r / S > self.config.gate_chi2:
@@ -1115,11 +1117,11 @@ class Eskf:
         return 1.0 / var, z.range / var, False
 
     def _robust(self, z: RangeMeasurement) -> bool:
-        """Whether ``robust_ranges`` applies to ``z``: never to quantized ranges (their cells); by default (None)
-        to those whose σ is a detector's resolution floor (``ToaDiagnostics.sigma_floor``)."""
-        if z.quantization_m > 0 or self.config.robust_ranges is False:
-            return False
-        return self.config.robust_ranges or (z.diagnostics is not None and z.diagnostics.sigma_floor)
+        """Whether ``robust_ranges`` applies to ``z``, a range without cells (quantized ranges: never): by default
+        (None) when its σ is a detector's resolution floor (``ToaDiagnostics.sigma_floor``)."""
+        if (robust := self.config.robust_ranges) is not None:
+            return robust
+        return z.diagnostics is not None and z.diagnostics.sigma_floor
 
     def _update_zero_velocity(self) -> bool:
         """Update with v = 0 ± ``zupt_sigma_mps`` per axis (Joseph form), unless the filter's own velocity

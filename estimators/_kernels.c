@@ -423,10 +423,10 @@ static PyObject *eskf_range_update(PyObject *self, PyObject *args) {
 }
 
 PyDoc_STRVAR(eskf_range_geometry_doc,
-"eskf_range_geometry(x, P, p_lin, p_wa, out) -> None\n--\n\n"
+"eskf_range_geometry(x, P, p_lin, p_wa, out) -> (d, uᵀP_pp u)\n--\n\n"
 "One range's linearization, into out (20,): [d, uᵀP_pp u, u (3), P Hᵀ (15)] with u = (p_lin − p_wa)/‖·‖ and\n"
 "d = ‖p_lin − p_wa‖ + u·(p − p_lin) (x: (16,) [q, b_g, v, b_a, p]; P: (15, 15)); d = NaN when p_lin is on the\n"
-"antenna (no direction: the caller skips the range).");
+"antenna (no direction: the caller skips the range). Returns out's first two values.");
 
 static PyObject *eskf_range_geometry(PyObject *self, PyObject *args) {
     static const Arg spec[5] = {{"x", 16, "d", 0, 0}, {"P", N * N, "d", 0, 0}, {"p_lin", 3, "d", 0, 0},
@@ -453,8 +453,9 @@ static PyObject *eskf_range_geometry(PyObject *self, PyObject *args) {
         out[1] = u[0] * out[5 + 12] + u[1] * out[5 + 13] + u[2] * out[5 + 14];
         out[2] = u[0], out[3] = u[1], out[4] = u[2];
     }
+    const double d_out = out[0], prior = out[1];
     release(v, 5);
-    Py_RETURN_NONE;
+    return Py_BuildValue("(dd)", d_out, prior);
 }
 
 PyDoc_STRVAR(eskf_range_fuse_doc,

@@ -92,7 +92,12 @@ def checked_imu(sample: ImuSample) -> tuple[np.ndarray, np.ndarray]:
 
 def usable_range(z: RangeMeasurement) -> bool:
     """A finite range with a positive sigma from a finite BS position (others are counted and skipped)."""
-    return math.isfinite(z.range) and z.sigma > 0 and all_finite(np.ascontiguousarray(z.p_WA, float))
+    if not (math.isfinite(z.range) and z.sigma > 0):
+        return False
+    try:
+        return all_finite(z.p_WA)
+    except TypeError:  # not a float64 array (a tuple, say)
+        return all_finite(np.ascontiguousarray(z.p_WA, float))
 
 
 class UnsupportedMeasurement(ValueError):

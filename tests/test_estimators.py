@@ -403,7 +403,7 @@ def test_compiled_propagation_matches_the_numpy_reference():
             np.testing.assert_array_equal(out, out.T)
         # the range update of ``Eskf._update_range`` in two calls: geometry, then gain, covariance and injection
         p_wa, p_lin, geo = rng.normal(0, 10, 3), p + rng.normal(0, 0.1, 3), np.empty(20)
-        eskf_range_geometry(x, cov, p_lin, p_wa, geo)
+        assert eskf_range_geometry(x, cov, p_lin, p_wa, geo) == (geo[0], geo[1])
         u = (p_lin - p_wa) / np.linalg.norm(p_lin - p_wa)
         H = np.r_[np.zeros(12), u]
         np.testing.assert_allclose(geo[0], np.linalg.norm(p_lin - p_wa) + u @ (x[13:16] - p_lin), rtol=1e-14)
