@@ -113,13 +113,23 @@ def main() -> None:
               f"{solve / base[2]:6.2f}")
 
     msgs, initial = flight(long_s)
-    print(f"\n# growth over a {long_s / 60:g}-minute flight: median solve of the first and the last minute")
-    print(f"{'graph':24s} {'first min ms':>13s} {'last min ms':>12s} {'growth':>8s}")
-    for label, options in (("fixed-lag 2 s", {"lag_s": 2.0}), ("iSAM2, nodes at epochs", {})):
-        s = timed_run("graph", msgs, initial, **options)["solve"]
+    print(f"\n# growth over a {long_s / 60:g}-minute flight: median solve of the first and the last minute; the "
+          "two graphs take the flight's messages in turn, so both see the same machine, and the fixed-lag one, "
+          "whose window is bounded, is the yardstick of its drift")
+    print(f"{'graph':24s} {'first min ms':>13s} {'last min ms':>12s} {'growth':>8s} {'÷ fixed-lag growth':>19s}")
+    configs = {"fixed-lag 2 s": {"lag_s": 2.0}, "iSAM2, nodes at epochs": {}}
+    graphs = {label: make_estimator("graph", initial, **options) for label, options in configs.items()}
+    for m in msgs:
+        for est in graphs.values():
+            est.process(m)
+    growth = {}
+    for label, est in graphs.items():
+        s = np.array(est.update_s)
         first, last = np.median(s[:300]) * 1e3, np.median(s[-300:]) * 1e3
-        print(f"{label:24s} {first:13.3f} {last:12.3f} {100 * (last / first - 1):+7.0f}%")
-
+        growth[label] = last / first
+        relative = growth[label] / growth["fixed-lag 2 s"]
+        print(f"{label:24s} {first:13.3f} {last:12.3f} {100 * (growth[label] - 1):+7.0f}% "
+              f"{100 * (relative - 1):+18.0f}%")
 
 if __name__ == "__main__":
     main()
