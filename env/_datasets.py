@@ -18,7 +18,7 @@ import numpy as np
 from toa5g.radio import atomic_output
 from toa5g.radio._files import parse_config_text
 
-from ._imu import ADIS16448, ImuData, ImuProfile
+from ._imu import ADIS16448, BIAS0_KEYS, ImuData, ImuProfile
 from ._trajectory import Trajectory
 
 
@@ -209,7 +209,8 @@ def load_sensor_yaml(path: Path) -> ImuProfile:
     if missing:
         raise DatasetError(f"{path}: sensor.yaml lacks {', '.join(missing)}")
     try:
-        return ImuProfile(name=str(doc.get("comment", path.parent.name)), **{k: float(doc[k]) for k in keys})
+        return ImuProfile(name=str(doc.get("comment", path.parent.name)),
+                          **{k: float(doc[k]) for k in keys + BIAS0_KEYS if k in keys or k in doc})
     except (TypeError, ValueError) as exc:
         raise DatasetError(f"{path}: {exc}") from None
 

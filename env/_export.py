@@ -59,7 +59,7 @@ from toa5g.radio import (
 )
 
 from ._datasets import DatasetError, ns_stamps, read_table, save_tum
-from ._imu import ImuData, ImuProfile
+from ._imu import BIAS0_KEYS, ImuData, ImuProfile
 
 INITIAL_STATE_FILE = "initial_state.json"
 TOA_HEADER = "#timestamp [ns],bs_id,range [m],sigma [m],quantization [m],kind,t [s],ref_id,sigma_ref [m]"
@@ -115,7 +115,7 @@ def export_run(folder: str | Path, *, imu: ImuData, truth_t: np.ndarray, truth_p
         yaml = "\n".join([f"comment: {profile.name}", "sensor_type: imu", f"rate_hz: {profile.rate_hz:.17g}",
                           *(f"{k}: {getattr(profile, k):.17g}" for k in (
                               "gyroscope_noise_density", "gyroscope_random_walk", "accelerometer_noise_density",
-                              "accelerometer_random_walk"))])
+                              "accelerometer_random_walk", *BIAS0_KEYS) if getattr(profile, k) is not None)])
         written.append(write_text_atomic(mav0 / "imu0" / "sensor.yaml", yaml + "\n"))
     zeros = np.zeros(len(truth_t))
     written.append(_table(mav0 / "state_groundtruth_estimate0" / "data.csv", GT_HEADER, ns_stamps(t0_ns, truth_t),

@@ -273,7 +273,8 @@ class ToA5GHoverEnv(gym.Env):
         if not isinstance(vib, VibrationModel | None):
             raise TypeError(f"vibration must be True, False or a VibrationModel, got {vibration!r}")
         self._imu_model = ImuNoiseModel(profile=imu or ADIS16448, vibration=vib)
-        if isinstance(estimator, str):  # with what the simulated IMU declares (its floor; no ZUPT without vibration)
+        if isinstance(estimator, str):  # with what the simulated IMU declares (its floor and start-bias spreads; no
+            # ZUPT without vibration)
             options = sensor_options(estimator, clock_options(estimator, estimator_options, self.deployment.clock),
                                      self._imu_model.declared())
             make_estimator(estimator, InitialState(t=0.0, p_WB=np.zeros(3), q_WB=[1, 0, 0, 0]), **options)  # check
@@ -499,7 +500,7 @@ class ToA5GHoverEnv(gym.Env):
         streams, self._streams = self._streams, None
         if streams is not None and streams.imu:
             model = self._imu_model
-            streams.write(self.deployment, self.estimator_name, model.profile, model.vibration is None)
+            streams.write(self.deployment, self.estimator_name, model.declared_profile(), model.vibration is None)
             self.exports.append(streams.folder)
 
     def _finish_recording(self, reason: str) -> None:

@@ -58,6 +58,9 @@ class ImuProfile:
         gyroscope_noise_density: [rad/s/√Hz]. gyroscope_random_walk: [rad/s²/√Hz].
         accelerometer_noise_density: [m/s²/√Hz]. accelerometer_random_walk: [m/s³/√Hz].
         rate_hz: sample rate [Hz]. name: label.
+        gyroscope_bias0_sigma, accelerometer_bias0_sigma: the spread of the biases at the start [rad/s, m/s²] (a
+            datasheet's turn-on bias; the envs' simulated IMU declares its own), or None: not declared. Not ASL keys:
+            toa5g writes and reads them where it knows them.
     """
 
     gyroscope_noise_density: float
@@ -66,16 +69,23 @@ class ImuProfile:
     accelerometer_random_walk: float
     rate_hz: float = 200.0
     name: str = "imu"
+    gyroscope_bias0_sigma: float | None = None
+    accelerometer_bias0_sigma: float | None = None
 
     def __post_init__(self) -> None:
         for key in ("gyroscope_noise_density", "gyroscope_random_walk", "accelerometer_noise_density",
-                    "accelerometer_random_walk", "rate_hz"):
+                    "accelerometer_random_walk", "rate_hz", *BIAS0_KEYS):
             value = getattr(self, key)
+            if value is None and key in BIAS0_KEYS:
+                continue
             if not (np.isfinite(value) and value >= 0):
                 raise ValueError(f"ImuProfile.{key} must be finite and >= 0, got {value!r}")
         if self.rate_hz <= 0:
             raise ValueError(f"ImuProfile.rate_hz must be > 0 Hz, got {self.rate_hz!r}")
 
+
+BIAS0_KEYS = ("gyroscope_bias0_sigma", "accelerometer_bias0_sigma")
+"""``ImuProfile``'s optional start-bias spreads (written to and read from sensor.yaml when declared)."""
 
 ADIS16448 = ImuProfile(gyroscope_noise_density=1.6968e-4, gyroscope_random_walk=1.9393e-5,
                        accelerometer_noise_density=2.0e-3, accelerometer_random_walk=3.0e-3,
@@ -156,9 +166,15 @@ class ImuNoiseModel:
     accel_bias0_sigma: float = 0.1
 
     def declared(self) -> ImuData:
-        """An empty stream with what this model's streams declare (profile, vibration-free or not)."""
+        """An empty stream with what this model's streams declare: the profile with this model's start-bias spreads,
+        vibration-free or not."""
         empty = np.zeros((0, 3))
-        return ImuData(np.zeros(0), empty, empty, self.profile, self.vibration is None)
+        return ImuData(np.zeros(0), empty, empty, self.declared_profile(), self.vibration is None)
+
+    def declared_profile(self) -> ImuProfile:
+        """The profile with this model's start-bias spreads (``gyro_bias0_sigma``, ``accel_bias0_sigma``)."""
+        return replace(self.profile, gyroscope_bias0_sigma=self.gyro_bias0_sigma,
+                       accelerometer_bias0_sigma=self.accel_bias0_sigma)
 
     def apply(self, ideal: ImuData, rng: np.random.Generator) -> tuple[ImuData, np.ndarray]:
         """Noisy copy of ``ideal`` and the true biases (N, 6) [gyro, accel] at each sample."""
@@ -263,9 +279,9 @@ def noise_at_rest(imu: ImuData, prior: ImuProfile, window_s: float = 0.5) -> Imu
 
 def sensor_options(estimator: str, options: dict | None, imu: ImuData, profile: ImuProfile | None = None) -> dict:
     """``options`` for the registered ``estimator`` plus what the IMU stream declares, where it takes them and the
-    caller did not set them: ``zupt=False`` for a vibration-free simulated IMU, and the sensor's white-noise
-    densities (``profile``, else the stream's own) as the rest test's floor. A whole ``config``/``imu`` object is
-    left alone."""
+    caller did not set them: ``zupt=False`` for a vibration-free simulated IMU, the sensor's white-noise densities
+    (``profile``, else the stream's own) as the rest test's floor, and its start-bias spreads, where declared, as the
+    bias priors. A whole ``config``/``imu`` object is left alone."""
     from toa5g.estimators import estimator_options
 
     out = dict(options or {})
@@ -277,8 +293,10 @@ def sensor_options(estimator: str, options: dict | None, imu: ImuData, profile: 
     profile = profile or imu.profile
     if profile is not None:
         for key, value in (("sensor_accel_noise_density", profile.accelerometer_noise_density),
-                           ("sensor_gyro_noise_density", profile.gyroscope_noise_density)):
-            if key in specs and value > 0:
+                           ("sensor_gyro_noise_density", profile.gyroscope_noise_density),
+                           ("sigma_bg0_radps", profile.gyroscope_bias0_sigma),
+                           ("sigma_ba0_mps2", profile.accelerometer_bias0_sigma)):
+            if key in specs and value is not None and value > 0:
                 out.setdefault(key, value)
     return out
 

@@ -332,3 +332,18 @@ def test_bad_scales_and_configs_fail_at_construction_and_a_finished_episode_refu
         env.unwrapped.step(np.zeros(4, np.float32))
     env.reset(seed=1)
     env.step(np.zeros(4, np.float32))  # a new episode steps again
+
+
+def test_the_env_filter_starts_from_its_imus_own_bias_spread():
+    """The envs' simulated IMU draws its biases with ``ImuNoiseModel``'s spreads and declares them; their estimator
+    takes them as its bias priors, unless told otherwise."""
+    from toa5g.env import ImuNoiseModel
+
+    model = ImuNoiseModel()
+    env = gym.make("ToA5GHover-v0", episode_s=0.2)
+    env.reset(seed=0)
+    config = env.unwrapped._estimator.config
+    assert (config.sigma_ba0_mps2, config.sigma_bg0_radps) == (model.accel_bias0_sigma, model.gyro_bias0_sigma)
+    env = gym.make("ToA5GHover-v0", episode_s=0.2, estimator_options={"sigma_ba0_mps2": 0.3})
+    env.reset(seed=0)
+    assert env.unwrapped._estimator.config.sigma_ba0_mps2 == 0.3

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
@@ -103,12 +105,17 @@ def test_noise_at_rest_measures_the_white_floor_where_the_rotors_are_off(sequenc
 def test_sensor_options_follow_what_the_stream_declares():
     quiet = ImuNoiseModel(vibration=None).declared()
     vibrating = ImuNoiseModel().declared()
-    assert quiet.vibration_free and not vibrating.vibration_free and vibrating.profile is ADIS16448
+    assert quiet.vibration_free and not vibrating.vibration_free
+    assert vibrating.profile == replace(ADIS16448, gyroscope_bias0_sigma=0.03, accelerometer_bias0_sigma=0.1)
     floor = {"sensor_accel_noise_density": 2.0e-3, "sensor_gyro_noise_density": 1.6968e-4}
-    assert sensor_options("eskf", None, quiet) == {"zupt": False, **floor}
-    assert sensor_options("graph", {"zupt": True}, quiet) == {"zupt": True, **floor}  # the caller's word stands
-    assert sensor_options("eskf", {"sensor_accel_noise_density": 1e-3}, vibrating) == {
-        "sensor_accel_noise_density": 1e-3, "sensor_gyro_noise_density": 1.6968e-4}
+    biases = {"sigma_bg0_radps": 0.03, "sigma_ba0_mps2": 0.1}  # the model's start-bias spreads, as bias priors
+    assert sensor_options("eskf", None, quiet) == {"zupt": False, **floor, **biases}
+    assert sensor_options("graph", {"zupt": True}, quiet) == {"zupt": True, **floor, **biases}  # the caller's stands
+    assert sensor_options("eskf", {"sensor_accel_noise_density": 1e-3, "sigma_ba0_mps2": 0.3}, vibrating) == {
+        "sensor_accel_noise_density": 1e-3, "sensor_gyro_noise_density": 1.6968e-4, "sigma_bg0_radps": 0.03,
+        "sigma_ba0_mps2": 0.3}
+    euroc = ImuData(np.zeros(0), np.zeros((0, 3)), np.zeros((0, 3)), ADIS16448)  # a sensor.yaml declares none
+    assert sensor_options("eskf", None, euroc) == floor
     assert sensor_options("truth", None, quiet) == {}  # takes no options
     assert sensor_options("multilat", {}, quiet) == {}
     config = object()
