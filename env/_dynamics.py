@@ -203,9 +203,10 @@ class Clearance:
     What a vehicle can touch: the geoms welded to the world whose contact masks pair with its frame's (the floor,
     the obstacles; not the other vehicles of the model, which do not collide with it). A plane is a half-space (the
     signed distance along its normal), any other geom its world-aligned bounding box. A vehicle is a sphere about its
-    body origin holding its colliding geoms. It is clear for ``horizon_s`` when that sphere, grown by how far the
-    vehicle can move in that time (|v|·T + ½·a_max·T², a_max: all rotors at full thrust plus ``SLACK_MPS2`` for
-    gravity, drag and gusts) and ``MARGIN_M`` and the geoms' contact margins, touches none of them.
+    body origin holding its colliding geoms (the largest vehicle's, for all). It is clear for ``horizon_s`` when that
+    sphere, grown by how far the vehicle can move in that time (|v|·T + ½·a_max·T², a_max: all rotors at full
+    thrust plus ``SLACK_MPS2`` for gravity, drag and gusts) and ``MARGIN_M`` and the geoms' contact margins, touches
+    none of them.
     """
 
     MARGIN_M = 0.05
@@ -223,7 +224,7 @@ class Clearance:
         a_mask = np.bitwise_or.reduce(m.geom_conaffinity[frame]) if len(frame) else 0
         static = np.flatnonzero((weld == 0) & (((m.geom_contype & a_mask) | (m.geom_conaffinity & c_mask)) > 0))
         margin = float(m.geom_margin[frame].max(initial=0.0) + m.geom_margin[static].max(initial=0.0))
-        self.radius = np.array(radius) + margin + self.MARGIN_M
+        self.radius = max(radius, default=0.0) + margin + self.MARGIN_M  # the largest vehicle's, for every one
         plane = m.geom_type[static] == mujoco.mjtGeom.mjGEOM_PLANE
         xmat = d.geom_xmat[static].reshape(-1, 3, 3)
         self._normal = xmat[plane][:, :, 2]  # (planes, 3) and their offsets along it
@@ -314,10 +315,9 @@ class QuadrotorFleet:
             d = mujoco.MjData(m)
             index["views"] = _block_views(d, index)
             self.blocks.append((m, d, slice(start, start + k), index))
-        m, _, _, index = self.blocks[0]  # every block has the same scene, and vehicles like its first
+        m, _, _, index = self.blocks[0]  # every block has the same scene and the same vehicle
         self._clearance = Clearance(m, index["body"], 4.0 * m.actuator_ctrlrange[index["act"][0, 0], 1]
                                     / float(m.body_subtreemass[index["body"][0]]))
-        self._clearance.radius = np.resize(self._clearance.radius, self.n)
         self._clear_left_s = 0.0  # how long the last clearance test still covers
         self._block_clear = np.zeros(len(self.blocks), bool)
         self.dt = float(self.blocks[0][0].opt.timestep)

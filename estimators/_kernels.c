@@ -458,6 +458,18 @@ static PyObject *eskf_range_geometry(PyObject *self, PyObject *args) {
     return Py_BuildValue("(dd)", d_out, prior);
 }
 
+/* ``eskf_range_fuse``'s work on its buffers: K = P Hᵀ / divisor, the covariance update of ``mode`` with ``var``
+ * (range_covariance), then x ⊕ K·innovation, R ← R(q). */
+static void fuse_range(double *x, double *R, double *P, const double *geo, double divisor, double innovation,
+                       double var, int mode) {
+    const double *u = geo + 2, *PH = geo + 5;
+    double K[N], dx[N];
+    for (int i = 0; i < N; i++) K[i] = PH[i] / divisor;
+    range_covariance(P, K, PH, u, var, mode);
+    for (int i = 0; i < N; i++) dx[i] = K[i] * innovation;
+    inject(x, R, dx);
+}
+
 PyDoc_STRVAR(eskf_range_fuse_doc,
 "eskf_range_fuse(x, R, P, geometry, divisor, innovation, var, mode) -> None\n--\n\n"
 "Fuse one range in place from its eskf_range_geometry output: K = P Hᵀ / divisor, then mode 0: the Joseph form\n"
@@ -475,13 +487,7 @@ static PyObject *eskf_range_fuse(PyObject *self, PyObject *args) {
     if (mode < 0 || mode > 2) return PyErr_Format(PyExc_ValueError, "eskf_range_fuse: mode must be 0, 1 or 2, got %d", mode);
     Py_buffer v[4];
     if (acquire(o, spec, 4, v) < 0) return NULL;
-    double *x = v[0].buf, *P = v[2].buf;
-    const double *geo = v[3].buf, *u = geo + 2, *PH = geo + 5;
-    double K[N], dx[N];
-    for (int i = 0; i < N; i++) K[i] = PH[i] / divisor;
-    range_covariance(P, K, PH, u, var, mode);
-    for (int i = 0; i < N; i++) dx[i] = K[i] * innovation;
-    inject(x, v[1].buf, dx);
+    fuse_range(v[0].buf, v[1].buf, v[2].buf, v[3].buf, divisor, innovation, var, mode);
     release(v, 4);
     Py_RETURN_NONE;
 }
@@ -519,19 +525,14 @@ static PyObject *eskf_range_cell(PyObject *self, PyObject *args) {
     if (!PyArg_ParseTuple(args, "OOOOdddd", &o[0], &o[1], &o[2], &o[3], &z, &cell, &blur, &min_mass)) return NULL;
     Py_buffer v[4];
     if (acquire(o, spec, 4, v) < 0) return NULL;
-    double *x = v[0].buf, *P = v[2].buf;
-    const double *geo = v[3].buf, *u = geo + 2, *PH = geo + 5;
+    const double *geo = v[3].buf;
     const double d = geo[0], prior = geo[1];
     double mean, var;
     if (!cell_moments(d, prior, z, cell, blur, min_mass, &mean, &var)) {
         release(v, 4);
         Py_RETURN_NONE;
     }
-    double K[N], dx[N];
-    for (int i = 0; i < N; i++) K[i] = PH[i] / prior;
-    range_covariance(P, K, PH, u, 1.0 - var / prior, 2);
-    for (int i = 0; i < N; i++) dx[i] = K[i] * (mean - d);
-    inject(x, v[1].buf, dx);
+    fuse_range(v[0].buf, v[1].buf, v[2].buf, geo, prior, mean - d, 1.0 - var / prior, 2);
     release(v, 4);
     const double lam = 1.0 / var - 1.0 / prior; /* implied_site */
     if (lam < 1e-6) return Py_BuildValue("(dd)", 1e-6, 1e-6 * z);
@@ -567,22 +568,31 @@ static double spread3(const double *ring, Py_ssize_t L, Py_ssize_t first, Py_ssi
     return sqrt(ss[0] / (double)m + ss[1] / (double)m + ss[2] / (double)m);
 }
 
+/* The rest test's ring (L, 7) float64, C-contiguous (writable when asked), with ``count`` >= 0 samples written: L,
+ * or -1 with the buffer released and a TypeError naming ``name`` set. */
+static Py_ssize_t ring_buffer(PyObject *obj, Py_ssize_t count, int writable, const char *name, Py_buffer *b) {
+    if (PyObject_GetBuffer(obj, b, PyBUF_C_CONTIGUOUS | PyBUF_FORMAT | (writable ? PyBUF_WRITABLE : 0)) != 0)
+        return -1;
+    const char *f = b->format;
+    if (f[0] == '@' || f[0] == '=' || f[0] == '<') f++;
+    const Py_ssize_t L = b->len / (7 * (Py_ssize_t)sizeof(double));
+    if (strcmp(f, "d") != 0 || L < 1 || b->len != L * 7 * (Py_ssize_t)sizeof(double) || count < 0) {
+        PyErr_Format(PyExc_TypeError, "%s: expected a%s C-contiguous float64 (L, 7) ring and a count >= 0, got "
+                     "format %s, %zd bytes, count %zd", name, writable ? " writable" : "", b->format, b->len, count);
+        PyBuffer_Release(b);
+        return -1;
+    }
+    return L;
+}
+
 static PyObject *rest_spreads(PyObject *self, PyObject *args) {
     PyObject *obj;
     Py_ssize_t count;
     double window;
     if (!PyArg_ParseTuple(args, "Ond", &obj, &count, &window)) return NULL;
     Py_buffer b;
-    if (PyObject_GetBuffer(obj, &b, PyBUF_C_CONTIGUOUS | PyBUF_FORMAT) != 0) return NULL;
-    const char *f = b.format;
-    if (f[0] == '@' || f[0] == '=' || f[0] == '<') f++;
-    const Py_ssize_t L = b.len / (7 * (Py_ssize_t)sizeof(double));
-    if (strcmp(f, "d") != 0 || L < 1 || b.len != L * 7 * (Py_ssize_t)sizeof(double) || count < 0) {
-        PyErr_Format(PyExc_TypeError, "rest_spreads: expected a C-contiguous float64 (L, 7) ring and a count >= 0, "
-                     "got format %s, %zd bytes, count %zd", b.format, b.len, count);
-        PyBuffer_Release(&b);
-        return NULL;
-    }
+    const Py_ssize_t L = ring_buffer(obj, count, 0, "rest_spreads", &b);
+    if (L < 0) return NULL;
     const double *ring = b.buf;
     PyObject *out;
     if (count == 0) {
@@ -617,16 +627,8 @@ static PyObject *ring_put(PyObject *self, PyObject *args) {
     double t, window;
     if (!PyArg_ParseTuple(args, "OndOOd", &o[0], &count, &t, &o[1], &o[2], &window)) return NULL;
     Py_buffer b;
-    if (PyObject_GetBuffer(o[0], &b, PyBUF_C_CONTIGUOUS | PyBUF_FORMAT | PyBUF_WRITABLE) != 0) return NULL;
-    const char *f = b.format;
-    if (f[0] == '@' || f[0] == '=' || f[0] == '<') f++;
-    const Py_ssize_t L = b.len / (7 * (Py_ssize_t)sizeof(double));
-    if (strcmp(f, "d") != 0 || L < 1 || b.len != L * 7 * (Py_ssize_t)sizeof(double) || count < 0) {
-        PyErr_Format(PyExc_TypeError, "ring_put: expected a writable C-contiguous float64 (L, 7) ring and a count "
-                     ">= 0, got format %s, %zd bytes, count %zd", b.format, b.len, count);
-        PyBuffer_Release(&b);
-        return NULL;
-    }
+    const Py_ssize_t L = ring_buffer(o[0], count, 1, "ring_put", &b);
+    if (L < 0) return NULL;
     static const Arg spec[2] = {{"w", 3, "d", 0, 0}, {"a", 3, "d", 0, 0}};
     Py_buffer v[2];
     if (acquire(o + 1, spec, 2, v) < 0) {

@@ -245,7 +245,6 @@ def test_fleet_skips_collision_detection_only_where_nothing_can_be_touched():
     clearance = fleet._clearance
     p = np.array([[0.0, 0.0, 1.5], [0.0, 0.0, 0.2], [0.0, 2.45, 1.5], [0.0, 0.0, 1.5]])
     v = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, 0.0], [0.0, 0.0, 0.0], [0.0, 0.0, -70.0]])
-    clearance.radius = np.resize(clearance.radius, 4)
     assert clearance.clear(p, v, 0.02).tolist() == [True, False, False, False]
 
     alone = QuadrotorDynamics(None, site)
